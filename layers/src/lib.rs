@@ -1,0 +1,1 @@
+//! `layers`: convolutions, batch norm, sampling, parameters, Adam, checkpoints.

@@ -1,0 +1,1 @@
+//! `mvs`: the LAMVSNet multi-view stereo system.

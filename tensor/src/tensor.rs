@@ -1,0 +1,210 @@
+//! The [`Tensor`]: a contiguous row-major n-dimensional array that owns its data.
+
+use crate::element::Element;
+use crate::error::{Result, TensorError};
+use crate::shape::{numel, strides};
+
+/// A contiguous, row-major n-dimensional array of `T` (default `f32`).
+///
+/// There are no views and no strides other than row-major: every kernel reads
+/// `data()` as a flat slice, which keeps kernels simple and auditable. Ops that
+/// change the layout (permute, narrow, …) copy.
+#[derive(Clone, PartialEq)]
+pub struct Tensor<T: Element = f32> {
+    shape: Vec<usize>,
+    data: Vec<T>,
+}
+
+impl<T: Element> Tensor<T> {
+    /// A tensor from a shape and a row-major buffer; the length must match.
+    pub fn from_vec(shape: &[usize], data: Vec<T>) -> Result<Self> {
+        if numel(shape) != data.len() {
+            return Err(TensorError::BadLength {
+                op: "from_vec",
+                shape: shape.to_vec(),
+                len: data.len(),
+            });
+        }
+        Ok(Tensor {
+            shape: shape.to_vec(),
+            data,
+        })
+    }
+
+    /// A tensor filled with `value`.
+    pub fn full(shape: &[usize], value: T) -> Self {
+        Tensor {
+            shape: shape.to_vec(),
+            data: vec![value; numel(shape)],
+        }
+    }
+
+    /// A tensor of zeros.
+    pub fn zeros(shape: &[usize]) -> Self {
+        Self::full(shape, T::zero())
+    }
+
+    /// A tensor of ones.
+    pub fn ones(shape: &[usize]) -> Self {
+        Self::full(shape, T::one())
+    }
+
+    /// A rank-0 tensor holding one value.
+    pub fn scalar(value: T) -> Self {
+        Tensor {
+            shape: Vec::new(),
+            data: vec![value],
+        }
+    }
+
+    /// A tensor whose element at flat index `i` is `f(i)`.
+    pub fn from_fn(shape: &[usize], f: impl FnMut(usize) -> T) -> Self {
+        Tensor {
+            shape: shape.to_vec(),
+            data: (0..numel(shape)).map(f).collect(),
+        }
+    }
+
+    /// The shape, outermost axis first.
+    pub fn shape(&self) -> &[usize] {
+        &self.shape
+    }
+
+    /// The number of axes.
+    pub fn rank(&self) -> usize {
+        self.shape.len()
+    }
+
+    /// The number of elements.
+    pub fn numel(&self) -> usize {
+        self.data.len()
+    }
+
+    /// Row-major strides in elements.
+    pub fn strides(&self) -> Vec<usize> {
+        strides(&self.shape)
+    }
+
+    /// The elements in row-major order.
+    pub fn data(&self) -> &[T] {
+        &self.data
+    }
+
+    /// The elements in row-major order, mutable.
+    pub fn data_mut(&mut self) -> &mut [T] {
+        &mut self.data
+    }
+
+    /// Gives up the buffer.
+    pub fn into_data(self) -> Vec<T> {
+        self.data
+    }
+
+    /// Gives up shape and buffer.
+    pub fn into_parts(self) -> (Vec<usize>, Vec<T>) {
+        (self.shape, self.data)
+    }
+
+    /// The element at a multi-index, or `None` if the index is out of range.
+    pub fn get(&self, index: &[usize]) -> Option<T> {
+        if index.len() != self.shape.len() || index.iter().zip(&self.shape).any(|(i, n)| i >= n) {
+            return None;
+        }
+        let flat = index
+            .iter()
+            .zip(self.strides())
+            .map(|(i, s)| i * s)
+            .sum::<usize>();
+        Some(self.data[flat])
+    }
+
+    /// The single value of a one-element tensor.
+    pub fn item(&self) -> Result<T> {
+        if self.data.len() != 1 {
+            return Err(TensorError::BadRank {
+                op: "item",
+                shape: self.shape.clone(),
+                expected: "exactly one element".into(),
+            });
+        }
+        Ok(self.data[0])
+    }
+
+    /// The same data under a new shape with the same element count.
+    /// Reshaping a contiguous tensor never copies.
+    pub fn reshape(self, shape: &[usize]) -> Result<Self> {
+        if numel(shape) != self.data.len() {
+            return Err(TensorError::BadReshape {
+                op: "reshape",
+                from: self.shape,
+                to: shape.to_vec(),
+            });
+        }
+        Ok(Tensor {
+            shape: shape.to_vec(),
+            data: self.data,
+        })
+    }
+
+    /// Converts every element to another precision (`f32` ↔ `f64`).
+    pub fn cast<U: Element>(&self) -> Tensor<U> {
+        Tensor {
+            shape: self.shape.clone(),
+            data: self.data.iter().map(|v| U::of(v.as_f64())).collect(),
+        }
+    }
+
+    /// Applies `f` to every element, producing a new tensor.
+    pub fn map(&self, f: impl Fn(T) -> T + Sync + Send) -> Self {
+        Tensor {
+            shape: self.shape.clone(),
+            data: self.data.iter().map(|&v| f(v)).collect(),
+        }
+    }
+
+    /// `true` if every element is finite.
+    pub fn all_finite(&self) -> bool {
+        self.data.iter().all(|v| v.is_finite())
+    }
+}
+
+impl<T: Element> std::fmt::Debug for Tensor<T> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        const SHOWN: usize = 8;
+        write!(f, "Tensor<{}>{:?} [", T::NAME, self.shape)?;
+        for (i, v) in self.data.iter().take(SHOWN).enumerate() {
+            if i > 0 {
+                write!(f, ", ")?;
+            }
+            write!(f, "{v:.6}")?;
+        }
+        if self.data.len() > SHOWN {
+            write!(f, ", … ({} more)", self.data.len() - SHOWN)?;
+        }
+        write!(f, "]")
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn from_vec_checks_length() {
+        assert!(Tensor::<f32>::from_vec(&[2, 3], vec![0.0; 5]).is_err());
+        let t = Tensor::<f32>::from_vec(&[2, 3], (0..6).map(|i| i as f32).collect()).unwrap();
+        assert_eq!(t.get(&[1, 2]), Some(5.0));
+        assert_eq!(t.get(&[2, 0]), None);
+    }
+
+    #[test]
+    fn reshape_keeps_data_and_checks_count() {
+        let t = Tensor::<f64>::from_fn(&[2, 3], |i| i as f64);
+        let r = t.clone().reshape(&[3, 2]).unwrap();
+        assert_eq!(r.data(), t.data());
+        assert!(matches!(
+            t.reshape(&[4, 2]),
+            Err(TensorError::BadReshape { .. })
+        ));
+    }
+}
