@@ -1,3 +1,10 @@
 //! Kernels, one module per family. Every module holds the forward, the
 //! backward next to it, and (for optimised kernels) the naive twin used as the
 //! test oracle.
+
+pub mod elementwise;
+pub mod index;
+pub mod reduce;
+pub(crate) mod strided;
+#[cfg(test)]
+pub(crate) mod testing;
