@@ -2,9 +2,6 @@
 //! backward next to it, and (for optimised kernels) the naive twin used as the
 //! test oracle.
 
-pub mod elementwise;
-pub mod index;
-pub mod reduce;
-pub(crate) mod strided;
+pub mod conv;
 #[cfg(test)]
-pub(crate) mod testing;
+pub(crate) mod nn_test_util;

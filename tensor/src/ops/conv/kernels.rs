@@ -1,0 +1,545 @@
+//! The three convolution cores on one 3-D geometry, on raw row-major slices:
+//! forward (`y = W ⋆ x`), adjoint (`dx = Wᵀ ⋆ dy`, also the transposed conv's
+//! forward) and weight gradient (`dW = Σ dy ⊗ x`). Shapes and bounds are
+//! checked by the callers in `mod.rs`; a mismatch here is an internal bug.
+
+use crate::element::Element;
+use rayon::prelude::*;
+
+/// Output channels up to which the direct row-AXPY kernels beat im2col + GEMM
+/// (a GEMM with `M ≤ 2` is bandwidth-bound on the column buffer).
+const DIRECT_MAX_C_OUT: usize = 2;
+
+/// Target size, in elements, of one column tile: small enough to stay in L2
+/// next to GEMM's packing buffers.
+const TILE_ELEMENTS: usize = 1 << 16;
+
+/// A convolution's geometry: `x [B, c_in, input]`, `w [c_out, c_in, kernel]`,
+/// `y [B, c_out, output]`, all spatial triples (D, H, W).
+#[derive(Clone, Copy, Debug)]
+pub(super) struct Geometry {
+    pub batch: usize,
+    pub c_in: usize,
+    pub c_out: usize,
+    pub input: [usize; 3],
+    pub kernel: [usize; 3],
+    pub stride: [usize; 3],
+    pub padding: [usize; 3],
+    pub output: [usize; 3],
+}
+
+/// One tile of work: output rows `oh0 .. oh0 + rows` of plane `od` of image `b`.
+#[derive(Clone, Copy)]
+struct Tile {
+    b: usize,
+    od: usize,
+    oh0: usize,
+    rows: usize,
+}
+
+impl Geometry {
+    pub fn in_plane(&self) -> usize {
+        self.input.iter().product()
+    }
+
+    pub fn out_plane(&self) -> usize {
+        self.output.iter().product()
+    }
+
+    fn kernel_volume(&self) -> usize {
+        self.kernel.iter().product()
+    }
+
+    /// Output rows per tile for a column buffer of `col_rows` rows.
+    fn rows_per_tile(&self, col_rows: usize) -> usize {
+        let cols = (TILE_ELEMENTS / col_rows.max(1)).max(1);
+        (cols / self.output[2]).clamp(1, self.output[1])
+    }
+
+    fn tiles_per_image(&self, rows: usize) -> usize {
+        self.output[0] * self.output[1].div_ceil(rows)
+    }
+
+    /// The `index`-th tile when images are cut into `rows`-row tiles.
+    fn tile(&self, index: usize, rows: usize) -> Tile {
+        let per_plane = self.output[1].div_ceil(rows);
+        let per_image = self.output[0] * per_plane;
+        let b = index / per_image;
+        let od = (index % per_image) / per_plane;
+        let oh0 = (index % per_plane) * rows;
+        Tile {
+            b,
+            od,
+            oh0,
+            rows: rows.min(self.output[1] - oh0),
+        }
+    }
+
+    /// Offset of the tile's first element inside one output channel plane.
+    fn tile_offset(&self, t: Tile) -> usize {
+        (t.od * self.output[1] + t.oh0) * self.output[2]
+    }
+
+    /// The input index along `axis` touched by output `o` and kernel tap `k`, if inside.
+    fn input_index(&self, axis: usize, o: usize, k: usize) -> Option<usize> {
+        let i = (o * self.stride[axis] + k).checked_sub(self.padding[axis])?;
+        (i < self.input[axis]).then_some(i)
+    }
+
+    /// The output columns `lo..hi` whose tap `kw` lands inside the input row.
+    fn valid_columns(&self, kw: usize) -> (usize, usize) {
+        let (s, p, n_in, n_out) = (
+            self.stride[2],
+            self.padding[2],
+            self.input[2],
+            self.output[2],
+        );
+        let lo = if kw >= p { 0 } else { (p - kw).div_ceil(s) }.min(n_out);
+        let hi = if n_in + p > kw {
+            (n_in + p - kw).div_ceil(s).min(n_out)
+        } else {
+            0
+        };
+        (lo, hi.max(lo))
+    }
+}
+
+/// A raw pointer that rayon tasks may share; every use writes a region no
+/// other task touches (stated at each use).
+#[derive(Clone, Copy)]
+struct SharedMut<T>(*mut T);
+unsafe impl<T: Send> Send for SharedMut<T> {}
+unsafe impl<T: Send> Sync for SharedMut<T> {}
+impl<T> SharedMut<T> {
+    fn get(self) -> *mut T {
+        self.0
+    }
+}
+
+/// Gathers the kernel-volume rows of one input channel plane `x [D, H, W]` for a
+/// tile into `col [k_vol, rows·W_out]` (zeros where the tap falls in the padding).
+fn im2col_plane<T: Element>(g: &Geometry, x: &[T], t: Tile, col: &mut [T]) {
+    let [_, h_in, w_in] = g.input;
+    let w_out = g.output[2];
+    let n = t.rows * w_out;
+    let mut col_rows = col.chunks_exact_mut(n);
+    for kd in 0..g.kernel[0] {
+        let id = g.input_index(0, t.od, kd);
+        for kh in 0..g.kernel[1] {
+            for kw in 0..g.kernel[2] {
+                let dst = col_rows.next().expect("column buffer holds k_vol rows");
+                let Some(id) = id else {
+                    dst.fill(T::zero());
+                    continue;
+                };
+                let (lo, hi) = g.valid_columns(kw);
+                let s = g.stride[2];
+                for (j, row) in dst.chunks_exact_mut(w_out).enumerate() {
+                    let Some(ih) = g.input_index(1, t.oh0 + j, kh) else {
+                        row.fill(T::zero());
+                        continue;
+                    };
+                    let src = &x[(id * h_in + ih) * w_in..][..w_in];
+                    row[..lo].fill(T::zero());
+                    row[hi..].fill(T::zero());
+                    if lo == hi {
+                        continue;
+                    }
+                    let start = lo * s + kw - g.padding[2];
+                    if s == 1 {
+                        row[lo..hi].copy_from_slice(&src[start..start + hi - lo]);
+                    } else {
+                        for (v, &x) in row[lo..hi].iter_mut().zip(src[start..].iter().step_by(s)) {
+                            *v = x;
+                        }
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// The adjoint of [`im2col_plane`]: scatter-adds `col [k_vol, rows·W_out]` into
+/// one input channel plane `x [D, H, W]`.
+fn col2im_plane<T: Element>(g: &Geometry, col: &[T], t: Tile, x: &mut [T]) {
+    let [_, h_in, w_in] = g.input;
+    let w_out = g.output[2];
+    let n = t.rows * w_out;
+    let mut col_rows = col.chunks_exact(n);
+    for kd in 0..g.kernel[0] {
+        let id = g.input_index(0, t.od, kd);
+        for kh in 0..g.kernel[1] {
+            for kw in 0..g.kernel[2] {
+                let src = col_rows.next().expect("column buffer holds k_vol rows");
+                let Some(id) = id else { continue };
+                let (lo, hi) = g.valid_columns(kw);
+                if lo == hi {
+                    continue;
+                }
+                let s = g.stride[2];
+                let start = lo * s + kw - g.padding[2];
+                for (j, row) in src.chunks_exact(w_out).enumerate() {
+                    let Some(ih) = g.input_index(1, t.oh0 + j, kh) else {
+                        continue;
+                    };
+                    let dst = &mut x[(id * h_in + ih) * w_in..][..w_in];
+                    if s == 1 {
+                        for (d, &v) in dst[start..start + hi - lo].iter_mut().zip(&row[lo..hi]) {
+                            *d += v;
+                        }
+                    } else {
+                        for (d, &v) in dst[start..].iter_mut().step_by(s).zip(&row[lo..hi]) {
+                            *d += v;
+                        }
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// `y [B, c_out, output] = conv(x [B, c_in, input], w [c_out, c_in, kernel])`,
+/// bias not included. `y` is fully overwritten.
+pub(super) fn conv_forward<T: Element>(g: &Geometry, x: &[T], w: &[T], y: &mut [T]) {
+    if g.c_out <= DIRECT_MAX_C_OUT {
+        return direct_forward(g, x, w, y);
+    }
+    let k_vol = g.kernel_volume();
+    let col_rows = g.c_in * k_vol;
+    let rows = g.rows_per_tile(col_rows);
+    let tiles = g.batch * g.tiles_per_image(rows);
+    let (in_plane, out_plane, w_out) = (g.in_plane(), g.out_plane(), g.output[2]);
+    let y_ptr = SharedMut(y.as_mut_ptr());
+    (0..tiles).into_par_iter().for_each_init(
+        || vec![T::zero(); col_rows * rows * w_out],
+        |col, index| {
+            let t = g.tile(index, rows);
+            let n = t.rows * w_out;
+            let col = &mut col[..col_rows * n];
+            for ci in 0..g.c_in {
+                let plane = &x[(t.b * g.c_in + ci) * in_plane..][..in_plane];
+                im2col_plane(g, plane, t, &mut col[ci * k_vol * n..][..k_vol * n]);
+            }
+            // SAFETY: `y` holds B·c_out·out_plane elements; this task writes the
+            // rows of tile `t` in every output channel, which no other tile covers.
+            unsafe {
+                let c = y_ptr
+                    .get()
+                    .add(t.b * g.c_out * out_plane + g.tile_offset(t));
+                T::gemm(
+                    g.c_out,
+                    col_rows,
+                    n,
+                    T::one(),
+                    w.as_ptr(),
+                    col_rows as isize,
+                    1,
+                    col.as_ptr(),
+                    n as isize,
+                    1,
+                    T::zero(),
+                    c,
+                    out_plane as isize,
+                    1,
+                );
+            }
+        },
+    );
+}
+
+/// `dx [B, c_in, input] = convᵀ(dy [B, c_out, output], w)`: the input gradient
+/// of [`conv_forward`], and the transposed convolution's forward. `dx` is
+/// fully overwritten. Parallel over `(b, input channel)` planes, so the
+/// col2im scatter never races.
+pub(super) fn conv_adjoint<T: Element>(g: &Geometry, dy: &[T], w: &[T], dx: &mut [T]) {
+    dx.fill(T::zero());
+    if g.c_out <= DIRECT_MAX_C_OUT {
+        return direct_adjoint(g, dy, w, dx);
+    }
+    let k_vol = g.kernel_volume();
+    let rows = g.rows_per_tile(k_vol.max(g.c_out));
+    let tiles = g.tiles_per_image(rows);
+    let (in_plane, out_plane, w_out) = (g.in_plane(), g.out_plane(), g.output[2]);
+    dx.par_chunks_mut(in_plane).enumerate().for_each_init(
+        || vec![T::zero(); k_vol * rows * w_out],
+        |dcol, (plane_index, dx_plane)| {
+            let (b, ci) = (plane_index / g.c_in, plane_index % g.c_in);
+            for index in 0..tiles {
+                let t = g.tile(index, rows);
+                let n = t.rows * w_out;
+                let dcol = &mut dcol[..k_vol * n];
+                // dcol[κ, j] = Σ_o w[o, ci, κ] · dy[b, o, tile j]
+                // SAFETY: all pointers lie inside `w`, `dy` and `dcol` with the
+                // strides given; `dcol` is this task's own buffer.
+                unsafe {
+                    T::gemm(
+                        k_vol,
+                        g.c_out,
+                        n,
+                        T::one(),
+                        w.as_ptr().add(ci * k_vol),
+                        1,
+                        (g.c_in * k_vol) as isize,
+                        dy.as_ptr().add(b * g.c_out * out_plane + g.tile_offset(t)),
+                        out_plane as isize,
+                        1,
+                        T::zero(),
+                        dcol.as_mut_ptr(),
+                        n as isize,
+                        1,
+                    );
+                }
+                col2im_plane(g, dcol, Tile { b, ..t }, dx_plane);
+            }
+        },
+    );
+}
+
+/// `dW [c_out, c_in, kernel] = Σ_b Σ_tiles dy_tile · col(x)_tileᵀ`.
+pub(super) fn conv_weight_grad<T: Element>(g: &Geometry, x: &[T], dy: &[T]) -> Vec<T> {
+    if g.c_out <= DIRECT_MAX_C_OUT {
+        return direct_weight_grad(g, x, dy);
+    }
+    let k_vol = g.kernel_volume();
+    let col_rows = g.c_in * k_vol;
+    let rows = g.rows_per_tile(col_rows);
+    let tiles = g.batch * g.tiles_per_image(rows);
+    let (in_plane, out_plane, w_out) = (g.in_plane(), g.out_plane(), g.output[2]);
+    let w_len = g.c_out * col_rows;
+    (0..tiles)
+        .into_par_iter()
+        .fold(
+            || {
+                (
+                    vec![T::zero(); col_rows * rows * w_out],
+                    vec![T::zero(); w_len],
+                )
+            },
+            |(mut col, mut acc), index| {
+                let t = g.tile(index, rows);
+                let n = t.rows * w_out;
+                let tile_col = &mut col[..col_rows * n];
+                for ci in 0..g.c_in {
+                    let plane = &x[(t.b * g.c_in + ci) * in_plane..][..in_plane];
+                    im2col_plane(g, plane, t, &mut tile_col[ci * k_vol * n..][..k_vol * n]);
+                }
+                // acc[o, r] += Σ_j dy[b, o, tile j] · col[r, j]
+                // SAFETY: pointers and strides stay inside `dy`, `col` and `acc`.
+                unsafe {
+                    T::gemm(
+                        g.c_out,
+                        n,
+                        col_rows,
+                        T::one(),
+                        dy.as_ptr()
+                            .add(t.b * g.c_out * out_plane + g.tile_offset(t)),
+                        out_plane as isize,
+                        1,
+                        tile_col.as_ptr(),
+                        1,
+                        n as isize,
+                        T::one(),
+                        acc.as_mut_ptr(),
+                        col_rows as isize,
+                        1,
+                    );
+                }
+                (col, acc)
+            },
+        )
+        .map(|(_, acc)| acc)
+        .reduce(
+            || vec![T::zero(); w_len],
+            |mut a, b| {
+                a.iter_mut().zip(&b).for_each(|(a, &b)| *a += b);
+                a
+            },
+        )
+}
+
+/// Adds `bias[c]` to every element of channel `c` of `y [B, C, plane]`.
+pub(super) fn add_bias<T: Element>(y: &mut [T], bias: &[T], plane: usize) {
+    let channels = bias.len();
+    y.par_chunks_mut(plane).enumerate().for_each(|(i, chunk)| {
+        let b = bias[i % channels];
+        chunk.iter_mut().for_each(|v| *v += b);
+    });
+}
+
+/// `d_bias[c] = Σ_{b, spatial} dy[b, c, ·]`, accumulated in f64.
+pub(super) fn bias_grad<T: Element>(
+    dy: &[T],
+    batch: usize,
+    channels: usize,
+    plane: usize,
+) -> Vec<T> {
+    (0..channels)
+        .into_par_iter()
+        .map(|c| {
+            let total: f64 = (0..batch)
+                .map(|b| {
+                    dy[(b * channels + c) * plane..][..plane]
+                        .iter()
+                        .map(|v| v.as_f64())
+                        .sum::<f64>()
+                })
+                .sum();
+            T::of(total)
+        })
+        .collect()
+}
+
+/// For every valid input row (`kd`, `kh` inside the input) of output row
+/// `(od, oh)`, calls `f(kd, kh, input_row_offset)`; the offset is within one
+/// channel plane.
+fn for_each_input_row(g: &Geometry, od: usize, oh: usize, mut f: impl FnMut(usize, usize, usize)) {
+    for kd in 0..g.kernel[0] {
+        let Some(id) = g.input_index(0, od, kd) else {
+            continue;
+        };
+        for kh in 0..g.kernel[1] {
+            if let Some(ih) = g.input_index(1, oh, kh) {
+                f(kd, kh, (id * g.input[1] + ih) * g.input[2]);
+            }
+        }
+    }
+}
+
+/// Direct forward for few output channels: every output row is a sum of
+/// shifted input rows scaled by one weight (`row += w · shifted(x row)`).
+fn direct_forward<T: Element>(g: &Geometry, x: &[T], w: &[T], y: &mut [T]) {
+    let k_vol = g.kernel_volume();
+    let [_, kh_n, kw_n] = g.kernel;
+    let (in_plane, w_out, s, p) = (g.in_plane(), g.output[2], g.stride[2], g.padding[2]);
+    y.par_chunks_mut(w_out)
+        .enumerate()
+        .for_each(|(row_index, out)| {
+            // row_index runs over (b, o, od, oh)
+            let oh = row_index % g.output[1];
+            let od = (row_index / g.output[1]) % g.output[0];
+            let o = (row_index / (g.output[1] * g.output[0])) % g.c_out;
+            let b = row_index / (g.output[1] * g.output[0] * g.c_out);
+            out.fill(T::zero());
+            for ci in 0..g.c_in {
+                let plane = &x[(b * g.c_in + ci) * in_plane..][..in_plane];
+                let taps = &w[(o * g.c_in + ci) * k_vol..][..k_vol];
+                for_each_input_row(g, od, oh, |kd, kh, offset| {
+                    let src = &plane[offset..offset + g.input[2]];
+                    for kw in 0..kw_n {
+                        let weight = taps[(kd * kh_n + kh) * kw_n + kw];
+                        let (lo, hi) = g.valid_columns(kw);
+                        if lo == hi {
+                            continue;
+                        }
+                        let start = lo * s + kw - p;
+                        if s == 1 {
+                            for (v, &xv) in out[lo..hi].iter_mut().zip(&src[start..]) {
+                                *v += weight * xv;
+                            }
+                        } else {
+                            for (v, &xv) in
+                                out[lo..hi].iter_mut().zip(src[start..].iter().step_by(s))
+                            {
+                                *v += weight * xv;
+                            }
+                        }
+                    }
+                });
+            }
+        });
+}
+
+/// Direct adjoint for few output channels: scatters each `dy` row, scaled by
+/// one weight, into the shifted input row. Parallel over input planes.
+fn direct_adjoint<T: Element>(g: &Geometry, dy: &[T], w: &[T], dx: &mut [T]) {
+    let k_vol = g.kernel_volume();
+    let [_, kh_n, kw_n] = g.kernel;
+    let (in_plane, out_plane, w_out, s, p) = (
+        g.in_plane(),
+        g.out_plane(),
+        g.output[2],
+        g.stride[2],
+        g.padding[2],
+    );
+    dx.par_chunks_mut(in_plane)
+        .enumerate()
+        .for_each(|(plane_index, dx_plane)| {
+            let (b, ci) = (plane_index / g.c_in, plane_index % g.c_in);
+            for o in 0..g.c_out {
+                let taps = &w[(o * g.c_in + ci) * k_vol..][..k_vol];
+                let dy_plane = &dy[(b * g.c_out + o) * out_plane..][..out_plane];
+                for od in 0..g.output[0] {
+                    for oh in 0..g.output[1] {
+                        let row = &dy_plane[(od * g.output[1] + oh) * w_out..][..w_out];
+                        for_each_input_row(g, od, oh, |kd, kh, offset| {
+                            let dst = &mut dx_plane[offset..offset + g.input[2]];
+                            for kw in 0..kw_n {
+                                let weight = taps[(kd * kh_n + kh) * kw_n + kw];
+                                let (lo, hi) = g.valid_columns(kw);
+                                if lo == hi {
+                                    continue;
+                                }
+                                let start = lo * s + kw - p;
+                                for (d, &v) in dst[start..].iter_mut().step_by(s).zip(&row[lo..hi])
+                                {
+                                    *d += weight * v;
+                                }
+                            }
+                        });
+                    }
+                }
+            }
+        });
+}
+
+/// Direct weight gradient for few output channels: each tap's gradient is a
+/// dot product of a `dy` row with a shifted input row.
+fn direct_weight_grad<T: Element>(g: &Geometry, x: &[T], dy: &[T]) -> Vec<T> {
+    let k_vol = g.kernel_volume();
+    let [_, kh_n, kw_n] = g.kernel;
+    let (in_plane, w_out, s, p) = (g.in_plane(), g.output[2], g.stride[2], g.padding[2]);
+    let w_len = g.c_out * g.c_in * k_vol;
+    let rows = g.batch * g.output[0] * g.output[1];
+    (0..rows)
+        .into_par_iter()
+        .fold(
+            || vec![T::zero(); w_len],
+            |mut acc, row_index| {
+                let oh = row_index % g.output[1];
+                let od = (row_index / g.output[1]) % g.output[0];
+                let b = row_index / (g.output[1] * g.output[0]);
+                for o in 0..g.c_out {
+                    let dy_plane = &dy[(b * g.c_out + o) * g.out_plane()..];
+                    let row = &dy_plane[(od * g.output[1] + oh) * w_out..][..w_out];
+                    for ci in 0..g.c_in {
+                        let plane = &x[(b * g.c_in + ci) * in_plane..][..in_plane];
+                        let taps = &mut acc[(o * g.c_in + ci) * k_vol..][..k_vol];
+                        for_each_input_row(g, od, oh, |kd, kh, offset| {
+                            let src = &plane[offset..offset + g.input[2]];
+                            for kw in 0..kw_n {
+                                let (lo, hi) = g.valid_columns(kw);
+                                if lo == hi {
+                                    continue;
+                                }
+                                let start = lo * s + kw - p;
+                                let dot: T = row[lo..hi]
+                                    .iter()
+                                    .zip(src[start..].iter().step_by(s))
+                                    .map(|(&a, &b)| a * b)
+                                    .sum();
+                                taps[(kd * kh_n + kh) * kw_n + kw] += dot;
+                            }
+                        });
+                    }
+                }
+                acc
+            },
+        )
+        .reduce(
+            || vec![T::zero(); w_len],
+            |mut a, b| {
+                a.iter_mut().zip(&b).for_each(|(a, &b)| *a += b);
+                a
+            },
+        )
+}

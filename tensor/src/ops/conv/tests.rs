@@ -1,0 +1,283 @@
+use super::*;
+use crate::ops::nn_test_util::{assert_close, check_gradient, random};
+
+fn t(shape: &[usize], data: &[f64]) -> Tensor<f64> {
+    Tensor::from_vec(shape, data.to_vec()).unwrap()
+}
+
+#[test]
+fn conv2d_hand_computed() {
+    // x = 1..9 as 3×3, w = [[1, 0], [0, 1]] (diagonal sum), bias 0.5.
+    let x = t(&[1, 1, 3, 3], &[1., 2., 3., 4., 5., 6., 7., 8., 9.]);
+    let w = t(&[1, 1, 2, 2], &[1., 0., 0., 1.]);
+    let b = t(&[1], &[0.5]);
+    let y = conv2d(&x, &w, Some(&b), &Conv2dParams::uniform(1, 0)).unwrap();
+    assert_eq!(y.shape(), &[1, 1, 2, 2]);
+    assert_eq!(y.data(), &[6.5, 8.5, 12.5, 14.5]);
+    // stride 2, padding 1: output 2×2 taps x[-1..0]×[-1..0] etc.
+    let y = conv2d(&x, &w, None, &Conv2dParams::uniform(2, 1)).unwrap();
+    assert_eq!(y.shape(), &[1, 1, 2, 2]);
+    // (0,0): w00·x[-1,-1] + w11·x[0,0] = 1; (0,1): x[0,2] = 3; (1,0): 7; (1,1): x[1,1] + x[2,2] = 14
+    assert_eq!(y.data(), &[1., 3., 7., 14.]);
+}
+
+#[test]
+fn conv_transpose2d_hand_computed() {
+    // y[z] = Σ_j x[j]·w[z − 2j] with x = [1, 2], w = [1, 10, 100].
+    let x = t(&[1, 1, 1, 2], &[1., 2.]);
+    let w = t(&[1, 1, 1, 3], &[1., 10., 100.]);
+    let y = conv_transpose2d(&x, &w, None, &Conv2dParams::new([1, 2], [0, 0])).unwrap();
+    assert_eq!(y.shape(), &[1, 1, 1, 5]);
+    assert_eq!(y.data(), &[1., 10., 102., 20., 200.]);
+    // padding 1 crops one on each side, output_padding 1 adds one at the end.
+    let p = Conv2dParams::new([1, 2], [0, 1]).with_output_padding([0, 1]);
+    let y = conv_transpose2d(&x, &w, Some(&t(&[1], &[1.0])), &p).unwrap();
+    assert_eq!(y.data(), &[11., 103., 21., 201.]);
+}
+
+#[test]
+fn conv3d_transpose_doubles_with_k3_s2_p1_op1() {
+    let x = random(&[1, 2, 3, 4, 5], 1, -1.0, 1.0);
+    let w = random(&[2, 3, 3, 3, 3], 2, -1.0, 1.0);
+    let p = Conv3dParams::uniform(2, 1).with_output_padding([1; 3]);
+    let y = conv_transpose3d(&x, &w, None, &p).unwrap();
+    assert_eq!(y.shape(), &[1, 3, 6, 8, 10]);
+}
+
+/// One sweep case: (x shape, kernel, stride, padding, output_padding).
+type Case = ([usize; 5], [usize; 3], [usize; 3], [usize; 3], [usize; 3]);
+
+fn sweep_cases() -> Vec<(Case, usize)> {
+    let mut cases = Vec::new();
+    let shapes = [[2, 3, 5, 7, 6], [2, 1, 3, 5, 11], [1, 2, 4, 3, 7]];
+    let kernels = [[3, 3, 3], [1, 2, 3], [2, 1, 1]];
+    for (si, &shape) in shapes.iter().enumerate() {
+        for (ki, &kernel) in kernels.iter().enumerate() {
+            for stride in [1, 2] {
+                for pad in [0, 1, 2] {
+                    let padding = [pad.min(kernel[0]), pad, pad.min(kernel[2])];
+                    let op = if stride == 2 { [1, 0, 1] } else { [0; 3] };
+                    let c_out = [1, 2, 5][(si + ki + pad) % 3];
+                    cases.push(((shape, kernel, [stride; 3], padding, op), c_out));
+                }
+            }
+        }
+    }
+    cases
+}
+
+#[test]
+fn conv3d_matches_naive_forward_and_backward() {
+    let mut checked = 0;
+    for (i, ((shape, kernel, stride, padding, _), c_out)) in sweep_cases().into_iter().enumerate() {
+        let p = Conv3dParams::new(stride, padding);
+        let x = random(&shape, 10 + i as u64, -1.0, 1.0);
+        let w_shape = [c_out, shape[1], kernel[0], kernel[1], kernel[2]];
+        let w = random(&w_shape, 20 + i as u64, -1.0, 1.0);
+        let b = random(&[c_out], 30 + i as u64, -1.0, 1.0);
+        let Ok(expected) = naive_conv3d(&x, &w, Some(&b), &p) else {
+            assert!(conv3d(&x, &w, Some(&b), &p).is_err());
+            continue;
+        };
+        let y = conv3d(&x, &w, Some(&b), &p).unwrap();
+        assert_close(&format!("conv3d case {i}"), &y, &expected, 1e-12);
+        let d_out = random(y.shape(), 40 + i as u64, -1.0, 1.0);
+        let (dx, dw, db) = conv3d_backward(&x, &w, &p, &d_out).unwrap();
+        let (ex, ew, eb) = naive_conv3d_backward(&x, &w, &p, &d_out).unwrap();
+        assert_close(&format!("conv3d d_x case {i}"), &dx, &ex, 1e-12);
+        assert_close(&format!("conv3d d_w case {i}"), &dw, &ew, 1e-12);
+        assert_close(&format!("conv3d d_b case {i}"), &db, &eb, 1e-12);
+        checked += 1;
+    }
+    assert!(checked > 30, "only {checked} cases ran");
+}
+
+#[test]
+fn conv_transpose3d_matches_naive_forward_and_backward() {
+    let mut checked = 0;
+    for (i, ((shape, kernel, stride, padding, op), c_out)) in sweep_cases().into_iter().enumerate()
+    {
+        let p = Conv3dParams::new(stride, padding).with_output_padding(op);
+        let x = random(&shape, 50 + i as u64, -1.0, 1.0);
+        let w_shape = [shape[1], c_out, kernel[0], kernel[1], kernel[2]];
+        let w = random(&w_shape, 60 + i as u64, -1.0, 1.0);
+        let b = random(&[c_out], 70 + i as u64, -1.0, 1.0);
+        let Ok(expected) = naive_conv_transpose3d(&x, &w, Some(&b), &p) else {
+            assert!(conv_transpose3d(&x, &w, Some(&b), &p).is_err());
+            continue;
+        };
+        let y = conv_transpose3d(&x, &w, Some(&b), &p).unwrap();
+        assert_close(&format!("conv_transpose3d case {i}"), &y, &expected, 1e-12);
+        let d_out = random(y.shape(), 80 + i as u64, -1.0, 1.0);
+        let (dx, dw, db) = conv_transpose3d_backward(&x, &w, &p, &d_out).unwrap();
+        let (ex, ew, eb) = naive_conv_transpose3d_backward(&x, &w, &p, &d_out).unwrap();
+        assert_close(&format!("conv_transpose3d d_x case {i}"), &dx, &ex, 1e-12);
+        assert_close(&format!("conv_transpose3d d_w case {i}"), &dw, &ew, 1e-12);
+        assert_close(&format!("conv_transpose3d d_b case {i}"), &db, &eb, 1e-12);
+        checked += 1;
+    }
+    assert!(checked > 30, "only {checked} cases ran");
+}
+
+#[test]
+fn conv2d_and_transpose2d_match_naive() {
+    for (i, (c_in, c_out, h, w, k, s, pad)) in [
+        (3, 8, 9, 11, 3, 1, 1),
+        (2, 1, 7, 5, 5, 2, 2),
+        (1, 2, 6, 13, 3, 2, 0),
+        (4, 3, 5, 5, 1, 1, 0),
+    ]
+    .into_iter()
+    .enumerate()
+    {
+        let p = Conv2dParams::uniform(s, pad);
+        let x = random(&[2, c_in, h, w], 90 + i as u64, -1.0, 1.0);
+        let wt = random(&[c_out, c_in, k, k], 100 + i as u64, -1.0, 1.0);
+        let y = conv2d(&x, &wt, None, &p).unwrap();
+        assert_close(
+            "conv2d",
+            &y,
+            &naive_conv2d(&x, &wt, None, &p).unwrap(),
+            1e-12,
+        );
+        let pt = p.with_output_padding([s - 1; 2]);
+        let wt_t = random(&[c_in, c_out, k, k], 110 + i as u64, -1.0, 1.0);
+        let y = conv_transpose2d(&x, &wt_t, None, &pt).unwrap();
+        let expected = naive_conv_transpose2d(&x, &wt_t, None, &pt).unwrap();
+        assert_close("conv_transpose2d", &y, &expected, 1e-12);
+    }
+}
+
+/// Several tiles per plane (rows_per_tile < H_out) and f32 against the f64 oracle.
+#[test]
+fn conv3d_f32_multi_tile_matches_naive_f64() {
+    let x = random(&[1, 8, 3, 40, 70], 7, -1.0, 1.0);
+    let w = random(&[16, 8, 3, 3, 3], 8, -0.2, 0.2);
+    for p in [Conv3dParams::uniform(1, 1), Conv3dParams::uniform(2, 1)] {
+        let expected = naive_conv3d(&x, &w, None, &p).unwrap();
+        let y = conv3d(&x.cast::<f32>(), &w.cast::<f32>(), None, &p).unwrap();
+        assert_close("conv3d f32", &y.cast::<f64>(), &expected, 1e-5);
+        let d_out = random(expected.shape(), 9, -1.0, 1.0);
+        let (ex, ew, _) = naive_conv3d_backward(&x, &w, &p, &d_out).unwrap();
+        let (dx, dw, _) = conv3d_backward(&x, &w, &p, &d_out).unwrap();
+        assert_close("conv3d d_x multi-tile", &dx, &ex, 1e-12);
+        assert_close("conv3d d_w multi-tile", &dw, &ew, 1e-12);
+    }
+}
+
+#[test]
+fn conv3d_gradients_match_finite_differences() {
+    // GEMM path (c_out 3) and direct path (c_out 1), stride 2, odd sizes, batch 2.
+    for (c_out, stride) in [(3, 2), (1, 1), (2, 2)] {
+        let p = Conv3dParams::new([stride, 1, stride], [1, 0, 1]);
+        let x = random(&[2, 2, 3, 4, 5], 1, -1.0, 1.0);
+        let w = random(&[c_out, 2, 3, 2, 3], 2, -1.0, 1.0);
+        let b = random(&[c_out], 3, -1.0, 1.0);
+        let y = conv3d(&x, &w, Some(&b), &p).unwrap();
+        let r = random(y.shape(), 4, -1.0, 1.0);
+        let (dx, dw, db) = conv3d_backward(&x, &w, &p, &r).unwrap();
+        check_gradient("conv3d d_x", &x, &dx, &r, |x| {
+            conv3d(x, &w, Some(&b), &p).unwrap()
+        });
+        check_gradient("conv3d d_w", &w, &dw, &r, |w| {
+            conv3d(&x, w, Some(&b), &p).unwrap()
+        });
+        check_gradient("conv3d d_b", &b, &db, &r, |b| {
+            conv3d(&x, &w, Some(b), &p).unwrap()
+        });
+    }
+}
+
+#[test]
+fn conv_transpose_gradients_match_finite_differences() {
+    let p = Conv3dParams::uniform(2, 1).with_output_padding([1, 0, 1]);
+    let x = random(&[2, 3, 2, 3, 3], 5, -1.0, 1.0);
+    let w = random(&[3, 2, 3, 3, 3], 6, -1.0, 1.0);
+    let b = random(&[2], 7, -1.0, 1.0);
+    let y = conv_transpose3d(&x, &w, Some(&b), &p).unwrap();
+    let r = random(y.shape(), 8, -1.0, 1.0);
+    let (dx, dw, db) = conv_transpose3d_backward(&x, &w, &p, &r).unwrap();
+    check_gradient("conv_transpose3d d_x", &x, &dx, &r, |x| {
+        conv_transpose3d(x, &w, Some(&b), &p).unwrap()
+    });
+    check_gradient("conv_transpose3d d_w", &w, &dw, &r, |w| {
+        conv_transpose3d(&x, w, Some(&b), &p).unwrap()
+    });
+    check_gradient("conv_transpose3d d_b", &b, &db, &r, |b| {
+        conv_transpose3d(&x, &w, Some(b), &p).unwrap()
+    });
+
+    let p2 = Conv2dParams::uniform(2, 1).with_output_padding([1, 1]);
+    let x = random(&[2, 2, 3, 4], 9, -1.0, 1.0);
+    let w = random(&[2, 3, 3, 3], 10, -1.0, 1.0);
+    let y = conv_transpose2d(&x, &w, None, &p2).unwrap();
+    let r = random(y.shape(), 11, -1.0, 1.0);
+    let (dx, dw, _) = conv_transpose2d_backward(&x, &w, &p2, &r).unwrap();
+    check_gradient("conv_transpose2d d_x", &x, &dx, &r, |x| {
+        conv_transpose2d(x, &w, None, &p2).unwrap()
+    });
+    check_gradient("conv_transpose2d d_w", &w, &dw, &r, |w| {
+        conv_transpose2d(&x, w, None, &p2).unwrap()
+    });
+
+    let x = random(&[2, 3, 5, 4], 12, -1.0, 1.0);
+    let w = random(&[4, 3, 3, 2], 13, -1.0, 1.0);
+    let p = Conv2dParams::new([2, 1], [1, 1]);
+    let y = conv2d(&x, &w, None, &p).unwrap();
+    let r = random(y.shape(), 14, -1.0, 1.0);
+    let (dx, dw, _) = conv2d_backward(&x, &w, &p, &r).unwrap();
+    check_gradient("conv2d d_x", &x, &dx, &r, |x| {
+        conv2d(x, &w, None, &p).unwrap()
+    });
+    check_gradient("conv2d d_w", &w, &dw, &r, |w| {
+        conv2d(&x, w, None, &p).unwrap()
+    });
+}
+
+#[test]
+fn bad_arguments_are_errors() {
+    let x = Tensor::<f32>::zeros(&[1, 2, 4, 4]);
+    let w = Tensor::<f32>::zeros(&[3, 2, 3, 3]);
+    let p = Conv2dParams::uniform(1, 0);
+    // wrong ranks
+    assert!(conv2d(&Tensor::<f32>::zeros(&[2, 4, 4]), &w, None, &p).is_err());
+    assert!(conv2d(&x, &Tensor::<f32>::zeros(&[3, 2, 3]), None, &p).is_err());
+    assert!(conv3d(&x, &w, None, &Conv3dParams::uniform(1, 0)).is_err());
+    // channel mismatch
+    assert!(conv2d(&x, &Tensor::zeros(&[3, 1, 3, 3]), None, &p).is_err());
+    assert!(conv_transpose2d(&x, &w, None, &p).is_err());
+    // zero stride
+    assert!(conv2d(&x, &w, None, &Conv2dParams::uniform(0, 0)).is_err());
+    // output < 1
+    assert!(conv2d(&x, &Tensor::zeros(&[3, 2, 5, 5]), None, &p).is_err());
+    let tw = Tensor::<f32>::zeros(&[2, 3, 1, 1]);
+    assert!(conv_transpose2d(
+        &Tensor::zeros(&[1, 2, 1, 1]),
+        &tw,
+        None,
+        &Conv2dParams::uniform(1, 1)
+    )
+    .is_err());
+    // output padding on a plain conv, or not smaller than the stride
+    assert!(conv2d(&x, &w, None, &p.with_output_padding([1, 0])).is_err());
+    assert!(conv_transpose2d(
+        &x,
+        &tw,
+        None,
+        &Conv2dParams::uniform(2, 0).with_output_padding([2, 0])
+    )
+    .is_err());
+    // bias and d_out shapes
+    assert!(conv2d(&x, &w, Some(&Tensor::zeros(&[2])), &p).is_err());
+    assert!(conv2d_backward(&x, &w, &p, &Tensor::zeros(&[1, 3, 3, 3])).is_err());
+    assert!(conv_transpose2d_backward(&x, &tw, &p, &Tensor::zeros(&[1, 3, 3, 3])).is_err());
+    // empty axes
+    assert!(conv2d(
+        &Tensor::zeros(&[1, 2, 0, 4]),
+        &w,
+        None,
+        &Conv2dParams::uniform(1, 2)
+    )
+    .is_err());
+    assert!(conv2d(&x, &Tensor::zeros(&[0, 2, 3, 3]), None, &p).is_err());
+}
