@@ -2,6 +2,12 @@
 //! backward next to it, and (for optimised kernels) the naive twin used as the
 //! test oracle.
 
+pub mod elementwise;
+pub mod index;
+pub mod reduce;
+pub(crate) mod strided;
+#[cfg(test)]
+pub(crate) mod testing;
 pub mod conv;
 #[cfg(test)]
 pub(crate) mod nn_test_util;
