@@ -11,3 +11,4 @@ pub(crate) mod testing;
 pub mod conv;
 #[cfg(test)]
 pub(crate) mod nn_test_util;
+pub mod grid_sample;
