@@ -1,1 +1,17 @@
 //! `layers`: convolutions, batch norm, sampling, parameters, Adam, checkpoints.
+
+pub mod adam;
+pub mod checkpoint;
+pub mod error;
+pub mod init;
+pub mod npy;
+pub mod params;
+pub mod safetensors;
+pub mod schedule;
+
+pub use adam::{Adam, AdamConfig, AdamSlot};
+pub use checkpoint::{Checkpoint, Resume, CHECKPOINT_FORMAT_VERSION};
+pub use error::{LayersError, Result, StateMismatch, TensorMismatch};
+pub use init::Init;
+pub use params::{Array, ArrayData, Entry, Grads, IntTensor, Kind, Params, Value};
+pub use schedule::LrSchedule;

@@ -1,0 +1,372 @@
+//! Adam with PyTorch's exact update order.
+//!
+//! PyTorch equivalent: `torch.optim.Adam(params, lr, betas=(β1, β2), eps,
+//! weight_decay, amsgrad=False, maximize=False, foreach=False,
+//! capturable=False, differentiable=False, fused=None)`, i.e. the
+//! single-tensor path that PyTorch takes for CPU tensors. Per parameter `p`
+//! with gradient `g`, at its own step count `t` (1 on its first update):
+//!
+//! ```text
+//! g    = g + wd · p                       if wd ≠ 0   (L2, not AdamW)
+//! m    = m + (1 − β1) · (g − m)           (exp_avg.lerp_(g, 1 − β1) = β1·m + (1 − β1)·g)
+//! v    = β2 · v + (1 − β2) · g · g        (exp_avg_sq.mul_(β2).addcmul_(g, g, 1 − β2))
+//! bc1  = 1 − β1^t,  bc2 = 1 − β2^t        (in f64, like Python floats)
+//! step_size = lr / bc1
+//! denom = √v / √bc2 + eps
+//! p    = p + (−step_size) · m / denom     (param.addcdiv_(m, denom, value=−step_size))
+//! ```
+//!
+//! The scalars are computed in `f64` and rounded to `T` where PyTorch's
+//! kernels round them (a Python float passed to a float32 kernel), and every
+//! tensor operation is evaluated in the same order as PyTorch's CPU kernels.
+//! PyTorch's vectorised `lerp` uses a fused multiply-add, which can differ
+//! from this unfused form by one ulp of `m`.
+//!
+//! Parameters without a gradient are skipped and keep their state (PyTorch
+//! skips `p.grad is None`).
+
+use std::collections::BTreeMap;
+
+use tensor::{Element, Tensor};
+
+use crate::error::{LayersError, Result, StateMismatch, TensorMismatch, MEMORY};
+use crate::params::{Grads, Kind, Params};
+
+/// Adam hyper-parameters. Defaults are SPEC §7.1's DTU recipe, which are
+/// also PyTorch's defaults.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct AdamConfig {
+    /// Learning rate (> 0); the schedule overrides it per step via
+    /// [`Adam::set_lr`]. Default 1e-3.
+    pub lr: f64,
+    /// First-moment decay β1 in `[0, 1)`. Default 0.9.
+    pub beta1: f64,
+    /// Second-moment decay β2 in `[0, 1)`. Default 0.999.
+    pub beta2: f64,
+    /// Denominator guard ε (> 0). Default 1e-8.
+    pub eps: f64,
+    /// L2 penalty added to the gradient (≥ 0). Default 0.
+    pub weight_decay: f64,
+}
+
+impl Default for AdamConfig {
+    fn default() -> Self {
+        AdamConfig {
+            lr: 1e-3,
+            beta1: 0.9,
+            beta2: 0.999,
+            eps: 1e-8,
+            weight_decay: 0.0,
+        }
+    }
+}
+
+impl AdamConfig {
+    /// Checks every field; the error names the first bad one.
+    pub fn validate(&self) -> Result<()> {
+        let bad = |field: &str, value: f64, rule: &str| {
+            Err(LayersError::InvalidArgument {
+                op: "AdamConfig::validate",
+                message: format!("{field} = {value} must be {rule}"),
+            })
+        };
+        if !(self.lr.is_finite() && self.lr >= 0.0) {
+            return bad("lr", self.lr, "finite and >= 0");
+        }
+        if !(0.0..1.0).contains(&self.beta1) {
+            return bad("beta1", self.beta1, "in [0, 1)");
+        }
+        if !(0.0..1.0).contains(&self.beta2) {
+            return bad("beta2", self.beta2, "in [0, 1)");
+        }
+        if !(self.eps.is_finite() && self.eps >= 0.0) {
+            return bad("eps", self.eps, "finite and >= 0");
+        }
+        if !(self.weight_decay.is_finite() && self.weight_decay >= 0.0) {
+            return bad("weight_decay", self.weight_decay, "finite and >= 0");
+        }
+        Ok(())
+    }
+}
+
+/// Per-parameter state (PyTorch `optimizer.state[p]`: `step`, `exp_avg`,
+/// `exp_avg_sq`).
+#[derive(Debug, Clone, PartialEq)]
+pub struct AdamSlot<T: Element = f32> {
+    /// Number of updates this parameter has received.
+    pub step: u64,
+    /// First moment m.
+    pub exp_avg: Tensor<T>,
+    /// Second moment v.
+    pub exp_avg_sq: Tensor<T>,
+}
+
+/// The optimiser: configuration plus state keyed by parameter name.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Adam<T: Element = f32> {
+    config: AdamConfig,
+    state: BTreeMap<String, AdamSlot<T>>,
+}
+
+impl<T: Element> Adam<T> {
+    /// A fresh optimiser (no state yet; it is created on each parameter's
+    /// first update, as in PyTorch).
+    pub fn new(config: AdamConfig) -> Result<Self> {
+        config.validate()?;
+        Ok(Adam {
+            config,
+            state: BTreeMap::new(),
+        })
+    }
+
+    /// An optimiser with restored state (from a checkpoint). Use
+    /// [`Adam::check_against`] to verify it fits a parameter set.
+    pub fn from_parts(config: AdamConfig, state: BTreeMap<String, AdamSlot<T>>) -> Result<Self> {
+        config.validate()?;
+        for (name, slot) in &state {
+            if slot.exp_avg.shape() != slot.exp_avg_sq.shape() {
+                return Err(LayersError::BadTensor {
+                    op: "Adam::from_parts",
+                    name: name.clone(),
+                    expected: format!("exp_avg_sq of shape {:?}", slot.exp_avg.shape()),
+                    found: format!("shape {:?}", slot.exp_avg_sq.shape()),
+                });
+            }
+        }
+        Ok(Adam { config, state })
+    }
+
+    /// The hyper-parameters.
+    pub fn config(&self) -> &AdamConfig {
+        &self.config
+    }
+
+    /// Sets the learning rate used from the next step on (what
+    /// `param_group["lr"] = lr` does for PyTorch's LR schedulers).
+    pub fn set_lr(&mut self, lr: f64) -> Result<()> {
+        let config = AdamConfig { lr, ..self.config };
+        config.validate()?;
+        self.config = config;
+        Ok(())
+    }
+
+    /// The state of one parameter, if it was updated at least once.
+    pub fn slot(&self, name: &str) -> Option<&AdamSlot<T>> {
+        self.state.get(name)
+    }
+
+    /// All per-parameter states, ordered by name.
+    pub fn slots(&self) -> impl Iterator<Item = (&str, &AdamSlot<T>)> {
+        self.state.iter().map(|(n, s)| (n.as_str(), s))
+    }
+
+    /// Which state entries do not fit `params`: state for names that are not
+    /// trainable parameters (`unexpected`) or whose moment shapes differ
+    /// (`mismatched`). Parameters without state are fine (not updated yet).
+    pub fn check_against(&self, params: &Params<T>) -> Result<()> {
+        let mut mismatch = StateMismatch::default();
+        for (name, slot) in &self.state {
+            let found = Some((slot.exp_avg.shape().to_vec(), T::NAME.to_string()));
+            match params.get(name) {
+                Some(e) if e.kind() == Kind::Parameter => {
+                    if e.value().shape() != slot.exp_avg.shape() {
+                        mismatch.mismatched.push(TensorMismatch {
+                            name: name.clone(),
+                            expected: Some((e.value().shape().to_vec(), e.value().dtype().into())),
+                            found,
+                        });
+                    }
+                }
+                _ => mismatch.unexpected.push(TensorMismatch {
+                    name: name.clone(),
+                    expected: None,
+                    found,
+                }),
+            }
+        }
+        if mismatch.is_empty() {
+            Ok(())
+        } else {
+            Err(LayersError::StateMismatch {
+                source: MEMORY.into(),
+                mismatch,
+            })
+        }
+    }
+
+    /// One optimiser step (`optimizer.step()`) at the configured learning
+    /// rate. Every gradient must belong to a trainable parameter of the same
+    /// shape; this is checked before anything is changed.
+    pub fn step(&mut self, params: &mut Params<T>, grads: &Grads<T>) -> Result<()> {
+        for (name, grad) in grads.iter() {
+            let trainable = params
+                .get(name)
+                .is_some_and(|e| e.requires_grad() && e.value().shape() == grad.shape());
+            if !trainable {
+                let expected = match params.get(name) {
+                    Some(e) if e.requires_grad() => format!("shape {:?}", e.value().shape()),
+                    Some(_) => "no gradient (a buffer or frozen parameter)".into(),
+                    None => "no gradient (unknown name)".into(),
+                };
+                return Err(LayersError::BadTensor {
+                    op: "Adam::step",
+                    name: name.into(),
+                    expected,
+                    found: format!("a gradient of shape {:?}", grad.shape()),
+                });
+            }
+        }
+
+        let c = self.config;
+        let weight_decay = T::of(c.weight_decay);
+        let one_minus_beta1 = T::of(1.0 - c.beta1);
+        let beta2 = T::of(c.beta2);
+        let one_minus_beta2 = T::of(1.0 - c.beta2);
+        let eps = T::of(c.eps);
+        // PyTorch's lerp switches formula at |weight| = 0.5 to stay accurate.
+        let lerp_small = (1.0 - c.beta1).abs() < 0.5;
+
+        let names: Vec<String> = params.trainable().map(|(n, _)| n.to_string()).collect();
+        for name in names {
+            let Some(grad) = grads.get(&name) else {
+                continue;
+            };
+            let slot = self.state.entry(name.clone()).or_insert_with(|| AdamSlot {
+                step: 0,
+                exp_avg: Tensor::zeros(grad.shape()),
+                exp_avg_sq: Tensor::zeros(grad.shape()),
+            });
+            slot.step += 1;
+            let t = slot.step as f64;
+            let bias_correction1 = 1.0 - c.beta1.powf(t);
+            let bias_correction2 = 1.0 - c.beta2.powf(t);
+            let neg_step_size = T::of(-(c.lr / bias_correction1));
+            let bias_correction2_sqrt = T::of(bias_correction2.sqrt());
+
+            let p = params.data_mut(&name)?;
+            let m = slot.exp_avg.data_mut();
+            let v = slot.exp_avg_sq.data_mut();
+            for i in 0..p.len() {
+                let mut g = grad.data()[i];
+                if c.weight_decay != 0.0 {
+                    g += weight_decay * p[i];
+                }
+                m[i] = if lerp_small {
+                    m[i] + one_minus_beta1 * (g - m[i])
+                } else {
+                    g - (g - m[i]) * (T::one() - one_minus_beta1)
+                };
+                v[i] *= beta2;
+                v[i] += one_minus_beta2 * g * g;
+                let denom = v[i].sqrt() / bias_correction2_sqrt + eps;
+                p[i] += neg_step_size * m[i] / denom;
+            }
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn one_param(value: f64) -> Params<f64> {
+        let mut p = Params::new();
+        p.add_parameter("w", Tensor::full(&[1], value)).unwrap();
+        p
+    }
+
+    fn grads(value: f64) -> Grads<f64> {
+        let mut g = Grads::new();
+        g.insert("w", Tensor::full(&[1], value));
+        g
+    }
+
+    #[test]
+    fn first_step_moves_by_lr_times_sign() {
+        // After one step m̂ = g and v̂ = g², so the update is lr·g/(|g| + eps).
+        let mut p = one_param(1.0);
+        let mut adam = Adam::new(AdamConfig::default()).unwrap();
+        adam.step(&mut p, &grads(0.5)).unwrap();
+        let w = p.tensor("w").unwrap().data()[0];
+        let expected = 1.0 - 1e-3 * 0.5 / (0.5 + 1e-8);
+        assert!((w - expected).abs() < 1e-15, "{w} vs {expected}");
+    }
+
+    #[test]
+    fn matches_a_hand_rolled_two_step_run_with_weight_decay() {
+        let config = AdamConfig {
+            lr: 0.1,
+            weight_decay: 0.5,
+            ..AdamConfig::default()
+        };
+        let mut p = one_param(2.0);
+        let mut adam = Adam::new(config).unwrap();
+        let (mut w, mut m, mut v) = (2.0f64, 0.0f64, 0.0f64);
+        for (t, g0) in [(1, 0.3), (2, -0.7)] {
+            adam.step(&mut p, &grads(g0)).unwrap();
+            let g = g0 + 0.5 * w;
+            m = 0.9 * m + 0.1 * g;
+            v = 0.999 * v + 0.001 * g * g;
+            let m_hat = m / (1.0 - 0.9f64.powi(t));
+            let v_hat = v / (1.0 - 0.999f64.powi(t));
+            w -= 0.1 * m_hat / (v_hat.sqrt() + 1e-8);
+        }
+        let got = p.tensor("w").unwrap().data()[0];
+        assert!((got - w).abs() < 1e-12, "{got} vs {w}");
+        assert_eq!(adam.slot("w").unwrap().step, 2);
+    }
+
+    #[test]
+    fn skips_params_without_grad_and_rejects_bad_grads() {
+        let mut p = one_param(1.0);
+        p.add_parameter("frozen", Tensor::full(&[2], 3.0)).unwrap();
+        p.set_requires_grad("frozen", false).unwrap();
+        p.add_buffer("buf", Tensor::zeros(&[1])).unwrap();
+        let mut adam = Adam::new(AdamConfig::default()).unwrap();
+        adam.step(&mut p, &Grads::new()).unwrap();
+        assert_eq!(p.tensor("w").unwrap().data(), &[1.0]);
+        assert!(adam.slot("w").is_none());
+
+        for (name, shape) in [
+            ("w", vec![2]),
+            ("frozen", vec![2]),
+            ("buf", vec![1]),
+            ("x", vec![1]),
+        ] {
+            let mut g = grads(1.0);
+            g.insert(name, Tensor::zeros(&shape));
+            let err = adam.step(&mut p, &g).unwrap_err();
+            assert!(err.to_string().contains(name), "{err}");
+        }
+        // Nothing changed by the refused steps.
+        assert_eq!(p.tensor("w").unwrap().data(), &[1.0]);
+    }
+
+    #[test]
+    fn config_is_validated() {
+        assert!(Adam::<f32>::new(AdamConfig {
+            beta1: 1.0,
+            ..AdamConfig::default()
+        })
+        .is_err());
+        let mut adam = Adam::<f32>::new(AdamConfig::default()).unwrap();
+        assert!(adam.set_lr(-1.0).is_err());
+        adam.set_lr(5e-4).unwrap();
+        assert_eq!(adam.config().lr, 5e-4);
+    }
+
+    #[test]
+    fn check_against_names_stale_state() {
+        let mut p = one_param(1.0);
+        let mut adam = Adam::new(AdamConfig::default()).unwrap();
+        adam.step(&mut p, &grads(1.0)).unwrap();
+        adam.check_against(&p).unwrap();
+        let mut other = Params::<f64>::new();
+        other.add_parameter("w", Tensor::zeros(&[3])).unwrap();
+        let err = adam.check_against(&other).unwrap_err();
+        assert!(err.to_string().contains("mismatched w"), "{err}");
+        let err = adam.check_against(&Params::new()).unwrap_err();
+        assert!(err.to_string().contains("unexpected w"), "{err}");
+    }
+}

@@ -1,0 +1,452 @@
+//! Native checkpoints: model parameters and buffers, optimiser state and
+//! training progress in one bincode (v1) file, written atomically.
+//!
+//! File layout: the 8-byte magic `LAMVSCKP`, then the bincode encoding
+//! (fixed-width little-endian integers) of a record holding the format
+//! version, a model-configuration tag (e.g. `"lamvsnet-late-ntrain5"`), the
+//! epoch and global step, every [`Params`] entry (name, kind, requires_grad,
+//! shape, data in the model's precision) in state_dict order, and the Adam
+//! hyper-parameters and per-parameter moments. The learning-rate schedule is
+//! a pure function of the step ([`crate::schedule`]), so the step restores it.
+//!
+//! Saving and loading round-trip bit-exactly. Loading checks the magic, the
+//! version and the tag, and then loads strictly: missing, unexpected or
+//! mis-shaped tensors fail with every one of them named.
+//!
+//! PyTorch equivalent: `torch.save({"model": model.state_dict(),
+//! "optimizer": optimizer.state_dict(), "epoch": e}, path)` and
+//! `model.load_state_dict(ckpt["model"], strict=True)`.
+
+use std::collections::BTreeMap;
+use std::io::Write;
+use std::path::Path;
+
+use bincode::Options;
+use serde::{Deserialize, Serialize};
+use tensor::Element;
+
+use crate::adam::{Adam, AdamConfig, AdamSlot};
+use crate::error::{LayersError, Result, MEMORY};
+use crate::params::{checked_numel, Array, Kind, Params};
+
+/// Written into every checkpoint; a file with another version is refused.
+pub const CHECKPOINT_FORMAT_VERSION: u32 = 1;
+
+const MAGIC: &[u8; 8] = b"LAMVSCKP";
+
+#[derive(Serialize, Deserialize)]
+struct EntryRecord {
+    name: String,
+    buffer: bool,
+    requires_grad: bool,
+    array: Array,
+}
+
+#[derive(Serialize, Deserialize)]
+struct SlotRecord {
+    name: String,
+    step: u64,
+    exp_avg: Array,
+    exp_avg_sq: Array,
+}
+
+#[derive(Serialize, Deserialize)]
+struct AdamRecord {
+    lr: f64,
+    beta1: f64,
+    beta2: f64,
+    eps: f64,
+    weight_decay: f64,
+    slots: Vec<SlotRecord>,
+}
+
+#[derive(Serialize, Deserialize)]
+struct Record {
+    format_version: u32,
+    model_config: String,
+    epoch: u64,
+    step: u64,
+    entries: Vec<EntryRecord>,
+    optimizer: Option<AdamRecord>,
+}
+
+/// Everything needed to resume training or run inference.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Checkpoint<T: Element = f32> {
+    /// Identifies the model variant (architecture, number of training views);
+    /// loading into a model with another tag is refused.
+    pub model_config: String,
+    /// The last completed epoch.
+    pub epoch: u64,
+    /// Global optimiser steps taken so far.
+    pub step: u64,
+    /// Model parameters and buffers.
+    pub params: Params<T>,
+    /// Optimiser state (`None` for an inference-only checkpoint).
+    pub optimizer: Option<Adam<T>>,
+}
+
+/// What [`Checkpoint::restore`] hands back besides the loaded parameters.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Resume<T: Element = f32> {
+    pub epoch: u64,
+    pub step: u64,
+    pub optimizer: Option<Adam<T>>,
+}
+
+fn codec() -> impl Options {
+    bincode::DefaultOptions::new()
+        .with_fixint_encoding()
+        .with_little_endian()
+}
+
+fn err(message: impl Into<String>) -> LayersError {
+    LayersError::format(Path::new(MEMORY), "checkpoint", message)
+}
+
+impl<T: Element> Checkpoint<T> {
+    /// The file bytes.
+    pub fn to_bytes(&self) -> Result<Vec<u8>> {
+        let entries = self
+            .params
+            .iter()
+            .map(|(name, e)| EntryRecord {
+                name: name.to_string(),
+                buffer: e.kind() == Kind::Buffer,
+                requires_grad: e.requires_grad(),
+                array: e.value().to_array(),
+            })
+            .collect();
+        let optimizer = self.optimizer.as_ref().map(|adam| {
+            let c = adam.config();
+            AdamRecord {
+                lr: c.lr,
+                beta1: c.beta1,
+                beta2: c.beta2,
+                eps: c.eps,
+                weight_decay: c.weight_decay,
+                slots: adam
+                    .slots()
+                    .map(|(name, s)| SlotRecord {
+                        name: name.to_string(),
+                        step: s.step,
+                        exp_avg: Array::from_tensor(&s.exp_avg),
+                        exp_avg_sq: Array::from_tensor(&s.exp_avg_sq),
+                    })
+                    .collect(),
+            }
+        });
+        let record = Record {
+            format_version: CHECKPOINT_FORMAT_VERSION,
+            model_config: self.model_config.clone(),
+            epoch: self.epoch,
+            step: self.step,
+            entries,
+            optimizer,
+        };
+        let mut out = MAGIC.to_vec();
+        codec()
+            .serialize_into(&mut out, &record)
+            .map_err(|e| err(format!("cannot encode: {e}")))?;
+        Ok(out)
+    }
+
+    /// Decodes file bytes (errors name `<memory>`; [`Checkpoint::load`]
+    /// names the path).
+    pub fn from_bytes(bytes: &[u8]) -> Result<Self> {
+        if bytes.len() < MAGIC.len() || &bytes[..MAGIC.len()] != MAGIC {
+            return Err(err(
+                "expected the magic bytes LAMVSCKP (not a lamvs checkpoint)",
+            ));
+        }
+        let body = &bytes[MAGIC.len()..];
+        // The version is the first field: check it before decoding the rest,
+        // so an older layout gets a version error, not a decoding error.
+        if body.len() < 4 {
+            return Err(err("truncated: the format version is cut off"));
+        }
+        let version = u32::from_le_bytes(body[..4].try_into().expect("4 bytes"));
+        if version != CHECKPOINT_FORMAT_VERSION {
+            return Err(LayersError::Incompatible {
+                path: MEMORY.into(),
+                what: "the checkpoint format version",
+                expected: CHECKPOINT_FORMAT_VERSION.to_string(),
+                found: version.to_string(),
+            });
+        }
+        let record: Record = codec()
+            .with_limit(body.len() as u64)
+            .deserialize(body)
+            .map_err(|e| err(format!("cannot decode (truncated or corrupt?): {e}")))?;
+
+        let mut params = Params::new();
+        for e in record.entries {
+            if checked_numel(&e.array.shape) != Some(e.array.len()) {
+                return Err(err(format!(
+                    "tensor {:?}: shape {:?} and {} data elements disagree",
+                    e.name,
+                    e.array.shape,
+                    e.array.len()
+                )));
+            }
+            if e.array.is_int() {
+                params.add_int_buffer(&e.name, e.array.to_int()?)?;
+            } else {
+                let t = e.array.to_tensor::<T>().map_err(|_| {
+                    err(format!(
+                        "tensor {:?}: unsupported dtype {}",
+                        e.name,
+                        e.array.dtype()
+                    ))
+                })?;
+                if e.buffer {
+                    params.add_buffer(&e.name, t)?;
+                } else {
+                    params.add_parameter(&e.name, t)?;
+                    params.set_requires_grad(&e.name, e.requires_grad)?;
+                }
+            }
+        }
+
+        let optimizer = match record.optimizer {
+            None => None,
+            Some(r) => {
+                let config = AdamConfig {
+                    lr: r.lr,
+                    beta1: r.beta1,
+                    beta2: r.beta2,
+                    eps: r.eps,
+                    weight_decay: r.weight_decay,
+                };
+                let mut state = BTreeMap::new();
+                for s in r.slots {
+                    let shape_fits = |a: &Array| checked_numel(&a.shape) == Some(a.len());
+                    if !shape_fits(&s.exp_avg) || !shape_fits(&s.exp_avg_sq) {
+                        return Err(err(format!(
+                            "optimizer state {:?}: shape and data length disagree",
+                            s.name
+                        )));
+                    }
+                    let moment = |a: &Array| {
+                        a.to_tensor::<T>().map_err(|_| {
+                            err(format!("optimizer state {:?}: not float data", s.name))
+                        })
+                    };
+                    let slot = AdamSlot {
+                        step: s.step,
+                        exp_avg: moment(&s.exp_avg)?,
+                        exp_avg_sq: moment(&s.exp_avg_sq)?,
+                    };
+                    if state.insert(s.name.clone(), slot).is_some() {
+                        return Err(err(format!("optimizer state {:?} appears twice", s.name)));
+                    }
+                }
+                Some(Adam::from_parts(config, state)?)
+            }
+        };
+        Ok(Checkpoint {
+            model_config: record.model_config,
+            epoch: record.epoch,
+            step: record.step,
+            params,
+            optimizer,
+        })
+    }
+
+    /// Writes the checkpoint atomically: a crash leaves either the old file
+    /// or the complete new one.
+    pub fn save(&self, path: impl AsRef<Path>) -> Result<()> {
+        write_atomic(path.as_ref(), &self.to_bytes()?)
+    }
+
+    /// Reads a checkpoint file.
+    pub fn load(path: impl AsRef<Path>) -> Result<Self> {
+        let path = path.as_ref();
+        let bytes =
+            std::fs::read(path).map_err(|e| LayersError::io(path, "reading a checkpoint", e))?;
+        Self::from_bytes(&bytes).map_err(|e| relabel(e, path))
+    }
+
+    /// Puts this checkpoint into a model: checks the configuration tag,
+    /// loads the parameters strictly into `params` (which must already have
+    /// the model's entries) and checks the optimiser state against them.
+    /// On error `params` is unchanged.
+    pub fn restore(self, expected_model_config: &str, params: &mut Params<T>) -> Result<Resume<T>> {
+        if self.model_config != expected_model_config {
+            return Err(LayersError::Incompatible {
+                path: MEMORY.into(),
+                what: "the model configuration",
+                expected: expected_model_config.into(),
+                found: self.model_config,
+            });
+        }
+        let mut loaded = params.clone();
+        loaded.load_from(&self.params)?;
+        for (name, entry) in self.params.iter() {
+            if entry.kind() == Kind::Parameter {
+                loaded.set_requires_grad(name, entry.requires_grad())?;
+            }
+        }
+        if let Some(adam) = &self.optimizer {
+            adam.check_against(&loaded)?;
+        }
+        *params = loaded;
+        Ok(Resume {
+            epoch: self.epoch,
+            step: self.step,
+            optimizer: self.optimizer,
+        })
+    }
+
+    /// [`Checkpoint::load`] then [`Checkpoint::restore`], with the file
+    /// named in every error.
+    pub fn load_into(
+        path: impl AsRef<Path>,
+        expected_model_config: &str,
+        params: &mut Params<T>,
+    ) -> Result<Resume<T>> {
+        let path = path.as_ref();
+        Self::load(path)?
+            .restore(expected_model_config, params)
+            .map_err(|e| relabel(e, path))
+    }
+}
+
+fn relabel(e: LayersError, path: &Path) -> LayersError {
+    match e {
+        LayersError::Incompatible {
+            path: p,
+            what,
+            expected,
+            found,
+        } if p.as_os_str() == MEMORY => LayersError::Incompatible {
+            path: path.to_path_buf(),
+            what,
+            expected,
+            found,
+        },
+        other => other.at_path(path),
+    }
+}
+
+/// Writes `bytes` to `path` through a temporary file in the same directory
+/// that is flushed to disk and then renamed over `path`, so readers never
+/// see a half-written file.
+pub(crate) fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
+    let file_name = path
+        .file_name()
+        .ok_or_else(|| LayersError::InvalidArgument {
+            op: "write",
+            message: format!("{} does not name a file", path.display()),
+        })?
+        .to_string_lossy();
+    let tmp = path.with_file_name(format!(".{file_name}.{}.tmp", std::process::id()));
+    let result = (|| {
+        let mut f = std::fs::File::create(&tmp)?;
+        f.write_all(bytes)?;
+        f.sync_all()?;
+        std::fs::rename(&tmp, path)
+    })();
+    result.map_err(|e| {
+        let _ = std::fs::remove_file(&tmp);
+        LayersError::io(path, "writing (via a temporary file and rename)", e)
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::init::{add_batch_norm, Init};
+    use crate::params::{ArrayData, Grads};
+
+    fn model() -> Params<f32> {
+        let mut p = Params::new();
+        let mut init = Init::new(3);
+        init.add_conv(&mut p, "a.conv", &[4, 2, 3, 3], false, false)
+            .unwrap();
+        add_batch_norm(&mut p, "a.bn", 4).unwrap();
+        init.add_conv(&mut p, "head", &[1, 4, 1, 1], false, true)
+            .unwrap();
+        p
+    }
+
+    fn trained() -> Checkpoint<f32> {
+        let mut params = model();
+        let mut adam = Adam::new(AdamConfig::default()).unwrap();
+        let mut grads = Grads::new();
+        for (name, t) in params.trainable() {
+            grads.insert(name, t.map(|v| v * 0.5 + 0.01));
+        }
+        adam.step(&mut params, &grads).unwrap();
+        params
+            .increment_counter("a.bn.num_batches_tracked")
+            .unwrap();
+        params.set_requires_grad("head.bias", false).unwrap();
+        Checkpoint {
+            model_config: "test-model".into(),
+            epoch: 3,
+            step: 77,
+            params,
+            optimizer: Some(adam),
+        }
+    }
+
+    #[test]
+    fn bytes_round_trip_bit_exactly() {
+        let ckpt = trained();
+        let bytes = ckpt.to_bytes().unwrap();
+        let back = Checkpoint::<f32>::from_bytes(&bytes).unwrap();
+        assert_eq!(back, ckpt);
+        assert_eq!(back.to_bytes().unwrap(), bytes);
+        for ((_, a), (_, b)) in back.params.to_arrays().iter().zip(ckpt.params.to_arrays()) {
+            if let (ArrayData::F32(x), ArrayData::F32(y)) = (&a.data, &b.data) {
+                assert!(x.iter().zip(y).all(|(p, q)| p.to_bits() == q.to_bits()));
+            }
+        }
+    }
+
+    #[test]
+    fn restore_checks_tag_and_loads_state() {
+        let ckpt = trained();
+        let mut fresh = model();
+        let err = ckpt.clone().restore("other", &mut fresh).unwrap_err();
+        assert!(err.to_string().contains("model configuration"), "{err}");
+        assert_eq!(fresh, model());
+        let resume = ckpt.clone().restore("test-model", &mut fresh).unwrap();
+        assert_eq!(fresh, ckpt.params);
+        assert_eq!((resume.epoch, resume.step), (3, 77));
+        assert_eq!(resume.optimizer, ckpt.optimizer);
+    }
+
+    #[test]
+    fn corrupt_bytes_fail_cleanly() {
+        let bytes = trained().to_bytes().unwrap();
+        for cut in [0, 5, 8, 11, 12, 40, bytes.len() / 2, bytes.len() - 1] {
+            assert!(
+                Checkpoint::<f32>::from_bytes(&bytes[..cut]).is_err(),
+                "cut {cut}"
+            );
+        }
+        let mut other_version = bytes.clone();
+        other_version[8] = 9;
+        let e = Checkpoint::<f32>::from_bytes(&other_version).unwrap_err();
+        assert!(e.to_string().contains("format version"), "{e}");
+        let mut trailing = bytes;
+        trailing.push(0);
+        assert!(Checkpoint::<f32>::from_bytes(&trailing).is_err());
+    }
+
+    #[test]
+    fn f64_checkpoint_round_trips_too() {
+        let ckpt = trained();
+        let wide = Checkpoint::<f64> {
+            model_config: ckpt.model_config.clone(),
+            epoch: 0,
+            step: 0,
+            params: ckpt.params.cast::<f64>(),
+            optimizer: None,
+        };
+        let back = Checkpoint::<f64>::from_bytes(&wide.to_bytes().unwrap()).unwrap();
+        assert_eq!(back, wide);
+    }
+}
