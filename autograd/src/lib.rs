@@ -1,1 +1,46 @@
 //! `autograd`: reverse-mode automatic differentiation on an arena tape.
+//!
+//! ```
+//! use autograd::Var;
+//! use tensor::Tensor;
+//! # fn main() -> Result<(), autograd::AutogradError> {
+//! let x = Var::leaf(Tensor::<f64>::from_vec(&[3], vec![1.0, 2.0, 3.0]).unwrap());
+//! let y = x.mul(&x)?.sum_all()?; // y = Σ x²
+//! y.backward()?;
+//! assert_eq!(x.grad().unwrap().data(), &[2.0, 4.0, 6.0]); // dy/dx = 2x
+//! # Ok(()) }
+//! ```
+//!
+//! # Design
+//!
+//! - **Tape** ([`tape`]): an arena `Vec<Node>` indexed by [`NodeId`]. Creation
+//!   order is a topological order, so [`Var::backward`] is one reverse loop —
+//!   no recursion, no hashing, deterministic.
+//! - **[`Var`]** owns its value (`Rc<Tensor>`, shared — not copied — with the
+//!   tensors a node saves). A node is recorded only if an input requires
+//!   grad; otherwise the result is a constant with no node, freed when dropped.
+//! - **[`no_grad`]** records nothing (inference); [`Var::detach`] cuts the
+//!   graph (between cascade stages).
+//! - **Ops** ([`ops`]): methods on `Var` returning `Result<Var, AutogradError>`.
+//!   Each records a variant of the closed `Op` enum, holding its inputs' ids and
+//!   exactly what its vector-Jacobian product needs; `backward.rs` dispatches
+//!   with one exhaustive `match`.
+//! - **`backward`** consumes the tape and frees each node's saved tensors right
+//!   after its VJP; leaves accumulate their gradient across calls
+//!   ([`Var::grad`], [`Var::zero_grad`]).
+//! - **Audit**: [`dump`] / [`Var::dump_graph`] print `#12 conv3d(#9,#11)
+//!   [1,8,8,32,40]`; [`AutogradError`] names the op, the shapes and the same ids.
+//! - **Threads**: tapes are per thread (see [`tape`]); `Var` is `!Send`.
+//! - **Checking**: [`gradcheck`] compares `backward` with finite differences.
+
+mod backward;
+pub mod error;
+pub mod gradcheck;
+mod op;
+pub mod ops;
+pub mod tape;
+mod var;
+
+pub use error::{AutogradError, Operand, Result};
+pub use tape::{dump, is_recording, no_grad, NoGradGuard, NodeId};
+pub use var::Var;

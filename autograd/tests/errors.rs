@@ -1,0 +1,143 @@
+//! Errors name the op, the shapes and the node ids of the inputs, and wrap
+//! the kernel's own error.
+
+use autograd::{AutogradError, NodeId, Operand, Var};
+use tensor::{Tensor, TensorError};
+
+fn ones(shape: &[usize]) -> Tensor<f32> {
+    Tensor::ones(shape)
+}
+
+#[test]
+fn shape_mismatch_names_op_shapes_and_ids() {
+    let a = Var::leaf(ones(&[2, 3]));
+    let h = a.exp().unwrap(); // #1
+    let b = Var::constant(ones(&[4]));
+    let err = h.add(&b).unwrap_err();
+    let AutogradError::Op { op, inputs, source } = &err else {
+        panic!("expected an op error, got {err:?}");
+    };
+    assert_eq!(*op, "add");
+    assert_eq!(
+        inputs,
+        &vec![
+            Operand {
+                node: Some(NodeId(1)),
+                shape: vec![2, 3]
+            },
+            Operand {
+                node: None,
+                shape: vec![4]
+            },
+        ]
+    );
+    assert!(matches!(
+        source,
+        TensorError::ShapeMismatch { op: "add", .. }
+    ));
+    let text = err.to_string();
+    assert!(
+        text.starts_with("add(#1 [2, 3], const [4]) failed: add: shapes [2, 3] and [4]"),
+        "{text}"
+    );
+    // The failed op recorded nothing after the inputs.
+    assert_eq!(h.dump_graph().lines().count(), 2);
+}
+
+#[test]
+fn matmul_inner_dimension_mismatch() {
+    let a = Var::leaf(ones(&[2, 3]));
+    let b = Var::leaf(ones(&[4, 5]));
+    let err = a.matmul(&b).unwrap_err();
+    let text = err.to_string();
+    assert!(
+        text.starts_with("matmul(#0 [2, 3], #1 [4, 5]) failed: matmul"),
+        "{text}"
+    );
+    assert!(matches!(
+        err,
+        AutogradError::Op {
+            op: "matmul",
+            source: TensorError::ShapeMismatch { .. },
+            ..
+        }
+    ));
+}
+
+#[test]
+fn bad_axis() {
+    let x = Var::leaf(ones(&[2, 3]));
+    let err = x.sum(&[2], false).unwrap_err();
+    assert!(
+        matches!(
+            &err,
+            AutogradError::Op {
+                op: "sum",
+                source: TensorError::BadAxis { axis: 2, .. },
+                ..
+            }
+        ),
+        "{err:?}"
+    );
+    assert!(err.to_string().contains("#0 [2, 3]"), "{err}");
+    assert!(matches!(
+        x.softmax(-3),
+        Err(AutogradError::Op { op: "softmax", .. })
+    ));
+    assert!(matches!(
+        x.max(5, false),
+        Err(AutogradError::Op { op: "max", .. })
+    ));
+    assert!(matches!(
+        x.narrow(0, 1, 2),
+        Err(AutogradError::Op { op: "narrow", .. })
+    ));
+}
+
+#[test]
+fn bad_reshape() {
+    let x = Var::leaf(ones(&[2, 3]));
+    let err = x.reshape(&[4, 2]).unwrap_err();
+    assert!(
+        matches!(
+            &err,
+            AutogradError::Op {
+                op: "reshape",
+                source: TensorError::BadReshape { .. },
+                ..
+            }
+        ),
+        "{err:?}"
+    );
+    assert!(err.to_string().contains("cannot reshape [2, 3]"), "{err}");
+}
+
+#[test]
+fn errors_without_recording_have_no_ids() {
+    let a = Var::constant(ones(&[2]));
+    let b = Var::constant(ones(&[3]));
+    let err = a.mul(&b).unwrap_err();
+    assert!(
+        err.to_string()
+            .starts_with("mul(const [2], const [3]) failed"),
+        "{err}"
+    );
+}
+
+#[test]
+fn backward_needs_a_scalar_or_a_matching_seed() {
+    let x = Var::leaf(ones(&[2, 2]));
+    let y = x.exp().unwrap();
+    assert!(matches!(
+        y.backward(),
+        Err(AutogradError::NotScalar {
+            node: Some(NodeId(1)),
+            ..
+        })
+    ));
+    let err = y.backward_with(ones(&[4])).unwrap_err();
+    assert!(matches!(err, AutogradError::SeedShape { .. }));
+    assert!(err.to_string().contains("#1"), "{err}");
+    let c = Var::constant(ones(&[1]));
+    assert!(matches!(c.backward(), Err(AutogradError::NoGraph { .. })));
+}
