@@ -12,3 +12,4 @@ pub mod conv;
 #[cfg(test)]
 pub(crate) mod nn_test_util;
 pub mod grid_sample;
+pub mod batch_norm;
