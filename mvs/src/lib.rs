@@ -1,1 +1,12 @@
 //! `mvs`: the LAMVSNet multi-view stereo system.
+//!
+//! Data side: [`io`] (file formats), [`data`] (dataset loaders producing
+//! network-ready [`data::Sample`]s), [`synth`] (synthetic scenes with exact
+//! ground truth). The `lamvs` binary (`src/bin/lamvs.rs`) is the command line.
+
+pub mod data;
+pub mod error;
+pub mod io;
+pub mod synth;
+
+pub use error::{MvsError, Result};

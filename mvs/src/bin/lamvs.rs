@@ -1,0 +1,189 @@
+//! `lamvs`: the LAMVSNet command line.
+//!
+//! Subcommands (more — `forward`, `infer`, `train`, `bench` — plug into
+//! [`Command`]):
+//!
+//! * `lamvs synth --out DIR …`: write a synthetic dataset with exact ground
+//!   truth in the DTU training, test and BlendedMVS layouts.
+
+use clap::{Args, Parser, Subcommand, ValueEnum};
+use indicatif::{ProgressBar, ProgressStyle};
+use mvs::synth::{generate, total_steps, ImageFormat, Layouts, SynthConfig};
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+#[derive(Parser)]
+#[command(
+    name = "lamvs",
+    version,
+    about = "LAMVSNet multi-view stereo in pure Rust"
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Generate a synthetic multi-view scene with exact ground truth.
+    ///
+    /// Ray casts (analytically, in f64) textured spheres and boxes over a
+    /// background plane from N cameras on a DTU-like arc, and writes it in the
+    /// DTU training layout (OUT/dtu: 7 lights, ¼-size cameras, full-resolution
+    /// GT depth), the MVSNet test layout (OUT/test/scanK) and the BlendedMVS
+    /// layout (OUT/blended/scanK), with pair.txt scores computed from the
+    /// geometry as MVSNet's colmap2mvsnet does. Deterministic from --seed.
+    Synth(SynthArgs),
+}
+
+#[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
+enum Layout {
+    /// DTU training layout (Rectified/, Cameras/, Depths_raw/).
+    Dtu,
+    /// MVSNet test layout (images/, cams/, pair.txt, depth_gt/).
+    Test,
+    /// BlendedMVS layout (blended_images/, cams/, rendered_depth_maps/).
+    Blended,
+}
+
+#[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
+enum Format {
+    Png,
+    Jpg,
+}
+
+#[derive(Args)]
+struct SynthArgs {
+    /// Output folder (created; existing files with the same names are replaced).
+    #[arg(long)]
+    out: PathBuf,
+    /// Master seed: cameras depend on it alone, scene K's objects on (seed, K).
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Number of cameras (>= 11 gives DTU's 10 ranked sources per view).
+    #[arg(long, default_value_t = 16)]
+    views: usize,
+    /// Image size HxW in pixels (the network wants multiples of 32).
+    #[arg(long, default_value = "128x160", value_parser = parse_size)]
+    size: (usize, usize),
+    /// Number of scenes scan1..scanK (shared cameras, different objects).
+    #[arg(long, default_value_t = 1)]
+    scenes: usize,
+    /// Camera distance to the look-at point, in scene units (DTU-like: mm).
+    #[arg(long, default_value_t = 650.0)]
+    distance: f64,
+    /// Total azimuth span of the camera arc, degrees.
+    #[arg(long, default_value_t = 40.0)]
+    arc: f64,
+    /// depth_min written to the cameras [default: 425 * distance / 650].
+    #[arg(long)]
+    depth_min: Option<f64>,
+    /// Depth interval written to the cameras [default: 2.5 * distance / 650].
+    #[arg(long)]
+    depth_interval: Option<f64>,
+    /// Number of intervals in the test-layout depth line (and the loaders' L).
+    #[arg(long, default_value_t = 192)]
+    num_depth: usize,
+    /// Sub-pixel rays per axis for the colours (s x s per pixel).
+    #[arg(long, default_value_t = 2)]
+    supersample: usize,
+    /// Gaussian image noise, standard deviation in 8-bit levels.
+    #[arg(long, default_value_t = 0.0)]
+    noise: f64,
+    /// Layouts to write (comma-separated).
+    #[arg(
+        long,
+        value_enum,
+        value_delimiter = ',',
+        default_value = "dtu,test,blended"
+    )]
+    layouts: Vec<Layout>,
+    /// Image format of the test layout.
+    #[arg(long, value_enum, default_value = "png")]
+    image_format: Format,
+    /// Surface points sampled per view for the pair.txt view-selection scores.
+    #[arg(long, default_value_t = 2000)]
+    score_points: usize,
+    /// No progress bar.
+    #[arg(long)]
+    quiet: bool,
+}
+
+fn parse_size(text: &str) -> Result<(usize, usize), String> {
+    let (h, w) = text
+        .split_once(['x', 'X'])
+        .ok_or_else(|| format!("expected HxW (e.g. 128x160), got `{text}`"))?;
+    let parse = |s: &str| {
+        s.trim()
+            .parse::<usize>()
+            .map_err(|_| format!("expected HxW with integer sides, got `{text}`"))
+    };
+    Ok((parse(h)?, parse(w)?))
+}
+
+fn synth(args: SynthArgs) -> mvs::Result<()> {
+    let (height, width) = args.size;
+    let mut config = SynthConfig::new(args.seed, args.views, height, width);
+    config.scenes = args.scenes;
+    config.distance = args.distance;
+    config.arc_degrees = args.arc;
+    config.depth_min = args.depth_min.unwrap_or(425.0 * args.distance / 650.0);
+    config.depth_interval = args.depth_interval.unwrap_or(2.5 * args.distance / 650.0);
+    config.num_depth = args.num_depth;
+    config.supersample = args.supersample;
+    config.noise = args.noise;
+    config.layouts = Layouts {
+        dtu: args.layouts.contains(&Layout::Dtu),
+        test: args.layouts.contains(&Layout::Test),
+        blended: args.layouts.contains(&Layout::Blended),
+    };
+    config.test_image_format = match args.image_format {
+        Format::Png => ImageFormat::Png,
+        Format::Jpg => ImageFormat::Jpg,
+    };
+    config.score_points = args.score_points;
+    config.validate()?;
+    let bar = if args.quiet {
+        ProgressBar::hidden()
+    } else {
+        ProgressBar::new(total_steps(&config))
+    };
+    bar.set_style(
+        ProgressStyle::with_template(
+            "{msg} [{bar:40}] {pos}/{len} views, {elapsed} elapsed, eta {eta}",
+        )
+        .expect("the template is valid")
+        .progress_chars("=> "),
+    );
+    bar.set_message("synth");
+    let start = std::time::Instant::now();
+    let names = generate(&config, &args.out, &|| bar.inc(1))?;
+    bar.finish_and_clear();
+    println!(
+        "wrote {} scene(s) ({}) of {} views at {}x{} to {} in {:.1} s; valid depth {} .. {:.4}",
+        names.len(),
+        names.join(", "),
+        config.views,
+        height,
+        width,
+        args.out.display(),
+        start.elapsed().as_secs_f64(),
+        config.depth_min,
+        config.depth_max()
+    );
+    Ok(())
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    let result = match cli.command {
+        Command::Synth(args) => synth(args),
+    };
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e}");
+            ExitCode::FAILURE
+        }
+    }
+}

@@ -1,0 +1,302 @@
+//! MVSNet camera text files (SPEC §10.1, §8.2).
+//!
+//! ```text
+//! line 0   extrinsic
+//! 1-4      4 x 4 world-to-camera [R t; 0 0 0 1]   (X_cam = R X_world + t)
+//! 5        (empty)
+//! 6        intrinsic
+//! 7-9      3 x 3 K = [fx s cx; 0 fy cy; 0 0 1]
+//! 10       (empty)
+//! 11       depth_min interval [num [depth_max]]
+//! ```
+
+use super::{parse_finite, read_text, write_atomic};
+use crate::error::{MvsError, Result};
+use nalgebra::{Matrix3, Matrix4};
+use std::fmt::Write as _;
+use std::path::Path;
+
+/// The depth line (line 11) of a camera file: 2, 3 or 4 numbers.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct DepthLine {
+    pub depth_min: f64,
+    pub interval: f64,
+    /// Third value: the number of intervals the stored range was built with.
+    pub num: Option<f64>,
+    /// Fourth value: the far depth. Read but never used (SPEC §8.2).
+    pub depth_max: Option<f64>,
+}
+
+/// How a loader turns a [`DepthLine`] into the step of its hypothesis list.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum DepthStepRule {
+    /// DTU training and BlendedMVS loaders: only `depth_min interval` are read;
+    /// `step = interval · scale`.
+    FirstTwo,
+    /// Test loader (SPEC §8.2): with 3 or more values
+    /// `step = (⌊num⌋ · interval / L) · scale`, else `interval · scale`.
+    Rescaled,
+}
+
+impl DepthLine {
+    /// The hypothesis list `dv_j = depth_min + j · step`, `j = 0 … L−1`, built
+    /// exactly as `np.arange(depth_min, depth_min + (L − 0.5)·step, step,
+    /// dtype=np.float32)` does (see [`arange_f32`]), but always with exactly
+    /// `num_depth` values (SPEC §13.10).
+    pub fn hypotheses(
+        &self,
+        rule: DepthStepRule,
+        num_depth: usize,
+        interval_scale: f64,
+    ) -> Result<Vec<f32>> {
+        if num_depth < 2 {
+            return Err(MvsError::invalid(
+                "num_depth",
+                format!("need at least 2 depth hypotheses, got {num_depth}"),
+            ));
+        }
+        let step = match (rule, self.num) {
+            (DepthStepRule::Rescaled, Some(num)) => {
+                num.floor() * self.interval / num_depth as f64 * interval_scale
+            }
+            _ => self.interval * interval_scale,
+        };
+        if !(step > 0.0 && step.is_finite() && self.depth_min.is_finite()) {
+            return Err(MvsError::invalid(
+                "depth line",
+                format!(
+                    "depth_min {} and step {step} do not give an increasing hypothesis list \
+                     (interval {}, num {:?}, scale {interval_scale})",
+                    self.depth_min, self.interval, self.num
+                ),
+            ));
+        }
+        Ok(arange_f32(self.depth_min, step, num_depth))
+    }
+}
+
+/// NumPy's float32 `arange(start, stop, step)` fill rule, for `len` values:
+/// `v_0 = f32(start)`, `v_1 = f32(start + step)` (sum in f64), `δ = v_1 − v_0`
+/// in f32, then `v_i = v_0 + f32(i)·δ` in f32 for `i ≥ 2`. Reproducing it keeps
+/// the hypotheses bit-identical to the reference loaders.
+pub fn arange_f32(start: f64, step: f64, len: usize) -> Vec<f32> {
+    let v0 = start as f32;
+    let v1 = (start + step) as f32;
+    let delta = v1 - v0;
+    (0..len)
+        .map(|i| match i {
+            0 => v0,
+            1 => v1,
+            _ => v0 + i as f32 * delta,
+        })
+        .collect()
+}
+
+/// One camera file.
+#[derive(Debug, Clone, PartialEq)]
+pub struct CamFile {
+    /// World → camera, `[R t; 0 0 0 1]`.
+    pub extrinsic: Matrix4<f64>,
+    /// `K` at the resolution the file refers to (SPEC §4.1 table).
+    pub intrinsic: Matrix3<f64>,
+    /// Line 11, if present. Files written at test time carry `0.0 0.0 0.0 0.0`.
+    pub depth: Option<DepthLine>,
+}
+
+impl CamFile {
+    /// The camera centre in world coordinates, `−Rᵀ t`.
+    pub fn center(&self) -> nalgebra::Vector3<f64> {
+        let r = self.extrinsic.fixed_view::<3, 3>(0, 0);
+        let t = self.extrinsic.fixed_view::<3, 1>(0, 3);
+        -(r.transpose() * t)
+    }
+
+    /// The depth line, or an error naming `path` if the file has none.
+    pub fn depth_line(&self, path: &Path) -> Result<DepthLine> {
+        self.depth.ok_or_else(|| {
+            MvsError::parse(
+                path,
+                "line 12",
+                "expected a depth line `depth_min interval [num [depth_max]]`",
+            )
+        })
+    }
+}
+
+/// Reads a camera file. Checks the `extrinsic` / `intrinsic` keywords, the
+/// blank separator lines, the count of numbers on every row and that every
+/// number is finite.
+pub fn read_cam(path: &Path) -> Result<CamFile> {
+    let text = read_text(path)?;
+    parse_cam(path, &text)
+}
+
+/// [`read_cam`] on text already in memory (`path` is only used in errors).
+pub fn parse_cam(path: &Path, text: &str) -> Result<CamFile> {
+    let lines: Vec<&str> = text.lines().collect();
+    let line = |i: usize| -> Result<&str> {
+        lines.get(i).map(|l| l.trim()).ok_or_else(|| {
+            MvsError::parse(
+                path,
+                format!("line {}", i + 1),
+                format!(
+                    "file ends after {} lines; a camera file has at least 11",
+                    lines.len()
+                ),
+            )
+        })
+    };
+    let keyword = |i: usize, word: &str| -> Result<()> {
+        let found = line(i)?;
+        if found != word {
+            return Err(MvsError::parse(
+                path,
+                format!("line {}", i + 1),
+                format!("expected `{word}`, got `{}`", shorten(found)),
+            ));
+        }
+        Ok(())
+    };
+    let blank = |i: usize, after: &str| -> Result<()> {
+        let found = line(i)?;
+        if !found.is_empty() {
+            return Err(MvsError::parse(
+                path,
+                format!("line {}", i + 1),
+                format!(
+                    "expected an empty line after the {after}, got `{}`",
+                    shorten(found)
+                ),
+            ));
+        }
+        Ok(())
+    };
+    let row = |i: usize, n: usize, what: &str| -> Result<Vec<f64>> {
+        let values = numbers(path, i, line(i)?, what)?;
+        if values.len() != n {
+            return Err(MvsError::parse(
+                path,
+                format!("line {}", i + 1),
+                format!("expected {n} numbers for {what}, got {}", values.len()),
+            ));
+        }
+        Ok(values)
+    };
+
+    keyword(0, "extrinsic")?;
+    let mut extrinsic = Matrix4::zeros();
+    for r in 0..4 {
+        let v = row(1 + r, 4, &format!("extrinsic row {r}"))?;
+        for c in 0..4 {
+            extrinsic[(r, c)] = v[c];
+        }
+    }
+    blank(5, "extrinsic")?;
+    keyword(6, "intrinsic")?;
+    let mut intrinsic = Matrix3::zeros();
+    for r in 0..3 {
+        let v = row(7 + r, 3, &format!("intrinsic row {r}"))?;
+        for c in 0..3 {
+            intrinsic[(r, c)] = v[c];
+        }
+    }
+    let depth = match lines.get(11).map(|l| l.trim()) {
+        None => None,
+        Some(l) if l.is_empty() && lines.iter().skip(12).all(|l| l.trim().is_empty()) => None,
+        Some(l) => {
+            blank(10, "intrinsic")?;
+            let v = numbers(path, 11, l, "the depth line")?;
+            if !(2..=4).contains(&v.len()) {
+                return Err(MvsError::parse(
+                    path,
+                    "line 12",
+                    format!(
+                        "expected 2 to 4 numbers `depth_min interval [num [depth_max]]`, got {}",
+                        v.len()
+                    ),
+                ));
+            }
+            Some(DepthLine {
+                depth_min: v[0],
+                interval: v[1],
+                num: v.get(2).copied(),
+                depth_max: v.get(3).copied(),
+            })
+        }
+    };
+    Ok(CamFile {
+        extrinsic,
+        intrinsic,
+        depth,
+    })
+}
+
+/// The finite numbers of line `i`, or an error naming the first bad token.
+fn numbers(path: &Path, i: usize, text: &str, what: &str) -> Result<Vec<f64>> {
+    text.split_whitespace()
+        .enumerate()
+        .map(|(k, token)| {
+            parse_finite(token).ok_or_else(|| {
+                MvsError::parse(
+                    path,
+                    format!("line {}", i + 1),
+                    format!(
+                        "expected a finite number as value {} of {what}, got `{}`",
+                        k + 1,
+                        shorten(token)
+                    ),
+                )
+            })
+        })
+        .collect()
+}
+
+/// At most 40 characters of `s`, for error messages.
+pub(crate) fn shorten(s: &str) -> String {
+    if s.chars().count() <= 40 {
+        s.to_string()
+    } else {
+        format!("{}…", s.chars().take(40).collect::<String>())
+    }
+}
+
+/// Writes a camera file in the layout above (SPEC §10.1): each number in
+/// its shortest round-trip decimal form followed by one space, one matrix row
+/// per line. `depth: None` writes `0.0 0.0 0.0 0.0`, the convention of
+/// cameras written at test time (the 4th row of the intrinsic slot).
+pub fn write_cam(path: &Path, cam: &CamFile) -> Result<()> {
+    write_atomic(path, format_cam(cam).as_bytes())
+}
+
+/// The text [`write_cam`] writes.
+pub fn format_cam(cam: &CamFile) -> String {
+    let mut s = String::from("extrinsic\n");
+    for r in 0..4 {
+        for c in 0..4 {
+            let _ = write!(s, "{:?} ", cam.extrinsic[(r, c)]);
+        }
+        s.push('\n');
+    }
+    s.push_str("\nintrinsic\n");
+    for r in 0..3 {
+        for c in 0..3 {
+            let _ = write!(s, "{:?} ", cam.intrinsic[(r, c)]);
+        }
+        s.push('\n');
+    }
+    s.push('\n');
+    match cam.depth {
+        None => s.push_str("0.0 0.0 0.0 0.0 "),
+        Some(d) => {
+            let _ = write!(s, "{:?} {:?} ", d.depth_min, d.interval);
+            if let Some(n) = d.num {
+                let _ = write!(s, "{n:?} ");
+                if let Some(m) = d.depth_max {
+                    let _ = write!(s, "{m:?} ");
+                }
+            }
+        }
+    }
+    s.push('\n');
+    s
+}

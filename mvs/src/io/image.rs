@@ -1,0 +1,154 @@
+//! PNG / JPEG images through the `image` crate.
+//!
+//! In memory an RGB image is a `[3, H, W]` f32 tensor with values in `[0, 1]`
+//! (8-bit value ÷ 255, no normalisation — SPEC §7.1, §13.17).
+
+use super::{read_bytes, write_atomic};
+use crate::error::{MvsError, Result};
+use image::{ExtendedColorType, ImageEncoder};
+use std::path::Path;
+use tensor::Tensor;
+
+fn decode(path: &Path) -> Result<image::DynamicImage> {
+    let bytes = read_bytes(path)?;
+    image::load_from_memory(&bytes).map_err(|e| MvsError::Image {
+        path: path.to_path_buf(),
+        message: format!("cannot decode: {e}"),
+    })
+}
+
+/// Reads a colour (or grey, expanded) image as `[3, H, W]` in `[0, 1]`.
+pub fn read_rgb(path: &Path) -> Result<Tensor> {
+    let rgb = decode(path)?.to_rgb8();
+    let (w, h) = (rgb.width() as usize, rgb.height() as usize);
+    let raw = rgb.as_raw();
+    let mut data = vec![0f32; 3 * h * w];
+    for (i, px) in raw.chunks_exact(3).enumerate() {
+        for c in 0..3 {
+            data[c * h * w + i] = px[c] as f32 / 255.0;
+        }
+    }
+    Ok(Tensor::from_vec(&[3, h, w], data)?)
+}
+
+/// An 8-bit single-channel image (colour images are converted to luma).
+#[derive(Debug, Clone, PartialEq)]
+pub struct GrayImage {
+    pub height: usize,
+    pub width: usize,
+    /// Row-major, `height · width` values.
+    pub data: Vec<u8>,
+}
+
+/// Reads an image as 8-bit grey (e.g. DTU `depth_visual` masks).
+pub fn read_gray(path: &Path) -> Result<GrayImage> {
+    let luma = decode(path)?.to_luma8();
+    Ok(GrayImage {
+        height: luma.height() as usize,
+        width: luma.width() as usize,
+        data: luma.into_raw(),
+    })
+}
+
+/// Encoding chosen from the file extension: `.png`, or `.jpg` / `.jpeg`
+/// (JPEG quality 95, the encoder default of the reference, SPEC §8.4).
+fn encode(
+    path: &Path,
+    width: u32,
+    height: u32,
+    raw: &[u8],
+    color: ExtendedColorType,
+) -> Result<Vec<u8>> {
+    let ext = path
+        .extension()
+        .and_then(|e| e.to_str())
+        .map(|e| e.to_ascii_lowercase())
+        .unwrap_or_default();
+    let mut out = Vec::new();
+    let image_err = |e: image::ImageError| MvsError::Image {
+        path: path.to_path_buf(),
+        message: format!("cannot encode: {e}"),
+    };
+    match ext.as_str() {
+        "png" => image::codecs::png::PngEncoder::new(&mut out)
+            .write_image(raw, width, height, color)
+            .map_err(image_err)?,
+        "jpg" | "jpeg" => image::codecs::jpeg::JpegEncoder::new_with_quality(&mut out, 95)
+            .write_image(raw, width, height, color)
+            .map_err(image_err)?,
+        _ => {
+            return Err(MvsError::invalid(
+                "path",
+                format!(
+                    "{}: expected a .png, .jpg or .jpeg extension",
+                    path.display()
+                ),
+            ))
+        }
+    }
+    Ok(out)
+}
+
+/// Writes interleaved 8-bit RGB (`height · width · 3` bytes) as PNG or JPEG.
+pub fn write_rgb8(path: &Path, height: usize, width: usize, rgb: &[u8]) -> Result<()> {
+    if rgb.len() != height * width * 3 {
+        return Err(MvsError::invalid(
+            "rgb",
+            format!("{} bytes for a {height} x {width} RGB image", rgb.len()),
+        ));
+    }
+    let bytes = encode(
+        path,
+        width as u32,
+        height as u32,
+        rgb,
+        ExtendedColorType::Rgb8,
+    )?;
+    write_atomic(path, &bytes)
+}
+
+/// Writes a `[3, H, W]` image in `[0, 1]` as `clip(v · 255, 0, 255)`
+/// truncated to 8 bits (SPEC §8.4), PNG or JPEG by extension.
+pub fn write_rgb(path: &Path, image: &Tensor) -> Result<()> {
+    let (h, w) = match image.shape() {
+        &[3, h, w] => (h, w),
+        other => {
+            return Err(MvsError::invalid(
+                "image",
+                format!("expected a [3, H, W] image, got shape {other:?}"),
+            ))
+        }
+    };
+    let data = image.data();
+    let mut rgb = vec![0u8; 3 * h * w];
+    for i in 0..h * w {
+        for c in 0..3 {
+            // `as u8` saturates and maps NaN to 0; the clip makes that explicit.
+            rgb[3 * i + c] = (data[c * h * w + i] * 255.0).clamp(0.0, 255.0) as u8;
+        }
+    }
+    write_rgb8(path, h, w, &rgb)
+}
+
+/// Writes an 8-bit grey image (SPEC §10.4 masks: 255 = true, 0 = false).
+pub fn write_gray(path: &Path, image: &GrayImage) -> Result<()> {
+    if image.data.len() != image.height * image.width {
+        return Err(MvsError::invalid(
+            "image",
+            format!(
+                "{} bytes for a {} x {} grey image",
+                image.data.len(),
+                image.height,
+                image.width
+            ),
+        ));
+    }
+    let bytes = encode(
+        path,
+        image.width as u32,
+        image.height as u32,
+        &image.data,
+        ExtendedColorType::L8,
+    )?;
+    write_atomic(path, &bytes)
+}

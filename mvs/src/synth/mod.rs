@@ -1,0 +1,592 @@
+//! Synthetic scenes with exact ground truth, written in the DTU training,
+//! test and BlendedMVS layouts (`lamvs synth`).
+//!
+//! A scene is a tilted background plane with spheres and oriented boxes in
+//! front of it, all carrying a multi-scale solid texture ([`texture`]), seen
+//! by `N` pinhole cameras on a DTU-like arc (2–3 rows of views at distance
+//! `D` ≈ 650 units looking at the origin, focal length 2.26·W). Everything
+//! is ray cast analytically in f64 ([`geometry`]): depth is exact, colours
+//! are averaged over `s × s` sub-pixel rays and lit by 7 light settings
+//! (Lambertian, one directional light each plus ambient).
+//!
+//! Determinism: cameras depend only on `seed`; scene `k`'s objects on
+//! `(seed, k)`, so every scan of a DTU-layout dataset shares the cameras and
+//! `pair.txt`, as in DTU. Rendering is a pure function per pixel, so the
+//! output does not depend on the number of threads.
+
+pub mod geometry;
+pub mod score;
+pub mod texture;
+pub mod write;
+
+use crate::error::{MvsError, Result};
+use geometry::{Ray, Shape};
+use nalgebra::{Matrix3, Matrix4, Vector3};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use rayon::prelude::*;
+use texture::Texture;
+
+pub use write::{generate, total_steps};
+
+/// Image encoding of the test layout.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ImageFormat {
+    Png,
+    Jpg,
+}
+
+impl ImageFormat {
+    /// File extension without the dot.
+    pub fn extension(self) -> &'static str {
+        match self {
+            ImageFormat::Png => "png",
+            ImageFormat::Jpg => "jpg",
+        }
+    }
+}
+
+/// Which dataset layouts to write.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Layouts {
+    pub dtu: bool,
+    pub test: bool,
+    pub blended: bool,
+}
+
+/// Everything that defines a synthetic dataset.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SynthConfig {
+    /// Master seed.
+    pub seed: u64,
+    /// Number of cameras `N`. Default 16 (≥ 11 gives the 10 ranked sources of DTU).
+    pub views: usize,
+    /// Image height and width in pixels. Default 128 × 160.
+    pub height: usize,
+    pub width: usize,
+    /// Number of scenes (`scan1 … scanK`, same cameras, different objects). Default 1.
+    pub scenes: usize,
+    /// Camera distance to the look-at point, scene units. Default 650.
+    pub distance: f64,
+    /// Total azimuth span of the camera arc in degrees. Default 40.
+    pub arc_degrees: f64,
+    /// `depth_min` of the camera files. Default `425 · D / 650`.
+    pub depth_min: f64,
+    /// Depth interval of the camera files (DTU: 2.5). Default `2.5 · D / 650`.
+    pub depth_interval: f64,
+    /// Number of intervals written into the test-layout depth line. Default 192.
+    pub num_depth: usize,
+    /// Factor the loaders apply to the interval; sets the valid depth range
+    /// `[depth_min, depth_min + (num_depth − 1) · interval · scale]`. Default 1.06.
+    pub interval_scale: f64,
+    /// Sub-pixel rays per axis for colours (`s × s` per pixel). Default 2.
+    pub supersample: usize,
+    /// Gaussian image noise, standard deviation in 8-bit levels. Default 0.
+    pub noise: f64,
+    pub layouts: Layouts,
+    /// Test-layout image format. Default PNG (lossless).
+    pub test_image_format: ImageFormat,
+    /// 3-D points sampled per view for the pair.txt scores. Default 2000.
+    pub score_points: usize,
+}
+
+impl SynthConfig {
+    /// Defaults (see each field) for `height × width` images.
+    pub fn new(seed: u64, views: usize, height: usize, width: usize) -> Self {
+        SynthConfig {
+            seed,
+            views,
+            height,
+            width,
+            scenes: 1,
+            distance: 650.0,
+            arc_degrees: 40.0,
+            depth_min: 425.0,
+            depth_interval: 2.5,
+            num_depth: 192,
+            interval_scale: 1.06,
+            supersample: 2,
+            noise: 0.0,
+            layouts: Layouts {
+                dtu: true,
+                test: true,
+                blended: true,
+            },
+            test_image_format: ImageFormat::Png,
+            score_points: 2000,
+        }
+    }
+
+    /// The far end of the valid depth range.
+    pub fn depth_max(&self) -> f64 {
+        self.depth_min + (self.num_depth as f64 - 1.0) * self.depth_interval * self.interval_scale
+    }
+
+    /// Names the first field that is out of range.
+    pub fn validate(&self) -> Result<()> {
+        if self.views < 2 {
+            return Err(MvsError::invalid(
+                "views",
+                format!("need >= 2 views, got {}", self.views),
+            ));
+        }
+        if self.height < 8 || self.width < 8 || self.height > 8192 || self.width > 8192 {
+            return Err(MvsError::invalid(
+                "size",
+                format!(
+                    "need 8..=8192 pixels per side, got {} x {}",
+                    self.height, self.width
+                ),
+            ));
+        }
+        if self.scenes == 0 || self.scenes > 10_000 {
+            return Err(MvsError::invalid(
+                "scenes",
+                format!("need 1..=10000, got {}", self.scenes),
+            ));
+        }
+        if !(self.distance > 0.0 && self.distance.is_finite()) {
+            return Err(MvsError::invalid(
+                "distance",
+                format!("need a positive distance, got {}", self.distance),
+            ));
+        }
+        if !(0.0..=170.0).contains(&self.arc_degrees) {
+            return Err(MvsError::invalid(
+                "arc",
+                format!("need 0..=170 degrees, got {}", self.arc_degrees),
+            ));
+        }
+        if !(self.depth_min > 0.0 && self.depth_min.is_finite()) {
+            return Err(MvsError::invalid(
+                "depth_min",
+                format!("need a positive number, got {}", self.depth_min),
+            ));
+        }
+        if !(self.depth_interval > 0.0 && self.depth_interval.is_finite()) {
+            return Err(MvsError::invalid(
+                "depth_interval",
+                format!("need a positive number, got {}", self.depth_interval),
+            ));
+        }
+        if self.num_depth < 2 {
+            return Err(MvsError::invalid(
+                "num_depth",
+                format!("need >= 2, got {}", self.num_depth),
+            ));
+        }
+        if !(self.interval_scale > 0.0 && self.interval_scale.is_finite()) {
+            return Err(MvsError::invalid(
+                "interval_scale",
+                format!("need a positive number, got {}", self.interval_scale),
+            ));
+        }
+        if !(1..=8).contains(&self.supersample) {
+            return Err(MvsError::invalid(
+                "supersample",
+                format!("need 1..=8, got {}", self.supersample),
+            ));
+        }
+        if !(self.noise >= 0.0 && self.noise.is_finite()) {
+            return Err(MvsError::invalid(
+                "noise",
+                format!("need a non-negative number, got {}", self.noise),
+            ));
+        }
+        if !(self.layouts.dtu || self.layouts.test || self.layouts.blended) {
+            return Err(MvsError::invalid("layouts", "no layout selected"));
+        }
+        if self.score_points == 0 {
+            return Err(MvsError::invalid(
+                "score_points",
+                "need at least 1 point per view",
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// A pinhole camera: `x_cam = R x_world + t`, pixel `≃ K x_cam`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SynthCamera {
+    pub rotation: Matrix3<f64>,
+    pub translation: Vector3<f64>,
+    /// Intrinsics at the image resolution.
+    pub k: Matrix3<f64>,
+}
+
+impl SynthCamera {
+    /// World → camera `[R t; 0 0 0 1]`.
+    pub fn extrinsic(&self) -> Matrix4<f64> {
+        let mut e = Matrix4::identity();
+        e.fixed_view_mut::<3, 3>(0, 0).copy_from(&self.rotation);
+        e.fixed_view_mut::<3, 1>(0, 3).copy_from(&self.translation);
+        e
+    }
+
+    /// Camera centre `−Rᵀ t`.
+    pub fn center(&self) -> Vector3<f64> {
+        -(self.rotation.transpose() * self.translation)
+    }
+
+    /// The ray through pixel `(u, v)` (pixel centres at integers) of a camera
+    /// with intrinsics `k`; its direction has camera-z component 1, so the
+    /// hit parameter is the depth.
+    pub fn ray_with(&self, k: &Matrix3<f64>, u: f64, v: f64) -> Ray {
+        // K⁻¹ [u v 1] for K = [fx s cx; 0 fy cy; 0 0 1].
+        let y = (v - k[(1, 2)]) / k[(1, 1)];
+        let x = (u - k[(0, 2)] - k[(0, 1)] * y) / k[(0, 0)];
+        Ray {
+            origin: self.center(),
+            dir: self.rotation.transpose() * Vector3::new(x, y, 1.0),
+        }
+    }
+
+    /// `(u, v, z)`: pixel coordinates and depth of world point `p`.
+    pub fn project(&self, p: &Vector3<f64>) -> (f64, f64, f64) {
+        let c = self.rotation * p + self.translation;
+        let q = self.k * c;
+        (q.x / q.z, q.y / q.z, c.z)
+    }
+}
+
+/// One directional light plus ambient term.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Light {
+    /// Unit vector towards the light.
+    pub direction: Vector3<f64>,
+    pub ambient: f64,
+    pub diffuse: f64,
+}
+
+/// The 7 lighting conditions of the DTU layout (index 0 … 6): the light
+/// swings from left to right while the overall brightness falls.
+pub fn lights() -> [Light; 7] {
+    std::array::from_fn(|l| {
+        let a = (-45.0 + 15.0 * l as f64).to_radians();
+        Light {
+            direction: Vector3::new(a.sin(), -0.5, -a.cos()).normalize(),
+            ambient: 0.30 + 0.04 * l as f64,
+            diffuse: 0.80 - 0.07 * l as f64,
+        }
+    })
+}
+
+/// The lighting index used for the test and BlendedMVS layouts.
+pub const TEST_LIGHT: usize = 3;
+
+/// A textured surface.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Object {
+    pub shape: Shape,
+    pub texture: Texture,
+}
+
+/// A scene: cameras, objects, valid depth range and image size.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SynthScene {
+    pub cameras: Vec<SynthCamera>,
+    pub objects: Vec<Object>,
+    pub height: usize,
+    pub width: usize,
+    /// Depths outside `[depth_min, depth_max]` are masked out.
+    pub depth_min: f64,
+    pub depth_max: f64,
+    supersample: usize,
+}
+
+/// Rotation from an axis-angle vector (Rodrigues).
+fn rodrigues(w: Vector3<f64>) -> Matrix3<f64> {
+    nalgebra::Rotation3::new(w).into_inner()
+}
+
+/// Rows = camera x, y, z axes of a camera at `center` looking at `target`
+/// with image y roughly along `down` (x right, y down, z forward).
+fn look_at(center: Vector3<f64>, target: Vector3<f64>, down: Vector3<f64>) -> Matrix3<f64> {
+    let z = (target - center).normalize();
+    let x = down.cross(&z).normalize();
+    let y = z.cross(&x);
+    Matrix3::from_rows(&[x.transpose(), y.transpose(), z.transpose()])
+}
+
+impl SynthScene {
+    /// Builds scene `index` (0-based) of `config`.
+    pub fn build(config: &SynthConfig, index: usize) -> Result<SynthScene> {
+        config.validate()?;
+        let d = config.distance;
+        let unit = d / 650.0;
+        let (h, w) = (config.height, config.width);
+
+        // 1. Cameras (from the master seed only): rows of views on an arc,
+        //    serpentine order so neighbouring ids are neighbouring views.
+        let mut rng = ChaCha8Rng::seed_from_u64(config.seed);
+        let n = config.views;
+        let rows = if n <= 5 {
+            1
+        } else if n <= 16 {
+            2
+        } else {
+            3
+        };
+        let mut cameras = Vec::with_capacity(n);
+        for r in 0..rows {
+            let count = n / rows + usize::from(r < n % rows);
+            let elevation = (r as f64 - (rows as f64 - 1.0) / 2.0) * 10.0;
+            for c in 0..count {
+                let c = if r % 2 == 1 { count - 1 - c } else { c };
+                let azimuth = if count > 1 {
+                    -config.arc_degrees / 2.0 + config.arc_degrees * c as f64 / (count - 1) as f64
+                } else {
+                    0.0
+                };
+                let (az, el) = (
+                    (azimuth + rng.gen_range(-1.0..1.0)).to_radians(),
+                    (elevation + rng.gen_range(-1.0..1.0)).to_radians(),
+                );
+                let dist = d * rng.gen_range(0.97..1.03);
+                let center =
+                    Vector3::new(az.sin() * el.cos(), el.sin(), -az.cos() * el.cos()) * dist;
+                let target = Vector3::new(
+                    rng.gen_range(-1.0..1.0),
+                    rng.gen_range(-1.0..1.0),
+                    rng.gen_range(-1.0..1.0),
+                ) * (0.02 * d);
+                let rotation = look_at(center, target, Vector3::new(0.0, 1.0, 0.0));
+                let f = 2.26 * w as f64 * rng.gen_range(0.997..1.003);
+                let k = Matrix3::new(
+                    f,
+                    0.0,
+                    (w as f64 - 1.0) / 2.0 + rng.gen_range(-0.01..0.01) * w as f64,
+                    0.0,
+                    f * rng.gen_range(0.998..1.002),
+                    (h as f64 - 1.0) / 2.0 + rng.gen_range(-0.01..0.01) * h as f64,
+                    0.0,
+                    0.0,
+                    1.0,
+                );
+                cameras.push(SynthCamera {
+                    translation: -(rotation * center),
+                    rotation,
+                    k,
+                });
+            }
+        }
+
+        // 2. Objects (from seed and scene index).
+        let mut rng =
+            ChaCha8Rng::seed_from_u64(config.seed ^ (0xA5A5_5A5A_0000_0000 + index as u64));
+        let pixel = d / (2.26 * w as f64); // scene units per pixel at the look-at depth
+        let texture = |rng: &mut ChaCha8Rng| Texture {
+            seed: rng.gen(),
+            finest: 3.0 * pixel,
+            octaves: 5,
+            tint: [
+                rng.gen_range(0.5..1.0),
+                rng.gen_range(0.5..1.0),
+                rng.gen_range(0.5..1.0),
+            ],
+        };
+        let mut objects = Vec::new();
+        let normal =
+            Vector3::new(rng.gen_range(-0.15..0.15), rng.gen_range(-0.15..0.15), -1.0).normalize();
+        objects.push(Object {
+            shape: Shape::Plane {
+                point: Vector3::new(0.0, 0.0, rng.gen_range(170.0..190.0) * unit),
+                normal,
+            },
+            texture: texture(&mut rng),
+        });
+        let centre = |rng: &mut ChaCha8Rng| {
+            Vector3::new(
+                rng.gen_range(-75.0..75.0),
+                rng.gen_range(-55.0..55.0),
+                rng.gen_range(-90.0..60.0),
+            ) * unit
+        };
+        for _ in 0..rng.gen_range(2..=3) {
+            let c = centre(&mut rng);
+            let shape = Shape::Sphere {
+                center: c,
+                radius: rng.gen_range(22.0..45.0) * unit,
+            };
+            objects.push(Object {
+                shape,
+                texture: texture(&mut rng),
+            });
+        }
+        for _ in 0..rng.gen_range(2..=3) {
+            let c = centre(&mut rng);
+            let axis = Vector3::new(
+                rng.gen_range(-1.0..1.0),
+                rng.gen_range(-1.0..1.0),
+                rng.gen_range(-1.0..1.0),
+            );
+            let axes = rodrigues(axis.normalize() * rng.gen_range(0.0..std::f64::consts::PI));
+            let half = Vector3::new(
+                rng.gen_range(15.0..40.0),
+                rng.gen_range(15.0..40.0),
+                rng.gen_range(15.0..40.0),
+            ) * unit;
+            objects.push(Object {
+                shape: Shape::Cuboid {
+                    center: c,
+                    axes,
+                    half,
+                },
+                texture: texture(&mut rng),
+            });
+        }
+        Ok(SynthScene {
+            cameras,
+            objects,
+            height: h,
+            width: w,
+            depth_min: config.depth_min,
+            depth_max: config.depth_max(),
+            supersample: config.supersample,
+        })
+    }
+
+    /// The nearest hit of `ray` over all objects: `(t, unit normal, object)`.
+    pub fn cast(&self, ray: &Ray) -> Option<(f64, Vector3<f64>, usize)> {
+        let mut best: Option<(f64, Vector3<f64>, usize)> = None;
+        for (i, o) in self.objects.iter().enumerate() {
+            if let Some(hit) = o.shape.intersect(ray) {
+                let nearer = match best {
+                    Some((t, _, _)) => hit.t < t,
+                    None => true,
+                };
+                if nearer {
+                    best = Some((hit.t, hit.normal, i));
+                }
+            }
+        }
+        best
+    }
+
+    /// `true` if `depth` lies in the valid range.
+    pub fn in_range(&self, depth: f64) -> bool {
+        depth >= self.depth_min && depth <= self.depth_max
+    }
+
+    /// Depth map (`height · width`, row-major, 0 = no surface) of camera
+    /// `view` rendered with intrinsics `k` at `height × width` — the image
+    /// size, or a larger grid for DTU's full-resolution ground truth.
+    pub fn render_depth(
+        &self,
+        view: usize,
+        k: &Matrix3<f64>,
+        height: usize,
+        width: usize,
+    ) -> Vec<f64> {
+        let cam = &self.cameras[view];
+        let mut depth = vec![0.0; height * width];
+        depth
+            .par_chunks_mut(width)
+            .enumerate()
+            .for_each(|(y, row)| {
+                for (x, out) in row.iter_mut().enumerate() {
+                    *out = self
+                        .cast(&cam.ray_with(k, x as f64, y as f64))
+                        .map_or(0.0, |(t, _, _)| t);
+                }
+            });
+        depth
+    }
+
+    /// The colour images of camera `view` under every light in `lights`:
+    /// interleaved RGB in `[0, 1]`, `height · width · 3` values each; the mean
+    /// over `s × s` sub-pixel rays at offsets `(i + ½)/s − ½`.
+    pub fn render_colour(&self, view: usize, lights: &[Light]) -> Vec<Vec<f64>> {
+        let cam = &self.cameras[view];
+        let (h, w, s) = (self.height, self.width, self.supersample);
+        let mut out = vec![vec![0.0; h * w * 3]; lights.len()];
+        let rows: Vec<Vec<Vec<f64>>> = (0..h)
+            .into_par_iter()
+            .map(|y| {
+                let mut row = vec![vec![0.0; w * 3]; lights.len()];
+                for x in 0..w {
+                    for sy in 0..s {
+                        for sx in 0..s {
+                            let u = x as f64 + (sx as f64 + 0.5) / s as f64 - 0.5;
+                            let v = y as f64 + (sy as f64 + 0.5) / s as f64 - 0.5;
+                            let ray = cam.ray_with(&cam.k, u, v);
+                            let Some((t, n, obj)) = self.cast(&ray) else {
+                                continue;
+                            };
+                            let p = ray.origin + ray.dir * t;
+                            // Shade the side facing the viewer.
+                            let n = if n.dot(&ray.dir) > 0.0 { -n } else { n };
+                            let albedo = self.objects[obj].texture.albedo(&p);
+                            for (l, light) in lights.iter().enumerate() {
+                                let shade = light.ambient
+                                    + light.diffuse * n.dot(&light.direction).max(0.0);
+                                for c in 0..3 {
+                                    row[l][3 * x + c] += albedo[c] * shade / (s * s) as f64;
+                                }
+                            }
+                        }
+                    }
+                }
+                row
+            })
+            .collect();
+        for (y, row) in rows.into_iter().enumerate() {
+            for (l, values) in row.into_iter().enumerate() {
+                out[l][y * w * 3..(y + 1) * w * 3].copy_from_slice(&values);
+            }
+        }
+        out
+    }
+
+    /// `true` if world point `p` (on a surface) is seen by camera `view`:
+    /// it projects inside the image, lies in front of the camera, and the
+    /// first surface along the ray to it is `p` itself (relative 1e-7).
+    pub fn visible(&self, view: usize, p: &Vector3<f64>) -> bool {
+        let cam = &self.cameras[view];
+        let (u, v, z) = cam.project(p);
+        if z <= 0.0
+            || u < -0.5
+            || v < -0.5
+            || u > self.width as f64 - 0.5
+            || v > self.height as f64 - 0.5
+        {
+            return false;
+        }
+        let ray = cam.ray_with(&cam.k, u, v);
+        self.cast(&ray)
+            .is_some_and(|(t, _, _)| t >= z * (1.0 - 1e-7))
+    }
+
+    /// The full-resolution GT geometry of the DTU layout for `H × W` images
+    /// (see [`write`]): `(Hf, Wf, row margin, column margin)`, with
+    /// `Hf = 2 (H + 2 m_y)`, `Wf = 2 (W + 2 m_x)`, margins DTU's 44 / 80
+    /// pixels scaled to the image size (exact for 512 × 640 → 1200 × 1600).
+    pub fn dtu_full_geometry(&self) -> (usize, usize, usize, usize) {
+        let my = (self.height * 44 + 256) / 512;
+        let mx = (self.width * 80 + 320) / 640;
+        (
+            2 * (self.height + 2 * my),
+            2 * (self.width + 2 * mx),
+            my,
+            mx,
+        )
+    }
+
+    /// Intrinsics of the full-resolution GT grid of camera `view`: the
+    /// loader's `out[i, j] = in[2i, 2j]` then crop at `(m_y, m_x)` maps image
+    /// pixel `(x, y)` to full pixel `(2 (x + m_x), 2 (y + m_y))`, so
+    /// `K_full` rows 0–1 are `2 · K` with the centre shifted by the margin.
+    pub fn dtu_full_intrinsic(&self, view: usize) -> Matrix3<f64> {
+        let (_, _, my, mx) = self.dtu_full_geometry();
+        let k = &self.cameras[view].k;
+        let mut full = *k;
+        for c in 0..3 {
+            full[(0, c)] = 2.0 * k[(0, c)];
+            full[(1, c)] = 2.0 * k[(1, c)];
+        }
+        full[(0, 2)] = 2.0 * (k[(0, 2)] + mx as f64);
+        full[(1, 2)] = 2.0 * (k[(1, 2)] + my as f64);
+        full
+    }
+}
