@@ -13,3 +13,4 @@ pub mod conv;
 pub(crate) mod nn_test_util;
 pub mod grid_sample;
 pub mod batch_norm;
+pub mod interpolate;
