@@ -14,3 +14,6 @@ pub(crate) mod nn_test_util;
 pub mod grid_sample;
 pub mod batch_norm;
 pub mod interpolate;
+pub mod layout;
+pub mod matmul;
+pub mod softmax;
