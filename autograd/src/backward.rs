@@ -50,8 +50,8 @@ impl<T: Element> Var<T> {
                 let mut grad = leaf.grad.borrow_mut();
                 accumulate(&mut grad, seed).map_err(|source| AutogradError::Backward {
                     op: "leaf",
-                    node: self.node_id().unwrap_or(NodeId(0)),
-                    source,
+                    node: None,
+                    source: Box::new(source),
                 })
             }
             Origin::Recorded { tape, id } => {
@@ -81,8 +81,8 @@ impl<T: Element> Var<T> {
                     let op_name = node.op.name();
                     let wrap = |source: TensorError| AutogradError::Backward {
                         op: op_name,
-                        node: node_id,
-                        source,
+                        node: Some(node_id),
+                        source: Box::new(source),
                     };
                     for (input, d_input) in vjp(node.op, d_out).map_err(wrap)? {
                         accumulate(&mut grads[input.0], d_input).map_err(wrap)?;

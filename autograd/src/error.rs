@@ -21,17 +21,22 @@ impl fmt::Display for Operand {
     }
 }
 
+/// A kernel that rejected its inputs: the op, its operands and the kernel's
+/// error. Boxed inside [`AutogradError::Op`] to keep `Result`s small.
+#[derive(Debug, Clone, PartialEq)]
+pub struct OpFailure {
+    pub op: &'static str,
+    pub inputs: Vec<Operand>,
+    pub source: TensorError,
+}
+
 /// Everything that can go wrong while recording or differentiating. Each
 /// variant names the op and the node ids involved (the same ids `dump()`
 /// prints), and kernel failures carry the kernel's own [`TensorError`].
 #[derive(Debug, Clone, PartialEq)]
 pub enum AutogradError {
     /// A kernel rejected its inputs (shape mismatch, bad axis, bad reshape, …).
-    Op {
-        op: &'static str,
-        inputs: Vec<Operand>,
-        source: TensorError,
-    },
+    Op(Box<OpFailure>),
     /// An input was recorded on a graph that `backward` has already consumed;
     /// `detach()` it to use its value as a constant.
     GraphConsumed { op: &'static str, node: NodeId },
@@ -52,8 +57,9 @@ pub enum AutogradError {
     /// A vector-Jacobian product failed while running `backward` at `node`.
     Backward {
         op: &'static str,
-        node: NodeId,
-        source: TensorError,
+        /// `None` when the output itself is a leaf.
+        node: Option<NodeId>,
+        source: Box<TensorError>,
     },
     /// A gradient check was set up wrongly (input count, shapes, config).
     Gradcheck { message: String },
@@ -62,7 +68,8 @@ pub enum AutogradError {
 impl fmt::Display for AutogradError {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         match self {
-            AutogradError::Op { op, inputs, source } => {
+            AutogradError::Op(failure) => {
+                let OpFailure { op, inputs, source } = failure.as_ref();
                 write!(f, "{op}(")?;
                 for (i, input) in inputs.iter().enumerate() {
                     if i > 0 {
@@ -97,7 +104,7 @@ impl fmt::Display for AutogradError {
                 describe(*node)
             ),
             AutogradError::Backward { op, node, source } => {
-                write!(f, "backward of {node} {op} failed: {source}")
+                write!(f, "backward of {} {op} failed: {source}", describe(*node))
             }
             AutogradError::Gradcheck { message } => write!(f, "gradcheck: {message}"),
         }
@@ -108,14 +115,21 @@ fn describe(node: Option<NodeId>) -> String {
     node.map_or_else(|| "leaf".to_string(), |id| id.to_string())
 }
 
-impl std::error::Error for AutogradError {
-    fn source(&self) -> Option<&(dyn std::error::Error + 'static)> {
+impl AutogradError {
+    /// The kernel error underneath, if a kernel failed.
+    pub fn tensor_error(&self) -> Option<&TensorError> {
         match self {
-            AutogradError::Op { source, .. } | AutogradError::Backward { source, .. } => {
-                Some(source)
-            }
+            AutogradError::Op(failure) => Some(&failure.source),
+            AutogradError::Backward { source, .. } => Some(source),
             _ => None,
         }
+    }
+}
+
+impl std::error::Error for AutogradError {
+    fn source(&self) -> Option<&(dyn std::error::Error + 'static)> {
+        self.tensor_error()
+            .map(|e| e as &(dyn std::error::Error + 'static))
     }
 }
 

@@ -238,7 +238,7 @@ pub fn compare_gradients(
             ),
         });
     }
-    if !(config.eps > 0.0) {
+    if config.eps.is_nan() || config.eps <= 0.0 {
         return Err(AutogradError::Gradcheck {
             message: format!("eps must be positive, got {}", config.eps),
         });
@@ -291,7 +291,7 @@ pub fn compare_gradients(
             failures: 0,
         };
         let record = |report: &mut InputReport, m: Mismatch| {
-            if !(m.error <= m.allowed) {
+            if m.error.is_nan() || m.error > m.allowed {
                 report.failures += 1;
             }
             if report.worst.as_ref().is_none_or(|w| m.ratio() > w.ratio()) {

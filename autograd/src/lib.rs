@@ -41,6 +41,6 @@ pub mod ops;
 pub mod tape;
 mod var;
 
-pub use error::{AutogradError, Operand, Result};
+pub use error::{AutogradError, OpFailure, Operand, Result};
 pub use tape::{dump, is_recording, no_grad, NoGradGuard, NodeId};
 pub use var::Var;

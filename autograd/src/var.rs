@@ -1,7 +1,7 @@
 //! [`Var`]: a tensor value plus where it came from (constant, leaf, or a node
 //! on a tape), and the recording context every op wrapper goes through.
 
-use crate::error::{AutogradError, Operand, Result};
+use crate::error::{AutogradError, OpFailure, Operand, Result};
 use crate::op::Op;
 use crate::tape::{current_tape, is_recording, live_tape, NodeId, TapeRef};
 use std::cell::{Cell, Ref, RefCell};
@@ -279,7 +279,7 @@ impl<T: Element> OpCtx<T> {
 
     /// Wraps a kernel error with this op's name and operands.
     pub(crate) fn fail(&self, source: TensorError) -> AutogradError {
-        AutogradError::Op {
+        AutogradError::Op(Box::new(OpFailure {
             op: self.op,
             inputs: self
                 .ids
@@ -291,7 +291,7 @@ impl<T: Element> OpCtx<T> {
                 })
                 .collect(),
             source,
-        }
+        }))
     }
 
     /// Runs a kernel result through [`fail`](Self::fail).

@@ -1,8 +1,15 @@
 //! Errors name the op, the shapes and the node ids of the inputs, and wrap
 //! the kernel's own error.
 
-use autograd::{AutogradError, NodeId, Operand, Var};
+use autograd::{AutogradError, NodeId, OpFailure, Operand, Var};
 use tensor::{Tensor, TensorError};
+
+fn op_failure(err: &AutogradError) -> &OpFailure {
+    match err {
+        AutogradError::Op(failure) => failure,
+        other => panic!("expected a kernel failure, got {other:?}"),
+    }
+}
 
 fn ones(shape: &[usize]) -> Tensor<f32> {
     Tensor::ones(shape)
@@ -14,12 +21,12 @@ fn shape_mismatch_names_op_shapes_and_ids() {
     let h = a.exp().unwrap(); // #1
     let b = Var::constant(ones(&[4]));
     let err = h.add(&b).unwrap_err();
-    let AutogradError::Op { op, inputs, source } = &err else {
+    let AutogradError::Op(failure) = &err else {
         panic!("expected an op error, got {err:?}");
     };
-    assert_eq!(*op, "add");
+    assert_eq!(failure.op, "add");
     assert_eq!(
-        inputs,
+        &failure.inputs,
         &vec![
             Operand {
                 node: Some(NodeId(1)),
@@ -32,7 +39,7 @@ fn shape_mismatch_names_op_shapes_and_ids() {
         ]
     );
     assert!(matches!(
-        source,
+        failure.source,
         TensorError::ShapeMismatch { op: "add", .. }
     ));
     let text = err.to_string();
@@ -54,59 +61,35 @@ fn matmul_inner_dimension_mismatch() {
         text.starts_with("matmul(#0 [2, 3], #1 [4, 5]) failed: matmul"),
         "{text}"
     );
-    assert!(matches!(
-        err,
-        AutogradError::Op {
-            op: "matmul",
-            source: TensorError::ShapeMismatch { .. },
-            ..
-        }
-    ));
+    let failure = op_failure(&err);
+    assert_eq!(failure.op, "matmul");
+    assert!(matches!(failure.source, TensorError::ShapeMismatch { .. }));
 }
 
 #[test]
 fn bad_axis() {
     let x = Var::leaf(ones(&[2, 3]));
     let err = x.sum(&[2], false).unwrap_err();
+    let failure = op_failure(&err);
+    assert_eq!(failure.op, "sum");
     assert!(
-        matches!(
-            &err,
-            AutogradError::Op {
-                op: "sum",
-                source: TensorError::BadAxis { axis: 2, .. },
-                ..
-            }
-        ),
+        matches!(failure.source, TensorError::BadAxis { axis: 2, .. }),
         "{err:?}"
     );
     assert!(err.to_string().contains("#0 [2, 3]"), "{err}");
-    assert!(matches!(
-        x.softmax(-3),
-        Err(AutogradError::Op { op: "softmax", .. })
-    ));
-    assert!(matches!(
-        x.max(5, false),
-        Err(AutogradError::Op { op: "max", .. })
-    ));
-    assert!(matches!(
-        x.narrow(0, 1, 2),
-        Err(AutogradError::Op { op: "narrow", .. })
-    ));
+    assert_eq!(op_failure(&x.softmax(-3).unwrap_err()).op, "softmax");
+    assert_eq!(op_failure(&x.max(5, false).unwrap_err()).op, "max");
+    assert_eq!(op_failure(&x.narrow(0, 1, 2).unwrap_err()).op, "narrow");
 }
 
 #[test]
 fn bad_reshape() {
     let x = Var::leaf(ones(&[2, 3]));
     let err = x.reshape(&[4, 2]).unwrap_err();
+    let failure = op_failure(&err);
+    assert_eq!(failure.op, "reshape");
     assert!(
-        matches!(
-            &err,
-            AutogradError::Op {
-                op: "reshape",
-                source: TensorError::BadReshape { .. },
-                ..
-            }
-        ),
+        matches!(failure.source, TensorError::BadReshape { .. }),
         "{err:?}"
     );
     assert!(err.to_string().contains("cannot reshape [2, 3]"), "{err}");

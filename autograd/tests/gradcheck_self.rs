@@ -18,8 +18,8 @@ fn cube(v: &[Var<f64>]) -> autograd::Result<Var<f64>> {
 fn analytic_gradient_of_a_cube_is_three_x_squared_times_r() {
     let x = uniform(&[2, 3], 1, -1.0, 1.0);
     let config = GradcheckConfig::default();
-    let r = output_weights(&cube, &[x.clone()], &config).unwrap();
-    let grads = analytic_gradients(&cube, &[x.clone()], &r).unwrap();
+    let r = output_weights(&cube, std::slice::from_ref(&x), &config).unwrap();
+    let grads = analytic_gradients(&cube, std::slice::from_ref(&x), &r).unwrap();
     for ((g, xv), rv) in grads[0].data().iter().zip(x.data()).zip(r.data()) {
         let expected = 3.0 * xv * xv * rv;
         assert!((g - expected).abs() < 1e-12, "{g} vs {expected}");
@@ -112,14 +112,19 @@ fn a_missing_gradient_path_fails() {
 fn setup_errors_are_reported() {
     let x = uniform(&[2], 8, 0.0, 1.0);
     let f = |v: &[Var<f64>]| v[0].exp();
-    let bad = compare_gradients(&f, &[x.clone()], &[], &GradcheckConfig::default());
+    let bad = compare_gradients(
+        &f,
+        std::slice::from_ref(&x),
+        &[],
+        &GradcheckConfig::default(),
+    );
     assert!(matches!(
         bad,
         Err(autograd::AutogradError::Gradcheck { .. })
     ));
     let wrong_shape = compare_gradients(
         &f,
-        &[x.clone()],
+        std::slice::from_ref(&x),
         &[Tensor::zeros(&[3])],
         &GradcheckConfig::default(),
     );

@@ -168,7 +168,7 @@ fn recording_saves_exactly_what_backward_needs_and_releases_it() {
     // below the recorded size plus a few gradient buffers.
     assert!(peak_extra <= (PAIRS + 3) * BUFFER + SLACK, "{peak_extra} B");
     assert!(
-        after >= BUFFER && after <= BUFFER + SLACK,
+        (BUFFER..=BUFFER + SLACK).contains(&after),
         "{after} B left after backward"
     );
     let grad = x.grad().unwrap();

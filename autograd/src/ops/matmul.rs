@@ -48,6 +48,10 @@ fn transpose_last<T: Element>(x: &Tensor<T>) -> tensor::Result<Tensor<T>> {
     layout::permute(x, &perm)
 }
 
+/// A fused backward kernel: `(a, b, d_out) → (d_a, d_b)`.
+type ProductBackward<T> =
+    fn(&Tensor<T>, &Tensor<T>, &Tensor<T>) -> tensor::Result<(Tensor<T>, Tensor<T>)>;
+
 /// Shared by `matmul` and `bmm`: both gradients through the fused backward
 /// kernel when both are needed, otherwise only the one that is.
 fn product_vjp<T: Element>(
@@ -57,7 +61,7 @@ fn product_vjp<T: Element>(
     b_value: Option<Rc<Tensor<T>>>,
     d_out: Tensor<T>,
     product: fn(&Tensor<T>, &Tensor<T>) -> tensor::Result<Tensor<T>>,
-    backward: fn(&Tensor<T>, &Tensor<T>, &Tensor<T>) -> tensor::Result<(Tensor<T>, Tensor<T>)>,
+    backward: ProductBackward<T>,
 ) -> tensor::Result<InputGrads<T>> {
     match (a, b, a_value, b_value) {
         (Some(a), Some(b), Some(a_value), Some(b_value)) => {

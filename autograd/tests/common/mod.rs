@@ -27,7 +27,7 @@ pub fn signed_away_from_zero(shape: &[usize], seed: u64) -> Tensor<f64> {
 }
 
 /// Runs the default gradient check and fails the test with its report.
-pub fn check(f: impl CheckedFn, inputs: &[Tensor<f64>]) {
-    let report = gradcheck(f, inputs, &GradcheckConfig::default()).expect("f runs");
+pub fn check<const N: usize>(f: impl CheckedFn, inputs: [Tensor<f64>; N]) {
+    let report = gradcheck(f, &inputs, &GradcheckConfig::default()).expect("f runs");
     assert!(report.passed(), "{report}");
 }
