@@ -116,8 +116,51 @@ impl<T> SharedMut<T> {
     }
 }
 
-/// Gathers the kernel-volume rows of one input channel plane `x [D, H, W]` for a
-/// tile into `col [k_vol, rows·W_out]` (zeros where the tap falls in the padding).
+/// Where, inside a *phase-split* input row, output column `lo` of tap `kw`
+/// reads. A phase-split row stores the samples `iw ≡ 0 (mod s)` first, then
+/// `iw ≡ 1`, …, so the taps of a strided conv read contiguous runs (a plain
+/// copy instead of a strided gather). For stride 1 it is the row itself.
+fn phase_start(g: &Geometry, kw: usize, lo: usize) -> usize {
+    let (s, w_in) = (g.stride[2], g.input[2]);
+    let iw = lo * s + kw - g.padding[2];
+    let phase = iw % s;
+    // phases before `phase` hold ⌈(w_in − q)/s⌉ samples each
+    let before: usize = (0..phase).map(|q| (w_in - q.min(w_in)).div_ceil(s)).sum();
+    before + iw / s
+}
+
+/// Rewrites every row of length `w` of `x` in phase-split order (see
+/// [`phase_start`]); `split_rows(x, w, 1)` would be the identity.
+fn split_rows<T: Element>(x: &[T], w: usize, s: usize) -> Vec<T> {
+    let mut out = vec![T::zero(); x.len()];
+    out.par_chunks_mut(w)
+        .zip(x.par_chunks(w))
+        .for_each(|(dst, src)| {
+            let mut k = 0;
+            for phase in 0..s.min(w) {
+                for &v in src[phase..].iter().step_by(s) {
+                    dst[k] = v;
+                    k += 1;
+                }
+            }
+        });
+    out
+}
+
+/// The inverse of [`split_rows`] on one row.
+fn merge_row<T: Element>(split: &[T], s: usize, row: &mut [T]) {
+    let mut k = 0;
+    for phase in 0..s.min(row.len()) {
+        for v in row[phase..].iter_mut().step_by(s) {
+            *v = split[k];
+            k += 1;
+        }
+    }
+}
+
+/// Gathers the kernel-volume rows of one (phase-split) input channel plane
+/// `x [D, H, W]` for a tile into `col [k_vol, rows·W_out]` (zeros where the
+/// tap falls in the padding).
 fn im2col_plane<T: Element>(g: &Geometry, x: &[T], t: Tile, col: &mut [T]) {
     let [_, h_in, w_in] = g.input;
     let w_out = g.output[2];
@@ -133,7 +176,7 @@ fn im2col_plane<T: Element>(g: &Geometry, x: &[T], t: Tile, col: &mut [T]) {
                     continue;
                 };
                 let (lo, hi) = g.valid_columns(kw);
-                let s = g.stride[2];
+                let start = if lo < hi { phase_start(g, kw, lo) } else { 0 };
                 for (j, row) in dst.chunks_exact_mut(w_out).enumerate() {
                     let Some(ih) = g.input_index(1, t.oh0 + j, kh) else {
                         row.fill(T::zero());
@@ -142,17 +185,7 @@ fn im2col_plane<T: Element>(g: &Geometry, x: &[T], t: Tile, col: &mut [T]) {
                     let src = &x[(id * h_in + ih) * w_in..][..w_in];
                     row[..lo].fill(T::zero());
                     row[hi..].fill(T::zero());
-                    if lo == hi {
-                        continue;
-                    }
-                    let start = lo * s + kw - g.padding[2];
-                    if s == 1 {
-                        row[lo..hi].copy_from_slice(&src[start..start + hi - lo]);
-                    } else {
-                        for (v, &x) in row[lo..hi].iter_mut().zip(src[start..].iter().step_by(s)) {
-                            *v = x;
-                        }
-                    }
+                    row[lo..hi].copy_from_slice(&src[start..start + hi - lo]);
                 }
             }
         }
@@ -160,7 +193,7 @@ fn im2col_plane<T: Element>(g: &Geometry, x: &[T], t: Tile, col: &mut [T]) {
 }
 
 /// The adjoint of [`im2col_plane`]: scatter-adds `col [k_vol, rows·W_out]` into
-/// one input channel plane `x [D, H, W]`.
+/// one (phase-split) input channel plane `x [D, H, W]`.
 fn col2im_plane<T: Element>(g: &Geometry, col: &[T], t: Tile, x: &mut [T]) {
     let [_, h_in, w_in] = g.input;
     let w_out = g.output[2];
@@ -176,25 +209,24 @@ fn col2im_plane<T: Element>(g: &Geometry, col: &[T], t: Tile, x: &mut [T]) {
                 if lo == hi {
                     continue;
                 }
-                let s = g.stride[2];
-                let start = lo * s + kw - g.padding[2];
+                let start = phase_start(g, kw, lo);
                 for (j, row) in src.chunks_exact(w_out).enumerate() {
                     let Some(ih) = g.input_index(1, t.oh0 + j, kh) else {
                         continue;
                     };
-                    let dst = &mut x[(id * h_in + ih) * w_in..][..w_in];
-                    if s == 1 {
-                        for (d, &v) in dst[start..start + hi - lo].iter_mut().zip(&row[lo..hi]) {
-                            *d += v;
-                        }
-                    } else {
-                        for (d, &v) in dst[start..].iter_mut().step_by(s).zip(&row[lo..hi]) {
-                            *d += v;
-                        }
-                    }
+                    let dst = &mut x[(id * h_in + ih) * w_in + start..][..hi - lo];
+                    add_assign(dst, &row[lo..hi]);
                 }
             }
         }
+    }
+}
+
+/// `dst += src`, element-wise.
+#[inline]
+fn add_assign<T: Element>(dst: &mut [T], src: &[T]) {
+    for (d, &v) in dst.iter_mut().zip(src) {
+        *d += v;
     }
 }
 
@@ -209,6 +241,13 @@ pub(super) fn conv_forward<T: Element>(g: &Geometry, x: &[T], w: &[T], y: &mut [
     let rows = g.rows_per_tile(col_rows);
     let tiles = g.batch * g.tiles_per_image(rows);
     let (in_plane, out_plane, w_out) = (g.in_plane(), g.out_plane(), g.output[2]);
+    let split;
+    let x = if g.stride[2] > 1 {
+        split = split_rows(x, g.input[2], g.stride[2]);
+        &split[..]
+    } else {
+        x
+    };
     let y_ptr = SharedMut(y.as_mut_ptr());
     (0..tiles).into_par_iter().for_each_init(
         || vec![T::zero(); col_rows * rows * w_out],
@@ -260,10 +299,25 @@ pub(super) fn conv_adjoint<T: Element>(g: &Geometry, dy: &[T], w: &[T], dx: &mut
     let rows = g.rows_per_tile(k_vol.max(g.c_out));
     let tiles = g.tiles_per_image(rows);
     let (in_plane, out_plane, w_out) = (g.in_plane(), g.out_plane(), g.output[2]);
+    let (s, w_in) = (g.stride[2], g.input[2]);
     dx.par_chunks_mut(in_plane).enumerate().for_each_init(
-        || vec![T::zero(); k_vol * rows * w_out],
-        |dcol, (plane_index, dx_plane)| {
+        || {
+            let split_plane = if s > 1 { in_plane } else { 0 };
+            (
+                vec![T::zero(); k_vol * rows * w_out],
+                vec![T::zero(); split_plane],
+            )
+        },
+        |(dcol, split), (plane_index, dx_plane)| {
             let (b, ci) = (plane_index / g.c_in, plane_index % g.c_in);
+            // Strided convs scatter into a phase-split plane (contiguous adds),
+            // merged back into `dx_plane` at the end.
+            let target: &mut [T] = if s > 1 {
+                split.fill(T::zero());
+                split
+            } else {
+                dx_plane
+            };
             for index in 0..tiles {
                 let t = g.tile(index, rows);
                 let n = t.rows * w_out;
@@ -289,7 +343,15 @@ pub(super) fn conv_adjoint<T: Element>(g: &Geometry, dy: &[T], w: &[T], dx: &mut
                         1,
                     );
                 }
-                col2im_plane(g, dcol, Tile { b, ..t }, dx_plane);
+                col2im_plane(g, dcol, Tile { b, ..t }, target);
+            }
+            if s > 1 {
+                for (row, split_row) in dx_plane
+                    .chunks_exact_mut(w_in)
+                    .zip(split.chunks_exact(w_in))
+                {
+                    merge_row(split_row, s, row);
+                }
             }
         },
     );
@@ -306,6 +368,13 @@ pub(super) fn conv_weight_grad<T: Element>(g: &Geometry, x: &[T], dy: &[T]) -> V
     let tiles = g.batch * g.tiles_per_image(rows);
     let (in_plane, out_plane, w_out) = (g.in_plane(), g.out_plane(), g.output[2]);
     let w_len = g.c_out * col_rows;
+    let split;
+    let x = if g.stride[2] > 1 {
+        split = split_rows(x, g.input[2], g.stride[2]);
+        &split[..]
+    } else {
+        x
+    };
     (0..tiles)
         .into_par_iter()
         .fold(
