@@ -161,11 +161,11 @@ pub(crate) fn assemble(
                     p.push(v.extrinsic[(r, c)] as f32);
                 }
             }
-            for r in 0..4 {
-                for c in 0..4 {
-                    p.push(if r < 3 && c < 3 { k[r][c] } else { 0.0 });
-                }
+            // P[1] = [K 0; 0 0 0 0]: the stage intrinsic, zeros elsewhere.
+            for row in k {
+                p.extend_from_slice(&[row[0], row[1], row[2], 0.0]);
             }
+            p.extend_from_slice(&[0.0; 4]);
         }
     }
     let [p1, p2, p3] = proj;

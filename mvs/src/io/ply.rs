@@ -187,6 +187,20 @@ pub fn parse_ply(path: &Path, bytes: &[u8]) -> Result<PointCloud> {
         format,
     };
     for e in &elements[..vertex_index] {
+        // Each record takes at least one line or byte (or none, for a
+        // property-less element): a count beyond the file size is corrupt.
+        if e.count > bytes.len() {
+            return Err(MvsError::parse(
+                path,
+                "header",
+                format!(
+                    "element `{}` of {} records cannot fit in {} bytes",
+                    e.name,
+                    e.count,
+                    bytes.len()
+                ),
+            ));
+        }
         if e.properties.iter().any(|(_, t)| t.is_none()) {
             return Err(MvsError::parse(
                 path,

@@ -266,8 +266,8 @@ pub fn lights() -> [Light; 7] {
         let a = (-45.0 + 15.0 * l as f64).to_radians();
         Light {
             direction: Vector3::new(a.sin(), -0.5, -a.cos()).normalize(),
-            ambient: 0.30 + 0.04 * l as f64,
-            diffuse: 0.80 - 0.07 * l as f64,
+            ambient: 0.45 - 0.03 * l as f64,
+            diffuse: 0.75 - 0.06 * l as f64,
         }
     })
 }
@@ -391,7 +391,7 @@ impl SynthScene {
             Vector3::new(rng.gen_range(-0.15..0.15), rng.gen_range(-0.15..0.15), -1.0).normalize();
         objects.push(Object {
             shape: Shape::Plane {
-                point: Vector3::new(0.0, 0.0, rng.gen_range(170.0..190.0) * unit),
+                point: Vector3::new(0.0, 0.0, rng.gen_range(150.0..170.0) * unit),
                 normal,
             },
             texture: texture(&mut rng),

@@ -73,7 +73,7 @@ impl Texture {
             let lambda = self.finest * (1u64 << k) as f64;
             dev += value_noise(p / lambda, self.seed.wrapping_add(k as u64)) - 0.5;
         }
-        let contrast = 1.6 * dev / (self.octaves.max(1) as f64).sqrt();
+        let contrast = 1.3 * dev / (self.octaves.max(1) as f64).sqrt();
         let mut rgb = [0.0; 3];
         for (c, out) in rgb.iter_mut().enumerate() {
             // A coarse per-channel variation so colours, not only brightness, vary.
