@@ -15,8 +15,11 @@ use crate::{Element, Tensor};
 
 /// Builds the broadcast output of `N` operands with `f` applied per position.
 ///
-/// Same-shape operands are zipped as flat slices; otherwise a [`StridedWalk`]
-/// reads each operand through its broadcast strides, one innermost run at a time.
+/// Same-shape operands are zipped as flat slices. Otherwise a [`StridedWalk`]
+/// cuts the output into runs along its innermost (coalesced) axis; an operand
+/// that does not advance contiguously along a run (a broadcast constant, step
+/// 0, or a strided one) is first staged into a small contiguous scratch
+/// buffer, so the arithmetic loop always zips plain slices and vectorises.
 fn broadcast_map<T, const N: usize, F>(
     inputs: [&Tensor<T>; N],
     out_shape: &[usize],
@@ -29,10 +32,9 @@ where
     let mut out = vec![T::zero(); numel(out_shape)];
     if inputs.iter().all(|t| t.shape() == out_shape) {
         fill_chunks(&mut out, 1, |start, chunk| {
-            let srcs: [&[T]; N] = std::array::from_fn(|k| &inputs[k].data()[start..]);
-            for (j, o) in chunk.iter_mut().enumerate() {
-                *o = f(std::array::from_fn(|k| srcs[k][j]));
-            }
+            let n = chunk.len();
+            let srcs: [&[T]; N] = std::array::from_fn(|k| &inputs[k].data()[start..start + n]);
+            zip_apply(chunk, srcs, &f);
         });
     } else {
         let stride_lists: [Vec<usize>; N] =
@@ -41,17 +43,48 @@ where
             StridedWalk::new(out_shape, std::array::from_fn(|k| &stride_lists[k][..]));
         let steps = walk.inner_strides();
         fill_chunks(&mut out, 1, |start, chunk| {
-            walk.for_each_run(start, start + chunk.len(), |pos, len, offsets| {
-                let dst = &mut chunk[pos - start..pos - start + len];
-                // Each operand either advances with the run or stays put (step 0).
-                let srcs: [&[T]; N] = std::array::from_fn(|k| &inputs[k].data()[offsets[k]..]);
-                for (j, o) in dst.iter_mut().enumerate() {
-                    *o = f(std::array::from_fn(|k| srcs[k][j * steps[k]]));
+            // One scratch buffer per staged operand, reused by every run of the chunk.
+            let mut scratch: [Vec<T>; N] = std::array::from_fn(|k| {
+                if steps[k] == 1 {
+                    Vec::new()
+                } else {
+                    Vec::with_capacity(chunk.len())
                 }
+            });
+            walk.for_each_run(start, start + chunk.len(), |pos, len, offsets| {
+                for k in (0..N).filter(|&k| steps[k] != 1) {
+                    let data = inputs[k].data();
+                    scratch[k].clear();
+                    if steps[k] == 0 {
+                        scratch[k].resize(len, data[offsets[k]]);
+                    } else {
+                        let strided = data[offsets[k]..].iter().step_by(steps[k]).take(len);
+                        scratch[k].extend(strided);
+                    }
+                }
+                let srcs: [&[T]; N] = std::array::from_fn(|k| {
+                    if steps[k] == 1 {
+                        &inputs[k].data()[offsets[k]..offsets[k] + len]
+                    } else {
+                        &scratch[k][..]
+                    }
+                });
+                zip_apply(&mut chunk[pos - start..pos - start + len], srcs, &f);
             });
         });
     }
     Tensor::from_vec(out_shape, out).expect("output buffer has the broadcast length")
+}
+
+/// `dst[j] = f([srcs[0][j], …])`; every slice has `dst`'s length.
+#[inline(always)]
+fn zip_apply<T: Element, const N: usize>(dst: &mut [T], srcs: [&[T]; N], f: &impl Fn([T; N]) -> T) {
+    let n = dst.len();
+    // Re-slicing to `n` lets the compiler drop the bounds checks.
+    let srcs: [&[T]; N] = std::array::from_fn(|k| &srcs[k][..n]);
+    for (j, o) in dst.iter_mut().enumerate() {
+        *o = f(std::array::from_fn(|k| srcs[k][j]));
+    }
 }
 
 /// Errors unless `d_out` has the shape the forward produced.

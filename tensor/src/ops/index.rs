@@ -2,7 +2,7 @@
 //! their scatter-add backward functions.
 
 use crate::error::{Result, TensorError};
-use crate::ops::strided::{fill_chunks, fill_rows, AxisBlocks, StridedWalk};
+use crate::ops::strided::{fill_chunks, fill_row_pieces, fill_rows, AxisBlocks, StridedWalk};
 use crate::shape::{normalize_axis, numel, strides};
 use crate::{Element, Tensor};
 
@@ -85,10 +85,10 @@ pub fn index_select<T: Element>(x: &Tensor<T>, axis: isize, index: &Indices) -> 
     out_shape[axis] = k;
     let mut out = vec![T::zero(); numel(&out_shape)];
     let src = x.data();
-    fill_rows(&mut out, inner, |row, dst| {
+    fill_row_pieces(&mut out, inner, |row, col, dst| {
         let (o, j) = (row / k, row % k);
-        let start = (o * len + index.data()[j]) * inner;
-        dst.copy_from_slice(&src[start..start + inner]);
+        let start = (o * len + index.data()[j]) * inner + col;
+        dst.copy_from_slice(&src[start..start + dst.len()]);
     });
     Tensor::from_vec(&out_shape, out)
 }
@@ -290,6 +290,37 @@ mod tests {
                 |d| gather_backward(x.shape(), axis, &gather_index, d).unwrap(),
             );
         }
+    }
+
+    #[test]
+    fn large_selects_take_the_parallel_path_and_agree() {
+        let x = random(&[2, 5, 8000], 4, -1.0, 1.0);
+        let index = idx(&[4], &[4, 0, 4, 2]);
+        let y = index_select(&x, 1, &index).unwrap();
+        for o in 0..2 {
+            for (j, &pick) in index.data().iter().enumerate() {
+                let got = &y.data()[(o * 4 + j) * 8000..(o * 4 + j + 1) * 8000];
+                assert_eq!(
+                    got,
+                    &x.data()[(o * 5 + pick) * 8000..(o * 5 + pick + 1) * 8000]
+                );
+            }
+        }
+        let d_x = index_select_backward(x.shape(), 1, &index, &y).unwrap();
+        for o in 0..2 {
+            for (a, factor) in [(0, 1.0), (1, 0.0), (2, 1.0), (3, 0.0), (4, 2.0)] {
+                let row = (o * 5 + a) * 8000;
+                let want: Vec<f64> = x.data()[row..row + 8000]
+                    .iter()
+                    .map(|v| v * factor)
+                    .collect();
+                assert_eq!(&d_x.data()[row..row + 8000], want.as_slice());
+            }
+        }
+        let gather_index =
+            Indices::from_vec(&[2, 3, 8000], (0..48000).map(|i| (i * 3) % 5).collect()).unwrap();
+        let got = gather(&x, 1, &gather_index).unwrap();
+        assert_close(&got, &naive_gather(&x, 1, &gather_index), 0.0);
     }
 
     #[test]

@@ -4,7 +4,7 @@
 
 use crate::error::{Result, TensorError};
 use crate::ops::reduce;
-use crate::ops::strided::{fill_rows, strided_copy, AxisBlocks};
+use crate::ops::strided::{fill_row_pieces, strided_copy, AxisBlocks};
 use crate::shape::{normalize_axis, numel, strides};
 use crate::{Element, Tensor};
 
@@ -90,12 +90,19 @@ pub fn concat<T: Element>(xs: &[&Tensor<T>], axis: isize) -> Result<Tensor<T>> {
     let inner: usize = out_shape[axis + 1..].iter().product();
     let mut out = vec![T::zero(); numel(&out_shape)];
     // One output row per outer index: the pieces side by side.
-    fill_rows(&mut out, out_shape[axis] * inner, |o, row| {
+    fill_row_pieces(&mut out, out_shape[axis] * inner, |o, col, dst| {
+        // This piece covers columns col..end of the row; copy the overlap of
+        // each input's span at..at + width.
+        let end = col + dst.len();
         let mut at = 0;
         for x in xs {
-            let piece = x.shape()[axis] * inner;
-            row[at..at + piece].copy_from_slice(&x.data()[o * piece..(o + 1) * piece]);
-            at += piece;
+            let width = x.shape()[axis] * inner;
+            let (lo, hi) = (at.max(col), (at + width).min(end));
+            if lo < hi {
+                let src = &x.data()[o * width + lo - at..o * width + hi - at];
+                dst[lo - col..hi - col].copy_from_slice(src);
+            }
+            at += width;
         }
     });
     Tensor::from_vec(&out_shape, out)
@@ -167,9 +174,9 @@ pub fn narrow<T: Element>(
     out_shape[axis] = len;
     let mut out = vec![T::zero(); numel(&out_shape)];
     let src = x.data();
-    fill_rows(&mut out, len * inner, |o, row| {
-        let first = (o * n + start) * inner;
-        row.copy_from_slice(&src[first..first + len * inner]);
+    fill_row_pieces(&mut out, len * inner, |o, col, dst| {
+        let first = (o * n + start) * inner + col;
+        dst.copy_from_slice(&src[first..first + dst.len()]);
     });
     Tensor::from_vec(&out_shape, out)
 }
@@ -199,9 +206,14 @@ pub fn narrow_backward<T: Element>(
     let AxisBlocks { len: n, inner, .. } = AxisBlocks::around(x_shape, resolved, resolved);
     let mut d_x = vec![T::zero(); numel(x_shape)];
     let grad = d_out.data();
-    fill_rows(&mut d_x, n * inner, |o, row| {
-        row[start * inner..(start + len) * inner]
-            .copy_from_slice(&grad[o * len * inner..(o + 1) * len * inner]);
+    fill_row_pieces(&mut d_x, n * inner, |o, col, dst| {
+        // Overlap of this piece (col..end) with the narrowed span of the row.
+        let (span_lo, span_hi) = (start * inner, (start + len) * inner);
+        let (lo, hi) = (span_lo.max(col), span_hi.min(col + dst.len()));
+        if lo < hi {
+            let src = &grad[o * len * inner + lo - span_lo..o * len * inner + hi - span_lo];
+            dst[lo - col..hi - col].copy_from_slice(src);
+        }
     });
     Tensor::from_vec(x_shape, d_x)
 }
@@ -380,6 +392,25 @@ mod tests {
                 |d| repeat_backward(x.shape(), &reps, d).unwrap(),
             );
         }
+    }
+
+    #[test]
+    fn long_rows_split_across_tasks_agree_with_small_pieces() {
+        // B = 1: one output row of 2·3·9000 elements, cut into parallel pieces.
+        let a = random(&[1, 2, 9000], 5, -1.0, 1.0);
+        let b = random(&[1, 3, 9000], 6, -1.0, 1.0);
+        let joined = concat(&[&a, &b], 1).unwrap();
+        assert_eq!(&joined.data()[..18000], a.data());
+        assert_eq!(&joined.data()[18000..], b.data());
+        let back = concat_backward(&[a.shape().to_vec(), b.shape().to_vec()], 1, &joined).unwrap();
+        assert_eq!(back, vec![a.clone(), b.clone()]);
+        let middle = narrow(&joined, 1, 1, 3).unwrap();
+        assert_eq!(&middle.data()[..9000], &a.data()[9000..]);
+        assert_eq!(&middle.data()[9000..], &b.data()[..18000]);
+        let placed = narrow_backward(joined.shape(), 1, 1, &middle).unwrap();
+        assert!(placed.data()[..9000].iter().all(|&v| v == 0.0));
+        assert_eq!(&placed.data()[9000..36000], middle.data());
+        assert!(placed.data()[36000..].iter().all(|&v| v == 0.0));
     }
 
     #[test]

@@ -9,10 +9,10 @@
 //! The tensor is viewed as `[outer, len, inner]` around the axis. For the last
 //! axis (`inner = 1`) each row is done in one go; otherwise the per-position
 //! statistics (`m`, the exp-sum) are first reduced into `[outer, inner]`
-//! buffers with whole-row vector loops, then the output is written row by row.
+//! buffers with whole-row vector loops, then the output is written in row pieces.
 
 use crate::error::{Result, TensorError};
-use crate::ops::strided::{fill_rows, for_each_reduced_segment, AxisBlocks};
+use crate::ops::strided::{fill_row_pieces, fill_rows, for_each_reduced_segment, AxisBlocks};
 use crate::shape::normalize_axis;
 use crate::{Element, Tensor};
 
@@ -103,9 +103,10 @@ pub fn softmax<T: Element>(x: &Tensor<T>, axis: isize) -> Result<Tensor<T>> {
         let (max, exp_sum) = max_and_exp_sum(src, blocks);
         let scale: Vec<T> = exp_sum.iter().map(|&s| T::one() / s).collect();
         // Row `r` of `[outer·len, inner]` belongs to outer block `r / len`.
-        fill_rows(&mut out, inner, |row, dst| {
-            let stat = (row / len) * inner;
-            let xs = &src[row * inner..(row + 1) * inner];
+        fill_row_pieces(&mut out, inner, |row, col, dst| {
+            let stat = (row / len) * inner + col;
+            let first = row * inner + col;
+            let xs = &src[first..first + dst.len()];
             let stats = max[stat..].iter().zip(&scale[stat..]);
             for ((d, &v), (&m, &k)) in dst.iter_mut().zip(xs).zip(stats) {
                 *d = (v - m).exp() * k;
@@ -142,9 +143,10 @@ pub fn softmax_backward<T: Element>(
                 *s += yv * gv;
             }
         });
-        fill_rows(&mut d_x, inner, |row, dst| {
-            let stat = (row / len) * inner;
-            let span = row * inner..(row + 1) * inner;
+        fill_row_pieces(&mut d_x, inner, |row, col, dst| {
+            let stat = (row / len) * inner + col;
+            let first = row * inner + col;
+            let span = first..first + dst.len();
             let pairs = y[span.clone()].iter().zip(&g[span]);
             for ((d, (&yv, &gv)), &s) in dst.iter_mut().zip(pairs).zip(&dot[stat..]) {
                 *d = yv * (gv - s);
@@ -176,9 +178,10 @@ pub fn log_softmax<T: Element>(x: &Tensor<T>, axis: isize) -> Result<Tensor<T>> 
     } else {
         let (max, exp_sum) = max_and_exp_sum(src, blocks);
         let log_sum: Vec<T> = exp_sum.iter().map(|&s| s.ln()).collect();
-        fill_rows(&mut out, inner, |row, dst| {
-            let stat = (row / len) * inner;
-            let xs = &src[row * inner..(row + 1) * inner];
+        fill_row_pieces(&mut out, inner, |row, col, dst| {
+            let stat = (row / len) * inner + col;
+            let first = row * inner + col;
+            let xs = &src[first..first + dst.len()];
             let stats = max[stat..].iter().zip(&log_sum[stat..]);
             for ((d, &v), (&m, &l)) in dst.iter_mut().zip(xs).zip(stats) {
                 *d = (v - m) - l;
@@ -215,9 +218,10 @@ pub fn log_softmax_backward<T: Element>(
                 *s += gv;
             }
         });
-        fill_rows(&mut d_x, inner, |row, dst| {
-            let stat = (row / len) * inner;
-            let span = row * inner..(row + 1) * inner;
+        fill_row_pieces(&mut d_x, inner, |row, col, dst| {
+            let stat = (row / len) * inner + col;
+            let first = row * inner + col;
+            let span = first..first + dst.len();
             let pairs = y[span.clone()].iter().zip(&g[span]);
             for ((d, (&yv, &gv)), &s) in dst.iter_mut().zip(pairs).zip(&total[stat..]) {
                 *d = gv - yv.exp() * s;

@@ -60,6 +60,26 @@ where
     }
 }
 
+/// Fills `out`, viewed as rows of `row_len` elements, piece by piece:
+/// `fill_piece(row, col, piece)` writes `out[row · row_len + col ..][..piece.len()]`.
+/// Unlike [`fill_rows`], long rows are cut across tasks, so even a single
+/// huge row (`B = 1` copies) runs in parallel.
+pub(crate) fn fill_row_pieces<T, F>(out: &mut [T], row_len: usize, fill_piece: F)
+where
+    T: Send,
+    F: Fn(usize, usize, &mut [T]) + Sync + Send,
+{
+    if row_len == 0 {
+        return;
+    }
+    let blocks = AxisBlocks {
+        outer: out.len() / row_len,
+        len: 1,
+        inner: row_len,
+    };
+    for_each_reduced_segment(out, blocks, fill_piece);
+}
+
 /// Row-major strides of `shape` as seen from the broadcast shape `out_shape`:
 /// axes missing on the left or of size 1 get stride 0. The caller has checked
 /// that `shape` broadcasts to `out_shape`.
