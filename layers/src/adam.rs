@@ -215,6 +215,17 @@ impl<T: Element> Adam<T> {
                     found: format!("a gradient of shape {:?}", grad.shape()),
                 });
             }
+            // Restored state (from_parts) must fit too.
+            if let Some(slot) = self.state.get(name) {
+                if slot.exp_avg.shape() != grad.shape() {
+                    return Err(LayersError::BadTensor {
+                        op: "Adam::step",
+                        name: name.into(),
+                        expected: format!("optimizer state of shape {:?}", grad.shape()),
+                        found: format!("state of shape {:?}", slot.exp_avg.shape()),
+                    });
+                }
+            }
         }
 
         let c = self.config;
@@ -341,6 +352,23 @@ mod tests {
         }
         // Nothing changed by the refused steps.
         assert_eq!(p.tensor("w").unwrap().data(), &[1.0]);
+    }
+
+    #[test]
+    fn restored_state_of_another_shape_is_an_error() {
+        let mut state = BTreeMap::new();
+        state.insert(
+            "w".to_string(),
+            AdamSlot {
+                step: 1,
+                exp_avg: Tensor::zeros(&[3]),
+                exp_avg_sq: Tensor::zeros(&[3]),
+            },
+        );
+        let mut adam = Adam::from_parts(AdamConfig::default(), state).unwrap();
+        let mut p = one_param(1.0);
+        let err = adam.step(&mut p, &grads(1.0)).unwrap_err();
+        assert!(err.to_string().contains("optimizer state"), "{err}");
     }
 
     #[test]

@@ -107,6 +107,21 @@ impl Array {
         Ok(array)
     }
 
+    /// The fields are public, so a hand-built array may disagree with itself.
+    fn check_len(&self, op: &'static str) -> Result<()> {
+        if checked_numel(&self.shape) == Some(self.len()) {
+            return Ok(());
+        }
+        Err(LayersError::InvalidArgument {
+            op,
+            message: format!(
+                "shape {:?} does not hold {} elements",
+                self.shape,
+                self.len()
+            ),
+        })
+    }
+
     /// Number of elements.
     pub fn len(&self) -> usize {
         match &self.data {
@@ -170,6 +185,7 @@ impl Array {
     /// is exact, f64 → f32 rounds to nearest). Integer and bool data is
     /// refused: silently turning labels or masks into floats hides bugs.
     pub fn to_tensor<T: Element>(&self) -> Result<Tensor<T>> {
+        self.check_len("Array::to_tensor")?;
         let data: Vec<T> = match &self.data {
             ArrayData::F32(v) => v.iter().map(|&x| T::of(x as f64)).collect(),
             ArrayData::F64(v) => v.iter().map(|&x| T::of(x)).collect(),
@@ -187,6 +203,7 @@ impl Array {
 
     /// An integer tensor; I64 and I32 data are accepted.
     pub fn to_int(&self) -> Result<IntTensor> {
+        self.check_len("Array::to_int")?;
         let data = match &self.data {
             ArrayData::I64(v) => v.clone(),
             ArrayData::I32(v) => v.iter().map(|&x| x as i64).collect(),
@@ -652,6 +669,35 @@ impl<T: Element> Params<T> {
     }
 }
 
+/// One line per entry (`name  kind dtype[shape]`), then the totals: the
+/// audit view of a model's state.
+impl<T: Element> std::fmt::Display for Params<T> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let width = self.names().map(str::len).max().unwrap_or(0);
+        for (name, e) in self.iter() {
+            let kind = match (e.kind, e.requires_grad) {
+                (Kind::Parameter, true) => "param",
+                (Kind::Parameter, false) => "frozen",
+                (Kind::Buffer, _) => "buffer",
+            };
+            writeln!(
+                f,
+                "{name:<width$}  {kind:<6} {}{:?}",
+                e.value.dtype(),
+                e.value.shape()
+            )?;
+        }
+        write!(
+            f,
+            "{} entries, {} trainable scalars, {} parameter scalars, {} buffer scalars",
+            self.len(),
+            self.num_trainable(),
+            self.num_parameters(),
+            self.num_buffer_elements()
+        )
+    }
+}
+
 /// Gradient store: parameter name → gradient tensor (PyTorch's `p.grad`
 /// for every parameter at once). The tape fills it; the optimiser reads it.
 #[derive(Debug, Clone, PartialEq)]
@@ -800,6 +846,45 @@ mod tests {
             p.get("c.bn.num_batches_tracked").unwrap().value().dtype(),
             "i64"
         );
+    }
+
+    #[test]
+    fn display_lists_every_entry_and_the_totals() {
+        let mut p = bn_block();
+        p.set_requires_grad("c.bn.bias", false).unwrap();
+        let text = p.to_string();
+        assert!(
+            text.contains("c.conv.weight             param  f32[4, 3, 3, 3]"),
+            "{text}"
+        );
+        assert!(
+            text.contains("c.bn.bias                 frozen f32[4]"),
+            "{text}"
+        );
+        assert!(
+            text.contains("c.bn.num_batches_tracked  buffer i64[]"),
+            "{text}"
+        );
+        assert!(
+            text.ends_with(
+                "6 entries, 112 trainable scalars, 116 parameter scalars, 9 buffer scalars"
+            ),
+            "{text}"
+        );
+    }
+
+    #[test]
+    fn inconsistent_arrays_are_refused_not_panicked_on() {
+        let bogus = Array {
+            shape: vec![usize::MAX, 4],
+            data: ArrayData::F32(vec![1.0]),
+        };
+        assert!(bogus.to_tensor::<f32>().is_err());
+        let bogus = Array {
+            shape: vec![2],
+            data: ArrayData::I64(vec![1]),
+        };
+        assert!(bogus.to_int().is_err());
     }
 
     #[test]
