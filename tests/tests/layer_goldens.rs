@@ -539,6 +539,8 @@ fn reads_numpy_written_npy_files() {
     let manifest = manifest();
     let entries = manifest["npy"].as_object().unwrap();
     assert!(entries.len() >= 8);
+    let export_dir = Path::new(env!("CARGO_TARGET_TMPDIR")).join("lamvs_npy");
+    std::fs::create_dir_all(&export_dir).unwrap();
     for (name, spec) in entries {
         let path = fixture_dir().join("npy").join(format!("{name}.npy"));
         let result = npy::read(&path);
@@ -586,8 +588,10 @@ fn reads_numpy_written_npy_files() {
             (data, descr) => panic!("{name}: {descr} read as {data:?}"),
         };
         assert!(ok && array.len() == values.len(), "{name}: values differ");
-        // And back: our writer's bytes parse to the same array.
+        // And back: our writer's bytes parse to the same array. The files are
+        // kept so numpy can read them (`np.load`) for a manual cross-check.
         assert_eq!(npy::parse(&npy::to_bytes(&array)).unwrap(), array, "{name}");
+        npy::write(export_dir.join(format!("{name}.npy")), &array).unwrap();
     }
     let as_tensor: Tensor<f64> = npy::read_tensor(fixture_dir().join("npy/f4_3x4.npy")).unwrap();
     assert_eq!(as_tensor.shape(), &[3, 4]);
