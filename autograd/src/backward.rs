@@ -4,7 +4,7 @@
 
 use crate::error::{AutogradError, Result};
 use crate::op::Op;
-use crate::ops::{elementwise, index, layout, matmul, reduce, softmax};
+use crate::ops::{elementwise, index, layout, matmul, nn, reduce, softmax};
 use crate::tape::NodeId;
 use crate::var::{Origin, Var};
 use tensor::{Element, Tensor, TensorError};
@@ -205,6 +205,83 @@ fn vjp<T: Element>(op: Op<T>, d_out: Tensor<T>) -> tensor::Result<InputGrads<T>>
             axis,
             index,
         } => index::gather_vjp(x, &x_shape, axis, &index, d_out),
+        Op::Conv {
+            kind,
+            x,
+            weight,
+            has_bias: _,
+            bias,
+            x_shape,
+            weight_shape,
+            x_value,
+            weight_value,
+        } => nn::conv_vjp(
+            kind,
+            x,
+            weight,
+            bias,
+            &x_shape,
+            &weight_shape,
+            x_value,
+            weight_value,
+            d_out,
+        ),
+        Op::BatchNormTrain {
+            x,
+            weight,
+            bias,
+            x_value,
+            weight_value,
+            mean,
+            inv_std,
+        } => nn::batch_norm_train_vjp(
+            [x, weight, bias],
+            &x_value,
+            &weight_value,
+            &mean,
+            &inv_std,
+            d_out,
+        ),
+        Op::BatchNormEval {
+            x,
+            weight,
+            bias,
+            x_value,
+            weight_value,
+            running_mean,
+            running_var,
+            eps,
+        } => nn::batch_norm_eval_vjp(
+            [x, weight, bias],
+            &x_value,
+            &weight_value,
+            &running_mean,
+            &running_var,
+            eps,
+            d_out,
+        ),
+        Op::GridSample {
+            input,
+            grid,
+            input_shape,
+            input_value,
+            grid_value,
+            align_corners,
+        } => nn::grid_sample_vjp(
+            input,
+            grid,
+            &input_shape,
+            input_value,
+            &grid_value,
+            align_corners,
+            d_out,
+        ),
+        Op::UpsampleNearest2x { x } => nn::upsample_nearest2x_vjp(x, d_out),
+        Op::ResizeBilinear {
+            x,
+            x_shape,
+            align_corners,
+        } => nn::resize_bilinear_vjp(x, &x_shape, align_corners, d_out),
     }
 }
 

@@ -4,6 +4,7 @@
 //! values they came from, never copies. `backward.rs` matches on this enum
 //! exhaustively, so an op cannot be added without its backward.
 
+use crate::ops::nn::ConvKind;
 use crate::tape::NodeId;
 use crate::var::LeafState;
 use std::rc::Rc;
@@ -187,6 +188,60 @@ pub(crate) enum Op<T: Element> {
         axis: isize,
         index: Indices,
     },
+
+    // ---- nn.rs ----
+    /// A (transposed) convolution: `x_value` iff the weight needs a gradient,
+    /// `weight_value` iff `x` does.
+    Conv {
+        kind: ConvKind,
+        x: Input,
+        weight: Input,
+        /// `false` for a bias-free convolution (then `bias` is `None`).
+        has_bias: bool,
+        bias: Input,
+        x_shape: Vec<usize>,
+        weight_shape: Vec<usize>,
+        x_value: Option<Saved<T>>,
+        weight_value: Option<Saved<T>>,
+    },
+    /// Train-mode batch norm: `x`, `γ`, the batch mean and `1/√(σ² + eps)`.
+    BatchNormTrain {
+        x: Input,
+        weight: Input,
+        bias: Input,
+        x_value: Saved<T>,
+        weight_value: Saved<T>,
+        mean: Tensor<T>,
+        inv_std: Tensor<T>,
+    },
+    /// Eval-mode batch norm: `x`, `γ` and the running statistics.
+    BatchNormEval {
+        x: Input,
+        weight: Input,
+        bias: Input,
+        x_value: Saved<T>,
+        weight_value: Saved<T>,
+        running_mean: Tensor<T>,
+        running_var: Tensor<T>,
+        eps: f64,
+    },
+    /// Bilinear `grid_sample`: the grid; the input iff the grid needs a gradient.
+    GridSample {
+        input: Input,
+        grid: Input,
+        input_shape: Vec<usize>,
+        input_value: Option<Saved<T>>,
+        grid_value: Saved<T>,
+        align_corners: bool,
+    },
+    /// Nearest ×2 upsampling: nothing saved.
+    UpsampleNearest2x { x: Input },
+    /// Bilinear resize: the input shape.
+    ResizeBilinear {
+        x: Input,
+        x_shape: Vec<usize>,
+        align_corners: bool,
+    },
 }
 
 impl<T: Element> Op<T> {
@@ -224,6 +279,12 @@ impl<T: Element> Op<T> {
             Op::Repeat { .. } => "repeat",
             Op::IndexSelect { .. } => "index_select",
             Op::Gather { .. } => "gather",
+            Op::Conv { kind, .. } => kind.name(),
+            Op::BatchNormTrain { .. } => "batch_norm_train",
+            Op::BatchNormEval { .. } => "batch_norm_eval",
+            Op::GridSample { .. } => "grid_sample",
+            Op::UpsampleNearest2x { .. } => "upsample_nearest2x",
+            Op::ResizeBilinear { .. } => "resize_bilinear",
         }
     }
 
@@ -261,6 +322,23 @@ impl<T: Element> Op<T> {
             | Op::IndexSelect { x, .. }
             | Op::Gather { x, .. } => vec![*x],
             Op::Concat { xs, .. } => xs.clone(),
+            Op::Conv {
+                x,
+                weight,
+                has_bias: false,
+                ..
+            } => vec![*x, *weight],
+            Op::Conv {
+                x, weight, bias, ..
+            }
+            | Op::BatchNormTrain {
+                x, weight, bias, ..
+            }
+            | Op::BatchNormEval {
+                x, weight, bias, ..
+            } => vec![*x, *weight, *bias],
+            Op::GridSample { input, grid, .. } => vec![*input, *grid],
+            Op::UpsampleNearest2x { x } | Op::ResizeBilinear { x, .. } => vec![*x],
         }
     }
 
@@ -285,6 +363,11 @@ impl<T: Element> Op<T> {
             } => format!("axis={axis} start={start} len={len}"),
             Op::Repeat { reps, .. } => format!("reps={reps:?}"),
             Op::IndexSelect { axis, .. } | Op::Gather { axis, .. } => format!("axis={axis}"),
+            Op::Conv { kind, .. } => kind.attributes(),
+            Op::BatchNormEval { eps, .. } => format!("eps={eps}"),
+            Op::GridSample { align_corners, .. } | Op::ResizeBilinear { align_corners, .. } => {
+                format!("align_corners={align_corners}")
+            }
             _ => String::new(),
         }
     }

@@ -8,5 +8,6 @@ pub mod elementwise;
 pub mod index;
 pub mod layout;
 pub mod matmul;
+pub mod nn;
 pub mod reduce;
 pub mod softmax;
