@@ -175,8 +175,8 @@ pub fn binary_backward<T: Element>(
         ),
     };
     Ok((
-        sum_to_shape(&d_a, a.shape())?,
-        sum_to_shape(&d_b, b.shape())?,
+        sum_to_shape_owned(d_a, a.shape())?,
+        sum_to_shape_owned(d_b, b.shape())?,
     ))
 }
 
@@ -224,6 +224,15 @@ pub fn sum_to_shape<T: Element>(x: &Tensor<T>, shape: &[usize]) -> Result<Tensor
         .map(|d| d as isize)
         .collect();
     reduce::sum(x, &axes, true)?.reshape(shape)
+}
+
+/// [`sum_to_shape`] for an owned gradient: moves it through untouched when no
+/// axis was broadcast (the common case), instead of copying it.
+fn sum_to_shape_owned<T: Element>(x: Tensor<T>, shape: &[usize]) -> Result<Tensor<T>> {
+    if x.shape() == shape {
+        return Ok(x);
+    }
+    sum_to_shape(&x, shape)
 }
 
 /// Repeats `x` along its size-1 (or missing leading) axes to reach `shape`.
@@ -481,7 +490,10 @@ pub fn where_backward<T: Element>(
         &shape,
         |[g, m]| if m != zero { zero } else { g },
     );
-    Ok((sum_to_shape(&d_a, a_shape)?, sum_to_shape(&d_b, b_shape)?))
+    Ok((
+        sum_to_shape_owned(d_a, a_shape)?,
+        sum_to_shape_owned(d_b, b_shape)?,
+    ))
 }
 
 /// Naive twin of [`binary`]: a full broadcast multi-index per element.
