@@ -385,9 +385,27 @@ fn test_layout_loader_resizes_synthetic_scene() {
 fn blended_loader_on_synthetic_scene() {
     let dir = make("blended", &config(9));
     let root = dir.path().join("blended");
-    let ds = BlendedDataset::open(BlendedConfig::new(&root, vec!["scan1".into()])).unwrap();
+    let mut config = BlendedConfig::new(&root, vec!["scan1".into()]);
+    config.augment = false;
+    let ds = BlendedDataset::open(config.clone()).unwrap();
     assert_eq!(ds.len(), VIEWS);
     let s = ds.get(4, 1).unwrap();
+    // Augmented: same views and geometry, other pixels, a pure function of the seed.
+    config.augment = true;
+    let aug = BlendedDataset::open(config).unwrap();
+    let (a1, a2, a3) = (
+        aug.get(4, 1).unwrap(),
+        aug.get(4, 1).unwrap(),
+        aug.get(4, 2).unwrap(),
+    );
+    assert_eq!(a1, a2);
+    assert_eq!(
+        (&a1.view_ids, &a1.proj, &a1.gt),
+        (&s.view_ids, &s.proj, &s.gt)
+    );
+    assert_ne!(a1.images, s.images);
+    assert_ne!(a1.images, a3.images);
+    assert!(a1.images.data().iter().all(|v| (0.0..=1.0).contains(v)));
     assert_eq!(s.images.shape(), &[9, 3, H, W]);
     assert_eq!(s.depth_values.shape(), &[128]);
     let cam = read_cam(&root.join(format!("scan1/cams/{:08}_cam.txt", s.view_ids[0]))).unwrap();

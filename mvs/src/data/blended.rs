@@ -10,15 +10,24 @@
 //! Native size (no resize, no crop); stage-1 intrinsic = `K` rows 0–1 × ¼;
 //! GT mask = `depth ≥ depth_min` of the reference camera; sources by the
 //! training rule (§5.3), shuffled per sample. Samples: every reference view
-//! whose pair entry lists at least `N − 1` sources. Colour augmentation (§7.3)
-//! is not implemented.
+//! whose pair entry lists at least `N − 1` sources. Training-split
+//! augmentation (colour jitter + motion blur, [`super::augment`]) per view,
+//! seeded from `(shuffle_seed, index, view slot)`.
 
+use super::augment::Augmentation;
 use super::sample::{assemble, k_f32, scale_k, GroundTruth, PreparedView, Sample};
+use super::views::mix;
 use super::views::{shuffle_sources, training_sources};
 use super::MvsDataset;
 use crate::error::{MvsError, Result};
 use crate::io::cam::{read_cam, DepthStepRule};
-use crate::io::image::read_rgb;
+use crate::io::image::{read_rgb, read_rgb8};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use tensor::Tensor;
+
+/// Separates the augmentation random stream from the view shuffle's.
+const AUGMENT_STREAM: u64 = 0xA116_u64 << 48;
 use crate::io::pair::read_pair;
 use crate::io::pfm::read_pfm;
 use std::path::PathBuf;
@@ -38,6 +47,9 @@ pub struct BlendedConfig {
     pub interval_scale: f64,
     /// Permute the selected sources per sample. Default true.
     pub shuffle_views: bool,
+    /// Colour jitter + motion blur per view (SPEC §7.3). Default true (the
+    /// training split); set false for validation.
+    pub augment: bool,
 }
 
 impl BlendedConfig {
@@ -50,6 +62,7 @@ impl BlendedConfig {
             num_depth: 128,
             interval_scale: 1.06,
             shuffle_views: true,
+            augment: true,
         }
     }
 
@@ -146,7 +159,15 @@ impl MvsDataset for BlendedDataset {
             } else {
                 dir.join("blended_images").join(format!("{id:08}.png"))
             };
-            let image = read_rgb(&image_path)?;
+            let image = if self.config.augment {
+                let (h, w, mut rgb) = read_rgb8(&image_path)?;
+                let stream = (index as u64) << 8 | i as u64;
+                let mut rng = ChaCha8Rng::seed_from_u64(mix(shuffle_seed ^ AUGMENT_STREAM, stream));
+                let planar = Augmentation::draw(&mut rng).apply(&mut rgb, h, w);
+                Tensor::from_vec(&[3, h, w], planar)?
+            } else {
+                read_rgb(&image_path)?
+            };
             if let Some(first) = views.first() {
                 if first.image.shape() != image.shape() {
                     return Err(MvsError::dataset(

@@ -6,6 +6,7 @@
 //! * [`blended::BlendedDataset`]: BlendedMVS low-res (SPEC §7.3, §10.6).
 //! * [`lists`]: split lists (one scan / scene name per line).
 
+pub mod augment;
 pub mod blended;
 pub mod dtu;
 pub mod lists;

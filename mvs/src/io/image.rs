@@ -31,6 +31,12 @@ pub fn read_rgb(path: &Path) -> Result<Tensor> {
     Ok(Tensor::from_vec(&[3, h, w], data)?)
 }
 
+/// Reads a colour image as interleaved 8-bit RGB: `(height, width, bytes)`.
+pub fn read_rgb8(path: &Path) -> Result<(usize, usize, Vec<u8>)> {
+    let rgb = decode(path)?.to_rgb8();
+    Ok((rgb.height() as usize, rgb.width() as usize, rgb.into_raw()))
+}
+
 /// An 8-bit single-channel image (colour images are converted to luma).
 #[derive(Debug, Clone, PartialEq)]
 pub struct GrayImage {
