@@ -7,6 +7,7 @@ use crate::op::Op;
 use crate::ops::{elementwise, index, layout, matmul, nn, reduce, softmax};
 use crate::tape::NodeId;
 use crate::var::{Origin, Var};
+use std::cell::RefCell;
 use tensor::{Element, Tensor, TensorError};
 
 /// Gradients a VJP sends to its inputs: `(input node, d_input)`. An input may
@@ -47,8 +48,7 @@ impl<T: Element> Var<T> {
                 shape: self.shape().to_vec(),
             }),
             Origin::Leaf(leaf) => {
-                let mut grad = leaf.grad.borrow_mut();
-                accumulate(&mut grad, seed).map_err(|source| AutogradError::Backward {
+                accumulate_leaf(&leaf.grad, seed).map_err(|source| AutogradError::Backward {
                     op: "leaf",
                     node: None,
                     source: Box::new(source),
@@ -100,7 +100,7 @@ impl<T: Element> Var<T> {
 fn vjp<T: Element>(op: Op<T>, d_out: Tensor<T>) -> tensor::Result<InputGrads<T>> {
     match op {
         Op::Leaf { leaf } => {
-            accumulate(&mut leaf.grad.borrow_mut(), d_out)?;
+            accumulate_leaf(&leaf.grad, d_out)?;
             Ok(Vec::new())
         }
         Op::Add {
@@ -288,6 +288,20 @@ fn vjp<T: Element>(op: Op<T>, d_out: Tensor<T>) -> tensor::Result<InputGrads<T>>
 /// The gradient of a one-input op whose Jacobian is the identity.
 pub(crate) fn one<T: Element>(x: Option<NodeId>, d_x: Tensor<T>) -> InputGrads<T> {
     x.map(|id| (id, d_x)).into_iter().collect()
+}
+
+/// Adds `g` into a leaf's gradient cell.
+fn accumulate_leaf<T: Element>(
+    cell: &RefCell<Option<Tensor<T>>>,
+    g: Tensor<T>,
+) -> tensor::Result<()> {
+    let mut slot = cell
+        .try_borrow_mut()
+        .map_err(|_| TensorError::InvalidArgument {
+            op: "backward",
+            message: "a leaf's gradient is being read (with_grad) during backward".into(),
+        })?;
+    accumulate(&mut slot, g)
 }
 
 /// `slot += g`, in place; the first contribution is moved in. (A plain loop:

@@ -4,7 +4,7 @@
 use crate::error::{AutogradError, OpFailure, Operand, Result};
 use crate::op::Op;
 use crate::tape::{current_tape, is_recording, live_tape, NodeId, TapeRef};
-use std::cell::{Cell, Ref, RefCell};
+use std::cell::{Cell, RefCell};
 use std::rc::Rc;
 use tensor::{Element, Tensor, TensorError};
 
@@ -123,6 +123,11 @@ impl<T: Element> Var<T> {
         Rc::try_unwrap(self.value).unwrap_or_else(|shared| (*shared).clone())
     }
 
+    /// Gives up the value's `Rc` (for the zero-copy `into_reshape`).
+    pub(crate) fn into_parts(self) -> (Rc<Tensor<T>>, Origin<T>) {
+        (self.value, self.origin)
+    }
+
     /// Replaces the value of this `Var` (e.g. an optimiser step on a leaf);
     /// its identity (gradient, kind) is kept. Other clones keep the old value.
     pub fn set_value(&mut self, value: Tensor<T>) {
@@ -171,14 +176,15 @@ impl<T: Element> Var<T> {
     /// A leaf's accumulated gradient (a copy); `None` for non-leaves and for a
     /// leaf no backward has reached yet. PyTorch: `x.grad`.
     pub fn grad(&self) -> Option<Tensor<T>> {
-        self.grad_ref().and_then(|g| g.clone())
+        self.with_grad(|g| g.cloned())
     }
 
-    /// A leaf's accumulated gradient, borrowed (no copy).
-    pub fn grad_ref(&self) -> Option<Ref<'_, Option<Tensor<T>>>> {
+    /// Runs `f` on a leaf's accumulated gradient without copying it
+    /// (`None` for non-leaves and before the first backward).
+    pub fn with_grad<R>(&self, f: impl FnOnce(Option<&Tensor<T>>) -> R) -> R {
         match &self.origin {
-            Origin::Leaf(leaf) => Some(leaf.grad.borrow()),
-            _ => None,
+            Origin::Leaf(leaf) => f(leaf.grad.borrow().as_ref()),
+            _ => f(None),
         }
     }
 

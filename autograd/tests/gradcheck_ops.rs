@@ -164,6 +164,8 @@ fn layout_ops() {
     let x = uniform(&[2, 3, 4], 23, -1.0, 1.0);
     check(|v| v[0].reshape(&[4, 6]), [x.clone()]);
     check(|v| v[0].reshape(&[24]), [x.clone()]);
+    check(|v| v[0].exp()?.into_reshape(&[3, 8]), [x.clone()]);
+    check(|v| v[0].clone().into_reshape(&[6, 4]), [x.clone()]);
     check(|v| v[0].permute(&[2, 0, 1]), [x.clone()]);
     check(|v| v[0].permute(&[1, 2, 0]), [x.clone()]);
     check(|v| v[0].narrow(1, 1, 2), [x.clone()]);

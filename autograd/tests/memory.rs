@@ -127,6 +127,23 @@ fn no_grad_chain_keeps_two_buffers_alive() {
 }
 
 #[test]
+fn into_reshape_moves_an_unshared_buffer() {
+    let _serial = SERIAL.lock().unwrap();
+    let x = Var::constant(Tensor::<f32>::zeros(&[N]));
+    let base = live();
+    reset_peak();
+    let y = x.into_reshape(&[1024, 1024]).unwrap();
+    assert!(peak() - base <= SLACK, "no copy: peak {} B", peak() - base);
+    assert_eq!(y.shape(), &[1024, 1024]);
+    // A shared value is copied, and the original stays intact.
+    let alias = y.clone();
+    let z = y.into_reshape(&[N]).unwrap();
+    assert!(peak() - base >= BUFFER);
+    assert_eq!(alias.shape(), &[1024, 1024]);
+    assert_eq!(z.shape(), &[N]);
+}
+
+#[test]
 fn recording_saves_exactly_what_backward_needs_and_releases_it() {
     let _serial = SERIAL.lock().unwrap();
     const PAIRS: usize = 25;

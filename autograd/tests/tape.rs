@@ -93,8 +93,13 @@ fn gradients_accumulate_across_backward_calls() {
     assert!(w.grad().is_none());
     let third = w.sum_all().unwrap();
     third.backward().unwrap();
+    assert_eq!(
+        w.with_grad(|g| g.map(|g| g.data().to_vec())),
+        Some(vec![1.0, 1.0])
+    );
     assert_eq!(w.take_grad().unwrap().data(), &[1.0, 1.0]);
     assert!(w.grad().is_none());
+    assert!(w.with_grad(|g| g.is_none()));
 }
 
 #[test]

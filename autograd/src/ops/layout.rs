@@ -22,6 +22,19 @@ impl<T: Element> Var<T> {
         }))
     }
 
+    /// [`reshape`](Var::reshape) that moves the buffer instead of copying it
+    /// when this `Var` holds the only reference to its value (always under
+    /// `no_grad` unless cloned; when recording, unless a node saved it).
+    pub fn into_reshape(self, shape: &[usize]) -> Result<Var<T>> {
+        let ctx = OpCtx::new("reshape", &[&self])?;
+        let x_shape = self.shape().to_vec();
+        let (value, _) = self.into_parts();
+        let value = Rc::try_unwrap(value).unwrap_or_else(|shared| (*shared).clone());
+        let out = Rc::new(ctx.check(value.reshape(shape))?);
+        let x = ctx.id(0);
+        Ok(ctx.finish(out, || Op::Reshape { x, x_shape }))
+    }
+
     /// Reorders axes: output axis `i` is input axis `perm[i]`.
     /// PyTorch: `x.permute(perm)`.
     pub fn permute(&self, perm: &[usize]) -> Result<Var<T>> {
