@@ -130,25 +130,52 @@ fn phase_start(g: &Geometry, kw: usize, lo: usize) -> usize {
 }
 
 /// Rewrites every row of length `w` of `x` in phase-split order (see
-/// [`phase_start`]); `split_rows(x, w, 1)` would be the identity.
+/// [`phase_start`]).
 fn split_rows<T: Element>(x: &[T], w: usize, s: usize) -> Vec<T> {
     let mut out = vec![T::zero(); x.len()];
     out.par_chunks_mut(w)
         .zip(x.par_chunks(w))
-        .for_each(|(dst, src)| {
-            let mut k = 0;
-            for phase in 0..s.min(w) {
-                for &v in src[phase..].iter().step_by(s) {
-                    dst[k] = v;
-                    k += 1;
-                }
-            }
-        });
+        .for_each(|(dst, src)| split_row(src, s, dst));
     out
 }
 
-/// The inverse of [`split_rows`] on one row.
+/// One row of [`split_rows`]; stride 2 (the common case) is a plain deinterleave.
+fn split_row<T: Element>(row: &[T], s: usize, split: &mut [T]) {
+    if s == 2 {
+        let (even, odd) = split.split_at_mut(row.len().div_ceil(2));
+        let pairs = row.chunks_exact(2);
+        if let [last] = pairs.remainder() {
+            even[even.len() - 1] = *last;
+        }
+        for ((e, o), pair) in even.iter_mut().zip(odd.iter_mut()).zip(pairs) {
+            *e = pair[0];
+            *o = pair[1];
+        }
+        return;
+    }
+    let mut k = 0;
+    for phase in 0..s.min(row.len()) {
+        for &v in row[phase..].iter().step_by(s) {
+            split[k] = v;
+            k += 1;
+        }
+    }
+}
+
+/// The inverse of [`split_row`].
 fn merge_row<T: Element>(split: &[T], s: usize, row: &mut [T]) {
+    if s == 2 {
+        let (even, odd) = split.split_at(row.len().div_ceil(2));
+        let len = row.len();
+        if len % 2 == 1 {
+            row[len - 1] = even[even.len() - 1];
+        }
+        for ((&e, &o), pair) in even.iter().zip(odd).zip(row.chunks_exact_mut(2)) {
+            pair[0] = e;
+            pair[1] = o;
+        }
+        return;
+    }
     let mut k = 0;
     for phase in 0..s.min(row.len()) {
         for v in row[phase..].iter_mut().step_by(s) {
@@ -458,149 +485,291 @@ pub(super) fn bias_grad<T: Element>(
         .collect()
 }
 
-/// For every valid input row (`kd`, `kh` inside the input) of output row
-/// `(od, oh)`, calls `f(kd, kh, input_row_offset)`; the offset is within one
-/// channel plane.
-fn for_each_input_row(g: &Geometry, od: usize, oh: usize, mut f: impl FnMut(usize, usize, usize)) {
-    for kd in 0..g.kernel[0] {
-        let Some(id) = g.input_index(0, od, kd) else {
-            continue;
-        };
-        for kh in 0..g.kernel[1] {
-            if let Some(ih) = g.input_index(1, oh, kh) {
-                f(kd, kh, (id * g.input[1] + ih) * g.input[2]);
+/// Defines `$name`, which runs the `#[inline(always)]` function `$body` with
+/// the same arguments compiled for AVX2 when the CPU has it (the crate builds
+/// for the x86-64 baseline, where these row loops would only get SSE2). The
+/// arithmetic is identical either way: no FMA contraction happens.
+macro_rules! avx2_dispatch {
+    ($name:ident => $body:ident ($($arg:ident : $ty:ty),* $(,)?)) => {
+        fn $name<T: Element>($($arg: $ty),*) {
+            #[cfg(target_arch = "x86_64")]
+            {
+                #[target_feature(enable = "avx2")]
+                unsafe fn avx2<T: Element>($($arg: $ty),*) {
+                    $body($($arg),*)
+                }
+                if std::is_x86_feature_detected!("avx2") {
+                    // SAFETY: the CPU supports AVX2 (checked just above).
+                    return unsafe { avx2($($arg),*) };
+                }
+            }
+            $body($($arg),*)
+        }
+    };
+}
+
+/// `out += a · x`, element-wise.
+#[inline(always)]
+fn axpy<T: Element>(out: &mut [T], a: T, x: &[T]) {
+    for (o, &v) in out.iter_mut().zip(x) {
+        *o += a * v;
+    }
+}
+
+/// `Σ a·b` with eight partial sums, so the loop vectorises.
+#[inline(always)]
+fn dot<T: Element>(a: &[T], b: &[T]) -> T {
+    let mut acc = [T::zero(); 8];
+    let (ca, cb) = (a.chunks_exact(8), b.chunks_exact(8));
+    let tail: T = ca
+        .remainder()
+        .iter()
+        .zip(cb.remainder())
+        .map(|(&x, &y)| x * y)
+        .sum();
+    for (x, y) in ca.zip(cb) {
+        for k in 0..8 {
+            acc[k] += x[k] * y[k];
+        }
+    }
+    acc.iter().copied().sum::<T>() + tail
+}
+
+/// Per tap `kw`: the valid output columns `lo..hi` and where they start in a
+/// phase-split input row.
+fn column_runs(g: &Geometry) -> Vec<(usize, usize, usize)> {
+    (0..g.kernel[2])
+        .map(|kw| {
+            let (lo, hi) = g.valid_columns(kw);
+            let start = if lo < hi { phase_start(g, kw, lo) } else { 0 };
+            (lo, hi, start)
+        })
+        .collect()
+}
+
+type Runs = [(usize, usize, usize)];
+
+/// The output row `oh` that input row `ih` feeds through kernel row `kh`
+/// (`oh·s + kh − p = ih`), if any.
+#[inline(always)]
+fn output_row(g: &Geometry, ih: usize, kh: usize) -> Option<usize> {
+    let t = (ih + g.padding[1]).checked_sub(kh)?;
+    (t % g.stride[1] == 0 && t / g.stride[1] < g.output[1]).then_some(t / g.stride[1])
+}
+
+/// Output plane `od` of output channel `o` of one image:
+/// `out = Σ_{ci, kd, kh, kw} w[o, ci, kd, kh, kw] · shifted(x[ci] row)`.
+/// Input rows are streamed in memory order, each added into the (up to
+/// `kh`) output rows it feeds, which stay in cache.
+#[inline(always)]
+fn forward_plane<T: Element>(
+    g: &Geometry,
+    x_b: &[T],
+    w_o: &[T],
+    od: usize,
+    runs: &Runs,
+    out: &mut [T],
+) {
+    let [_, kh_n, kw_n] = g.kernel;
+    let (in_plane, k_vol, w_in, w_out) = (g.in_plane(), g.kernel_volume(), g.input[2], g.output[2]);
+    out.fill(T::zero());
+    for ci in 0..g.c_in {
+        let plane = &x_b[ci * in_plane..][..in_plane];
+        let taps = &w_o[ci * k_vol..][..k_vol];
+        for kd in 0..g.kernel[0] {
+            let Some(id) = g.input_index(0, od, kd) else {
+                continue;
+            };
+            for ih in 0..g.input[1] {
+                let src = &plane[(id * g.input[1] + ih) * w_in..][..w_in];
+                for kh in 0..kh_n {
+                    let Some(oh) = output_row(g, ih, kh) else {
+                        continue;
+                    };
+                    let dst = &mut out[oh * w_out..][..w_out];
+                    for (kw, &(lo, hi, start)) in runs.iter().enumerate() {
+                        let weight = taps[(kd * kh_n + kh) * kw_n + kw];
+                        axpy(&mut dst[lo..hi], weight, &src[start..start + hi - lo]);
+                    }
+                }
             }
         }
     }
 }
+avx2_dispatch!(forward_plane_simd => forward_plane(
+    g: &Geometry, x_b: &[T], w_o: &[T], od: usize, runs: &Runs, out: &mut [T],
+));
+
+/// Scatters every `dy[o]` row of one image into the (phase-split) plane
+/// `dx_ci` of input channel `ci`: `dx_ci row += w[o, ci, κ] · dy row`.
+#[inline(always)]
+fn adjoint_plane<T: Element>(
+    g: &Geometry,
+    dy_b: &[T],
+    w: &[T],
+    ci: usize,
+    runs: &Runs,
+    dx_ci: &mut [T],
+) {
+    let [_, kh_n, kw_n] = g.kernel;
+    let (out_plane, k_vol, w_in, w_out) =
+        (g.out_plane(), g.kernel_volume(), g.input[2], g.output[2]);
+    for o in 0..g.c_out {
+        let taps = &w[(o * g.c_in + ci) * k_vol..][..k_vol];
+        let dy_plane = &dy_b[o * out_plane..][..out_plane];
+        for od in 0..g.output[0] {
+            for kd in 0..g.kernel[0] {
+                let Some(id) = g.input_index(0, od, kd) else {
+                    continue;
+                };
+                for oh in 0..g.output[1] {
+                    let row = &dy_plane[(od * g.output[1] + oh) * w_out..][..w_out];
+                    for kh in 0..kh_n {
+                        let Some(ih) = g.input_index(1, oh, kh) else {
+                            continue;
+                        };
+                        let dst = &mut dx_ci[(id * g.input[1] + ih) * w_in..][..w_in];
+                        for (kw, &(lo, hi, start)) in runs.iter().enumerate() {
+                            let weight = taps[(kd * kh_n + kh) * kw_n + kw];
+                            axpy(&mut dst[start..start + hi - lo], weight, &row[lo..hi]);
+                        }
+                    }
+                }
+            }
+        }
+    }
+}
+avx2_dispatch!(adjoint_plane_simd => adjoint_plane(
+    g: &Geometry, dy_b: &[T], w: &[T], ci: usize, runs: &Runs, dx_ci: &mut [T],
+));
+
+/// Adds the weight-gradient contributions of output plane `od` of one
+/// image to `acc [c_out, c_in, k_vol]`: `acc[o, ci, κ] += dot(dy row, shifted x row)`,
+/// streaming the input rows in memory order.
+#[inline(always)]
+fn weight_grad_plane<T: Element>(
+    g: &Geometry,
+    x_b: &[T],
+    dy_b: &[T],
+    od: usize,
+    runs: &Runs,
+    acc: &mut [T],
+) {
+    let [_, kh_n, kw_n] = g.kernel;
+    let (in_plane, out_plane, k_vol, w_in, w_out) = (
+        g.in_plane(),
+        g.out_plane(),
+        g.kernel_volume(),
+        g.input[2],
+        g.output[2],
+    );
+    let dy_rows = g.output[1] * w_out;
+    for o in 0..g.c_out {
+        let dy_od = &dy_b[o * out_plane + od * dy_rows..][..dy_rows];
+        for ci in 0..g.c_in {
+            let plane = &x_b[ci * in_plane..][..in_plane];
+            let taps = &mut acc[(o * g.c_in + ci) * k_vol..][..k_vol];
+            for kd in 0..g.kernel[0] {
+                let Some(id) = g.input_index(0, od, kd) else {
+                    continue;
+                };
+                for ih in 0..g.input[1] {
+                    let src = &plane[(id * g.input[1] + ih) * w_in..][..w_in];
+                    for kh in 0..kh_n {
+                        let Some(oh) = output_row(g, ih, kh) else {
+                            continue;
+                        };
+                        let row = &dy_od[oh * w_out..][..w_out];
+                        for (kw, &(lo, hi, start)) in runs.iter().enumerate() {
+                            taps[(kd * kh_n + kh) * kw_n + kw] +=
+                                dot(&row[lo..hi], &src[start..start + hi - lo]);
+                        }
+                    }
+                }
+            }
+        }
+    }
+}
+avx2_dispatch!(weight_grad_plane_simd => weight_grad_plane(
+    g: &Geometry, x_b: &[T], dy_b: &[T], od: usize, runs: &Runs, acc: &mut [T],
+));
 
 /// Direct forward for few output channels: every output row is a sum of
 /// shifted input rows scaled by one weight (`row += w · shifted(x row)`).
 fn direct_forward<T: Element>(g: &Geometry, x: &[T], w: &[T], y: &mut [T]) {
     let k_vol = g.kernel_volume();
-    let [_, kh_n, kw_n] = g.kernel;
-    let (in_plane, w_out, s, p) = (g.in_plane(), g.output[2], g.stride[2], g.padding[2]);
-    y.par_chunks_mut(w_out)
+    let (in_plane, w_in, w_out) = (g.in_plane(), g.input[2], g.output[2]);
+    let runs = column_runs(g);
+    let split;
+    let x = if g.stride[2] > 1 {
+        split = split_rows(x, w_in, g.stride[2]);
+        &split[..]
+    } else {
+        x
+    };
+    let plane_len = g.output[1] * w_out;
+    y.par_chunks_mut(plane_len)
         .enumerate()
-        .for_each(|(row_index, out)| {
-            // row_index runs over (b, o, od, oh)
-            let oh = row_index % g.output[1];
-            let od = (row_index / g.output[1]) % g.output[0];
-            let o = (row_index / (g.output[1] * g.output[0])) % g.c_out;
-            let b = row_index / (g.output[1] * g.output[0] * g.c_out);
-            out.fill(T::zero());
-            for ci in 0..g.c_in {
-                let plane = &x[(b * g.c_in + ci) * in_plane..][..in_plane];
-                let taps = &w[(o * g.c_in + ci) * k_vol..][..k_vol];
-                for_each_input_row(g, od, oh, |kd, kh, offset| {
-                    let src = &plane[offset..offset + g.input[2]];
-                    for kw in 0..kw_n {
-                        let weight = taps[(kd * kh_n + kh) * kw_n + kw];
-                        let (lo, hi) = g.valid_columns(kw);
-                        if lo == hi {
-                            continue;
-                        }
-                        let start = lo * s + kw - p;
-                        if s == 1 {
-                            for (v, &xv) in out[lo..hi].iter_mut().zip(&src[start..]) {
-                                *v += weight * xv;
-                            }
-                        } else {
-                            for (v, &xv) in
-                                out[lo..hi].iter_mut().zip(src[start..].iter().step_by(s))
-                            {
-                                *v += weight * xv;
-                            }
-                        }
-                    }
-                });
-            }
+        .for_each(|(plane_index, out)| {
+            // plane_index runs over (b, o, od)
+            let od = plane_index % g.output[0];
+            let o = (plane_index / g.output[0]) % g.c_out;
+            let b = plane_index / (g.output[0] * g.c_out);
+            let x_b = &x[b * g.c_in * in_plane..][..g.c_in * in_plane];
+            let w_o = &w[o * g.c_in * k_vol..][..g.c_in * k_vol];
+            forward_plane_simd(g, x_b, w_o, od, &runs, out);
         });
 }
 
 /// Direct adjoint for few output channels: scatters each `dy` row, scaled by
 /// one weight, into the shifted input row. Parallel over input planes.
 fn direct_adjoint<T: Element>(g: &Geometry, dy: &[T], w: &[T], dx: &mut [T]) {
-    let k_vol = g.kernel_volume();
-    let [_, kh_n, kw_n] = g.kernel;
-    let (in_plane, out_plane, w_out, s, p) = (
-        g.in_plane(),
-        g.out_plane(),
-        g.output[2],
-        g.stride[2],
-        g.padding[2],
-    );
-    dx.par_chunks_mut(in_plane)
-        .enumerate()
-        .for_each(|(plane_index, dx_plane)| {
+    let (in_plane, out_plane, w_in, s) = (g.in_plane(), g.out_plane(), g.input[2], g.stride[2]);
+    let runs = column_runs(g);
+    dx.par_chunks_mut(in_plane).enumerate().for_each_init(
+        || vec![T::zero(); if s > 1 { in_plane } else { 0 }],
+        |split, (plane_index, dx_plane)| {
             let (b, ci) = (plane_index / g.c_in, plane_index % g.c_in);
-            for o in 0..g.c_out {
-                let taps = &w[(o * g.c_in + ci) * k_vol..][..k_vol];
-                let dy_plane = &dy[(b * g.c_out + o) * out_plane..][..out_plane];
-                for od in 0..g.output[0] {
-                    for oh in 0..g.output[1] {
-                        let row = &dy_plane[(od * g.output[1] + oh) * w_out..][..w_out];
-                        for_each_input_row(g, od, oh, |kd, kh, offset| {
-                            let dst = &mut dx_plane[offset..offset + g.input[2]];
-                            for kw in 0..kw_n {
-                                let weight = taps[(kd * kh_n + kh) * kw_n + kw];
-                                let (lo, hi) = g.valid_columns(kw);
-                                if lo == hi {
-                                    continue;
-                                }
-                                let start = lo * s + kw - p;
-                                for (d, &v) in dst[start..].iter_mut().step_by(s).zip(&row[lo..hi])
-                                {
-                                    *d += weight * v;
-                                }
-                            }
-                        });
-                    }
-                }
+            let dy_b = &dy[b * g.c_out * out_plane..][..g.c_out * out_plane];
+            if s == 1 {
+                return adjoint_plane_simd(g, dy_b, w, ci, &runs, dx_plane);
             }
-        });
+            split.fill(T::zero());
+            adjoint_plane_simd(g, dy_b, w, ci, &runs, split);
+            for (row, split_row) in dx_plane
+                .chunks_exact_mut(w_in)
+                .zip(split.chunks_exact(w_in))
+            {
+                merge_row(split_row, s, row);
+            }
+        },
+    );
 }
 
 /// Direct weight gradient for few output channels: each tap's gradient is a
 /// dot product of a `dy` row with a shifted input row.
 fn direct_weight_grad<T: Element>(g: &Geometry, x: &[T], dy: &[T]) -> Vec<T> {
     let k_vol = g.kernel_volume();
-    let [_, kh_n, kw_n] = g.kernel;
-    let (in_plane, w_out, s, p) = (g.in_plane(), g.output[2], g.stride[2], g.padding[2]);
+    let (in_plane, out_plane, w_in) = (g.in_plane(), g.out_plane(), g.input[2]);
     let w_len = g.c_out * g.c_in * k_vol;
-    let rows = g.batch * g.output[0] * g.output[1];
-    (0..rows)
+    let planes = g.batch * g.output[0];
+    let runs = column_runs(g);
+    let split;
+    let x = if g.stride[2] > 1 {
+        split = split_rows(x, w_in, g.stride[2]);
+        &split[..]
+    } else {
+        x
+    };
+    (0..planes)
         .into_par_iter()
         .fold(
             || vec![T::zero(); w_len],
-            |mut acc, row_index| {
-                let oh = row_index % g.output[1];
-                let od = (row_index / g.output[1]) % g.output[0];
-                let b = row_index / (g.output[1] * g.output[0]);
-                for o in 0..g.c_out {
-                    let dy_plane = &dy[(b * g.c_out + o) * g.out_plane()..];
-                    let row = &dy_plane[(od * g.output[1] + oh) * w_out..][..w_out];
-                    for ci in 0..g.c_in {
-                        let plane = &x[(b * g.c_in + ci) * in_plane..][..in_plane];
-                        let taps = &mut acc[(o * g.c_in + ci) * k_vol..][..k_vol];
-                        for_each_input_row(g, od, oh, |kd, kh, offset| {
-                            let src = &plane[offset..offset + g.input[2]];
-                            for kw in 0..kw_n {
-                                let (lo, hi) = g.valid_columns(kw);
-                                if lo == hi {
-                                    continue;
-                                }
-                                let start = lo * s + kw - p;
-                                let dot: T = row[lo..hi]
-                                    .iter()
-                                    .zip(src[start..].iter().step_by(s))
-                                    .map(|(&a, &b)| a * b)
-                                    .sum();
-                                taps[(kd * kh_n + kh) * kw_n + kw] += dot;
-                            }
-                        });
-                    }
-                }
+            |mut acc, plane_index| {
+                let (b, od) = (plane_index / g.output[0], plane_index % g.output[0]);
+                let x_b = &x[b * g.c_in * in_plane..][..g.c_in * in_plane];
+                let dy_b = &dy[b * g.c_out * out_plane..][..g.c_out * out_plane];
+                weight_grad_plane_simd(g, x_b, dy_b, od, &runs, &mut acc);
                 acc
             },
         )
