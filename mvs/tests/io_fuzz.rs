@@ -100,6 +100,28 @@ fn single_byte_corruptions_are_handled() {
 }
 
 #[test]
+fn image_truncations_and_corruptions_are_handled() {
+    let dir = common::TempDir::new("fuzz-img");
+    let img = Tensor::from_fn(&[3, 6, 5], |i| (i % 7) as f32 / 7.0);
+    for name in ["a.png", "a.jpg"] {
+        let path = dir.path().join(name);
+        mvs::io::image::write_rgb(&path, &img).unwrap();
+        let bytes = std::fs::read(&path).unwrap();
+        assert!(mvs::io::image::parse_rgb(&path, &bytes).is_ok());
+        for len in 0..bytes.len() {
+            let _ = mvs::io::image::parse_rgb(&path, &bytes[..len]);
+        }
+        let mut rng = XorShift(0xBAD_1A6E);
+        for _ in 0..500 {
+            let mut b = bytes.clone();
+            let pos = rng.below(b.len());
+            b[pos] = rng.next() as u8;
+            let _ = mvs::io::image::parse_rgb(&path, &b);
+        }
+    }
+}
+
+#[test]
 fn random_bytes_are_handled() {
     let mut rng = XorShift(0x0DDB_A11C_0FFE_E000);
     for kind in ["cam", "pair", "pfm", "ply"] {

@@ -291,3 +291,18 @@ fn atomic_writes_leave_no_temporary_files() {
     names.sort();
     assert_eq!(names, vec!["blocker", "sub"]);
 }
+
+#[test]
+fn list_files_round_trip_and_reject_two_names_per_line() {
+    let dir = TempDir::new("list");
+    let path = dir.path().join("train.txt");
+    let names = mvs::data::lists::dtu_val();
+    mvs::data::lists::write_list(&path, &names).unwrap();
+    assert_eq!(mvs::data::lists::read_list(&path).unwrap(), names);
+    std::fs::write(&path, "scan1\n\n  scan2  \nscan3 scan4\n").unwrap();
+    let e = mvs::data::lists::read_list(&path).unwrap_err().to_string();
+    assert!(
+        e.ends_with("train.txt line 4: expected one name per line, got `scan3 scan4`"),
+        "{e}"
+    );
+}

@@ -178,8 +178,9 @@ fn gt_depth_is_consistent_across_views() {
                 compared * 3 > valid,
                 "views {i}->{j}: only {compared} of {valid} pixels compared"
             );
+            eprintln!("views {i}->{j}: {compared} of {valid} valid pixels compared, max relative difference {max_rel:.2e}");
             assert!(
-                max_rel < 1e-3,
+                max_rel < 1e-5,
                 "views {i}->{j}: relative depth disagreement {max_rel}"
             );
             // Control: a camera off by one pixel is caught.

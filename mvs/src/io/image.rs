@@ -10,8 +10,11 @@ use std::path::Path;
 use tensor::Tensor;
 
 fn decode(path: &Path) -> Result<image::DynamicImage> {
-    let bytes = read_bytes(path)?;
-    image::load_from_memory(&bytes).map_err(|e| MvsError::Image {
+    decode_bytes(path, &read_bytes(path)?)
+}
+
+fn decode_bytes(path: &Path, bytes: &[u8]) -> Result<image::DynamicImage> {
+    image::load_from_memory(bytes).map_err(|e| MvsError::Image {
         path: path.to_path_buf(),
         message: format!("cannot decode: {e}"),
     })
@@ -19,7 +22,12 @@ fn decode(path: &Path) -> Result<image::DynamicImage> {
 
 /// Reads a colour (or grey, expanded) image as `[3, H, W]` in `[0, 1]`.
 pub fn read_rgb(path: &Path) -> Result<Tensor> {
-    let rgb = decode(path)?.to_rgb8();
+    parse_rgb(path, &read_bytes(path)?)
+}
+
+/// [`read_rgb`] on encoded bytes in memory (`path` is only used in errors).
+pub fn parse_rgb(path: &Path, bytes: &[u8]) -> Result<Tensor> {
+    let rgb = decode_bytes(path, bytes)?.to_rgb8();
     let (w, h) = (rgb.width() as usize, rgb.height() as usize);
     let raw = rgb.as_raw();
     let mut data = vec![0f32; 3 * h * w];
