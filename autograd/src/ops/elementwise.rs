@@ -229,6 +229,16 @@ impl<T: Element> Var<T> {
     }
 }
 
+/// `d_out` for `b` (a copy only if `a` needs it too): the gradient of `b`
+/// before undoing broadcasting.
+fn share_for_b<T: Element>(a: Input, b: Input, d_out: &mut Option<Tensor<T>>) -> Option<Tensor<T>> {
+    match (a, b) {
+        (_, None) => None,
+        (Some(_), Some(_)) => d_out.clone(),
+        (None, Some(_)) => d_out.take(),
+    }
+}
+
 /// `d_a = Σ_bcast d_out`, `d_b = Σ_bcast d_out`.
 pub(crate) fn add_vjp<T: Element>(
     a: Input,
@@ -237,14 +247,11 @@ pub(crate) fn add_vjp<T: Element>(
     b_shape: &[usize],
     d_out: Tensor<T>,
 ) -> tensor::Result<InputGrads<T>> {
-    let d_b = match b {
-        Some(_) => Some(reduce_to(d_out.clone(), b_shape)?),
-        None => None,
-    };
-    let d_a = match a {
-        Some(_) => Some(reduce_to(d_out, a_shape)?),
-        None => None,
-    };
+    let mut d_out = Some(d_out);
+    let d_b = share_for_b(a, b, &mut d_out)
+        .map(|g| reduce_to(g, b_shape))
+        .transpose()?;
+    let d_a = a.and(d_out).map(|g| reduce_to(g, a_shape)).transpose()?;
     Ok(two(a, d_a, b, d_b))
 }
 
@@ -256,17 +263,11 @@ pub(crate) fn sub_vjp<T: Element>(
     b_shape: &[usize],
     d_out: Tensor<T>,
 ) -> tensor::Result<InputGrads<T>> {
-    let d_b = match b {
-        Some(_) => Some(kernel::unary(
-            UnaryOp::Neg,
-            &reduce_to(d_out.clone(), b_shape)?,
-        )),
-        None => None,
-    };
-    let d_a = match a {
-        Some(_) => Some(reduce_to(d_out, a_shape)?),
-        None => None,
-    };
+    let mut d_out = Some(d_out);
+    let d_b = share_for_b(a, b, &mut d_out)
+        .map(|g| reduce_to(g, b_shape).map(|g| kernel::unary(UnaryOp::Neg, &g)))
+        .transpose()?;
+    let d_a = a.and(d_out).map(|g| reduce_to(g, a_shape)).transpose()?;
     Ok(two(a, d_a, b, d_b))
 }
 
