@@ -12,8 +12,9 @@ pub mod conv;
 #[cfg(test)]
 pub(crate) mod nn_test_util;
 pub mod grid_sample;
-pub mod batch_norm;
-pub mod interpolate;
 pub mod layout;
 pub mod matmul;
 pub mod softmax;
+pub mod batch_norm;
+pub mod interpolate;
+pub mod cost_volume;
