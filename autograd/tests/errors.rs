@@ -124,3 +124,29 @@ fn backward_needs_a_scalar_or_a_matching_seed() {
     let c = Var::constant(ones(&[1]));
     assert!(matches!(c.backward(), Err(AutogradError::NoGraph { .. })));
 }
+
+#[test]
+fn a_leaf_whose_shape_changed_cannot_accumulate_into_its_old_gradient() {
+    let mut w = Var::leaf(ones(&[2]));
+    w.sum_all().unwrap().backward().unwrap();
+    w.set_value(ones(&[3]));
+    let err = w.sum_all().unwrap().backward().unwrap_err();
+    assert!(
+        matches!(
+            err,
+            AutogradError::Backward {
+                op: "leaf",
+                node: Some(NodeId(0)),
+                ..
+            }
+        ),
+        "{err:?}"
+    );
+    assert!(
+        err.to_string().starts_with("backward of #0 leaf failed"),
+        "{err}"
+    );
+    w.zero_grad();
+    w.sum_all().unwrap().backward().unwrap();
+    assert_eq!(w.grad().unwrap().shape(), &[3]);
+}
