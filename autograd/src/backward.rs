@@ -4,7 +4,7 @@
 
 use crate::error::{AutogradError, Result};
 use crate::op::Op;
-use crate::ops::{elementwise, index, layout, matmul, nn, reduce, softmax};
+use crate::ops::{cost_volume, elementwise, index, layout, matmul, nn, reduce, softmax};
 use crate::tape::NodeId;
 use crate::var::{Origin, Var};
 use std::cell::RefCell;
@@ -274,6 +274,24 @@ fn vjp<T: Element>(op: Op<T>, d_out: Tensor<T>) -> tensor::Result<InputGrads<T>>
             input_value,
             &grid_value,
             align_corners,
+            d_out,
+        ),
+        Op::CostVolume {
+            ref_feat,
+            src_feat,
+            weight,
+            ref_value,
+            src_value,
+            weight_value,
+            homographies,
+            hypotheses,
+        } => cost_volume::cost_volume_vjp(
+            [ref_feat, src_feat, weight],
+            &ref_value,
+            &src_value,
+            &weight_value,
+            &homographies,
+            &hypotheses,
             d_out,
         ),
         Op::UpsampleNearest2x { x } => nn::upsample_nearest2x_vjp(x, d_out),

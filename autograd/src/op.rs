@@ -8,6 +8,7 @@ use crate::ops::nn::ConvKind;
 use crate::tape::NodeId;
 use crate::var::LeafState;
 use std::rc::Rc;
+use tensor::ops::cost_volume::Homography;
 use tensor::ops::index::Indices;
 use tensor::{Element, Tensor};
 
@@ -234,6 +235,19 @@ pub(crate) enum Op<T: Element> {
         grid_value: Saved<T>,
         align_corners: bool,
     },
+    /// The fused per-source cost: the three differentiable inputs and the
+    /// warp (homographies and hypotheses), from which backward recomputes
+    /// the sampled volume.
+    CostVolume {
+        ref_feat: Input,
+        src_feat: Input,
+        weight: Input,
+        ref_value: Saved<T>,
+        src_value: Saved<T>,
+        weight_value: Saved<T>,
+        homographies: Vec<Homography>,
+        hypotheses: Tensor<T>,
+    },
     /// Nearest ×2 upsampling: nothing saved.
     UpsampleNearest2x { x: Input },
     /// Bilinear resize: the input shape.
@@ -283,6 +297,7 @@ impl<T: Element> Op<T> {
             Op::BatchNormTrain { .. } => "batch_norm_train",
             Op::BatchNormEval { .. } => "batch_norm_eval",
             Op::GridSample { .. } => "grid_sample",
+            Op::CostVolume { .. } => "cost_volume",
             Op::UpsampleNearest2x { .. } => "upsample_nearest2x",
             Op::ResizeBilinear { .. } => "resize_bilinear",
         }
@@ -338,6 +353,12 @@ impl<T: Element> Op<T> {
                 x, weight, bias, ..
             } => vec![*x, *weight, *bias],
             Op::GridSample { input, grid, .. } => vec![*input, *grid],
+            Op::CostVolume {
+                ref_feat,
+                src_feat,
+                weight,
+                ..
+            } => vec![*ref_feat, *src_feat, *weight],
             Op::UpsampleNearest2x { x } | Op::ResizeBilinear { x, .. } => vec![*x],
         }
     }

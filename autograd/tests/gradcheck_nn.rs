@@ -193,3 +193,22 @@ fn conv_dump_shows_parameters() {
         y.dump_graph()
     );
 }
+
+#[test]
+fn fused_cost_volume_gradients_for_ref_src_and_weight() {
+    use tensor::ops::cost_volume::Homography;
+    // A slight rotation and a translation: samples land between pixels, a
+    // few outside the source image (zero padding).
+    let warp = Homography {
+        rot: [[1.0, 0.02, 0.0], [-0.01, 1.0, 0.0], [0.0, 0.0, 1.0]],
+        trans: [0.3, -0.25, 0.05],
+    };
+    let ref_feat = uniform(&[1, 2, 4, 5], 30, -1.0, 1.0);
+    let src_feat = uniform(&[1, 2, 4, 5], 31, -1.0, 1.0);
+    let weight = uniform(&[1, 2, 3, 3, 3], 32, -1.0, 1.0);
+    let hypotheses = uniform(&[1, 3, 4, 5], 33, 2.0, 3.0);
+    check(
+        |v| v[0].cost_volume(&v[1], &[warp], &hypotheses, &v[2]),
+        [ref_feat, src_feat, weight],
+    );
+}

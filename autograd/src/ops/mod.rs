@@ -4,6 +4,7 @@
 //! [`Op`](crate::op::Op) only if a gradient must flow, and each `*_vjp` maps
 //! `d_out` to the gradients of the inputs that need one.
 
+pub mod cost_volume;
 pub mod elementwise;
 pub mod index;
 pub mod layout;
