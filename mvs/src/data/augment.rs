@@ -16,6 +16,7 @@
 //! The random numbers come from ChaCha8, not from PyTorch's generator: the
 //! distributions match the reference, the individual draws do not.
 
+use crate::error::{MvsError, Result};
 use rand::Rng;
 
 /// Direction of the motion-blur line.
@@ -61,7 +62,19 @@ impl Augmentation {
 
     /// Applies jitter then blur to interleaved 8-bit RGB (`h · w · 3`);
     /// returns the planar `[3, H, W]` image in `[0, 1]`.
-    pub fn apply(&self, rgb: &mut [u8], h: usize, w: usize) -> Vec<f32> {
+    pub fn apply(&self, rgb: &mut [u8], h: usize, w: usize) -> Result<Vec<f32>> {
+        if rgb.len() != h * w * 3 || h == 0 || w == 0 {
+            return Err(MvsError::invalid(
+                "rgb",
+                format!("{} bytes for a {h} x {w} RGB image", rgb.len()),
+            ));
+        }
+        if ![1, 3, 5, 7, 9].contains(&self.blur_size) {
+            return Err(MvsError::invalid(
+                "blur_size",
+                format!("need an odd kernel size 1..=9, got {}", self.blur_size),
+            ));
+        }
         if self.brightness_first {
             brightness(rgb, self.brightness);
             contrast(rgb, self.contrast);
@@ -80,7 +93,7 @@ impl Augmentation {
         for v in &mut out {
             *v /= 255.0;
         }
-        out
+        Ok(out)
     }
 }
 
@@ -237,7 +250,7 @@ mod tests {
             blur_direction: BlurDirection::Diagonal,
             blur_size: 1,
         };
-        let out = identity.apply(&mut rgb, h, w);
+        let out = identity.apply(&mut rgb, h, w).unwrap();
         for (i, px) in original.chunks_exact(3).enumerate() {
             for c in 0..3 {
                 assert_eq!(out[c * h * w + i], px[c] as f32 / 255.0);

@@ -163,7 +163,7 @@ impl MvsDataset for BlendedDataset {
                 let (h, w, mut rgb) = read_rgb8(&image_path)?;
                 let stream = (index as u64) << 8 | i as u64;
                 let mut rng = ChaCha8Rng::seed_from_u64(mix(shuffle_seed ^ AUGMENT_STREAM, stream));
-                let planar = Augmentation::draw(&mut rng).apply(&mut rgb, h, w);
+                let planar = Augmentation::draw(&mut rng).apply(&mut rgb, h, w)?;
                 Tensor::from_vec(&[3, h, w], planar)?
             } else {
                 read_rgb(&image_path)?

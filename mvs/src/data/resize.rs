@@ -66,8 +66,9 @@ pub fn bilinear_half_pixel(image: &Tensor, out_h: usize, out_w: usize) -> Result
     Ok(Tensor::from_vec(&[c, out_h, out_w], out)?)
 }
 
-/// The nearest "every n-th" index map: `src = min(⌊dst · in/out⌋, in − 1)`.
-pub fn nearest_index(input: usize, output: usize, dst: usize) -> usize {
+/// The nearest "every n-th" index map: `src = min(⌊dst · in/out⌋, in − 1)`
+/// (`input`, `output` > 0, checked by the caller).
+fn nearest_index(input: usize, output: usize, dst: usize) -> usize {
     (dst * input / output).min(input - 1)
 }
 

@@ -79,11 +79,18 @@ impl Sample {
 
     /// The reference view's extrinsic and stage-3 intrinsic (the camera
     /// written next to the depth map at test time, SPEC §8.4).
-    pub fn reference_camera(&self) -> (Matrix4<f64>, Matrix3<f64>) {
-        let p = &self.proj[2].data()[..32];
+    pub fn reference_camera(&self) -> Result<(Matrix4<f64>, Matrix3<f64>)> {
+        let proj = &self.proj[2];
+        if proj.rank() != 4 || proj.shape()[0] == 0 || proj.shape()[1..] != [2, 4, 4] {
+            return Err(MvsError::invalid(
+                "proj",
+                format!("expected [N >= 1, 2, 4, 4], got {:?}", proj.shape()),
+            ));
+        }
+        let p = &proj.data()[..32];
         let e = Matrix4::from_fn(|r, c| p[r * 4 + c] as f64);
         let k = Matrix3::from_fn(|r, c| p[16 + r * 4 + c] as f64);
-        (e, k)
+        Ok((e, k))
     }
 }
 

@@ -318,3 +318,20 @@ impl MvsDataset for TestDataset {
         assemble(views, depth_values, gt, view_ids, self.scene.clone(), None)
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::network_size;
+
+    #[test]
+    fn network_sizes_match_spec_examples() {
+        // SPEC §8.1: DTU 1600 × 1200 → 1152 × 864; T&T 1920 × 1080 within 2048 × 1080 → 1920 × 1056;
+        // Panther (limits 1216 × 896) → 1216 × 672; small images are only floored.
+        assert_eq!(network_size(1200, 1600, 864, 1152), (864, 1152));
+        assert_eq!(network_size(1080, 1920, 1080, 2048), (1056, 1920));
+        assert_eq!(network_size(1080, 1920, 896, 1216), (672, 1216));
+        assert_eq!(network_size(480, 640, 864, 1152), (480, 640));
+        assert_eq!(network_size(64, 80, 864, 1152), (64, 64));
+        assert_eq!(network_size(20, 80, 864, 1152), (0, 64));
+    }
+}

@@ -469,6 +469,16 @@ impl SynthScene {
         depth >= self.depth_min && depth <= self.depth_max
     }
 
+    /// Camera `view`, or an error naming the number of cameras.
+    pub fn camera(&self, view: usize) -> Result<&SynthCamera> {
+        self.cameras.get(view).ok_or_else(|| {
+            MvsError::invalid(
+                "view",
+                format!("view {view} of a scene with {} cameras", self.cameras.len()),
+            )
+        })
+    }
+
     /// Depth map (`height · width`, row-major, 0 = no surface) of camera
     /// `view` rendered with intrinsics `k` at `height × width` — the image
     /// size, or a larger grid for DTU's full-resolution ground truth.
@@ -478,8 +488,14 @@ impl SynthScene {
         k: &Matrix3<f64>,
         height: usize,
         width: usize,
-    ) -> Vec<f64> {
-        let cam = &self.cameras[view];
+    ) -> Result<Vec<f64>> {
+        let cam = self.camera(view)?;
+        if height == 0 || width == 0 {
+            return Err(MvsError::invalid(
+                "size",
+                format!("cannot render {height} x {width}"),
+            ));
+        }
         let mut depth = vec![0.0; height * width];
         depth
             .par_chunks_mut(width)
@@ -491,14 +507,14 @@ impl SynthScene {
                         .map_or(0.0, |(t, _, _)| t);
                 }
             });
-        depth
+        Ok(depth)
     }
 
     /// The colour images of camera `view` under every light in `lights`:
     /// interleaved RGB in `[0, 1]`, `height · width · 3` values each; the mean
     /// over `s × s` sub-pixel rays at offsets `(i + ½)/s − ½`.
-    pub fn render_colour(&self, view: usize, lights: &[Light]) -> Vec<Vec<f64>> {
-        let cam = &self.cameras[view];
+    pub fn render_colour(&self, view: usize, lights: &[Light]) -> Result<Vec<Vec<f64>>> {
+        let cam = self.camera(view)?;
         let (h, w, s) = (self.height, self.width, self.supersample);
         let mut out = vec![vec![0.0; h * w * 3]; lights.len()];
         let rows: Vec<Vec<Vec<f64>>> = (0..h)
@@ -536,14 +552,17 @@ impl SynthScene {
                 out[l][y * w * 3..(y + 1) * w * 3].copy_from_slice(&values);
             }
         }
-        out
+        Ok(out)
     }
 
     /// `true` if world point `p` (on a surface) is seen by camera `view`:
     /// it projects inside the image, lies in front of the camera, and the
     /// first surface along the ray to it is `p` itself (relative 1e-7).
+    /// A view that does not exist sees nothing.
     pub fn visible(&self, view: usize, p: &Vector3<f64>) -> bool {
-        let cam = &self.cameras[view];
+        let Some(cam) = self.cameras.get(view) else {
+            return false;
+        };
         let (u, v, z) = cam.project(p);
         if z <= 0.0
             || u < -0.5
@@ -577,9 +596,9 @@ impl SynthScene {
     /// loader's `out[i, j] = in[2i, 2j]` then crop at `(m_y, m_x)` maps image
     /// pixel `(x, y)` to full pixel `(2 (x + m_x), 2 (y + m_y))`, so
     /// `K_full` rows 0–1 are `2 · K` with the centre shifted by the margin.
-    pub fn dtu_full_intrinsic(&self, view: usize) -> Matrix3<f64> {
+    pub fn dtu_full_intrinsic(&self, view: usize) -> Result<Matrix3<f64>> {
         let (_, _, my, mx) = self.dtu_full_geometry();
-        let k = &self.cameras[view].k;
+        let k = &self.camera(view)?.k;
         let mut full = *k;
         for c in 0..3 {
             full[(0, c)] = 2.0 * k[(0, c)];
@@ -587,6 +606,6 @@ impl SynthScene {
         }
         full[(0, 2)] = 2.0 * (k[(0, 2)] + mx as f64);
         full[(1, 2)] = 2.0 * (k[(1, 2)] + my as f64);
-        full
+        Ok(full)
     }
 }

@@ -139,7 +139,7 @@ pub fn generate(
         let (h, w) = (scene.height, scene.width);
         for v in 0..scene.cameras.len() {
             let cam = &scene.cameras[v];
-            let colours = scene.render_colour(v, &light_params);
+            let colours = scene.render_colour(v, &light_params)?;
             let image = |l: usize| -> Vec<u8> {
                 let i = lights_used
                     .iter()
@@ -148,7 +148,7 @@ pub fn generate(
                 let seed = config.seed ^ ((k as u64) << 40) ^ ((v as u64) << 8) ^ l as u64;
                 quantise(&colours[i], config.noise, seed)
             };
-            let depth = scene.render_depth(v, &cam.k, h, w);
+            let depth = scene.render_depth(v, &cam.k, h, w)?;
             if config.layouts.dtu {
                 for &l in &lights_used {
                     let path = dtu
@@ -171,7 +171,7 @@ pub fn generate(
                     )?;
                 }
                 let (hf, wf, _, _) = scene.dtu_full_geometry();
-                let full = scene.render_depth(v, &scene.dtu_full_intrinsic(v), hf, wf);
+                let full = scene.render_depth(v, &scene.dtu_full_intrinsic(v)?, hf, wf)?;
                 let dir = dtu.join("Depths_raw").join(name);
                 write_pfm(
                     &dir.join(format!("depth_map_{v:04}.pfm")),
