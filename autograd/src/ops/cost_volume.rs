@@ -126,7 +126,10 @@ mod tests {
         let report = gradcheck(f, &inputs, &GradcheckConfig::default()).unwrap();
         assert!(report.passed(), "{report:?}");
         // Only the source feature needs a gradient (the others are constants).
-        let (r, wt) = (Var::constant(inputs[0].clone()), Var::constant(inputs[2].clone()));
+        let (r, wt) = (
+            Var::constant(inputs[0].clone()),
+            Var::constant(inputs[2].clone()),
+        );
         let f = |v: &[Var<f64>]| r.cost_volume(&v[0], &homs, &hyp, &wt);
         let report = gradcheck(f, &inputs[1..2], &GradcheckConfig::default()).unwrap();
         assert!(report.passed(), "{report:?}");
@@ -148,18 +151,25 @@ mod tests {
             weight.value(),
         )
         .unwrap();
-        let out = ref_feat.cost_volume(&src_feat, &homs, &hyp, &weight).unwrap();
+        let out = ref_feat
+            .cost_volume(&src_feat, &homs, &hyp, &weight)
+            .unwrap();
         assert_eq!(out.shape(), &[b, 1, d, h, w]);
         for (x, y) in out.value().data().iter().zip(want.data()) {
             assert!((x - y).abs() < 1e-12, "{x} vs {y}");
         }
         assert!(out.dump_graph().contains("cost_volume"));
-        let _guard = no_grad();
-        let out = ref_feat.cost_volume(&src_feat, &homs, &hyp, &weight).unwrap();
+        let out = no_grad(|| {
+            ref_feat
+                .cost_volume(&src_feat, &homs, &hyp, &weight)
+                .unwrap()
+        });
         assert!(out.node_id().is_none());
         // A bad weight shape is an error naming the op, not a panic.
         let bad = Var::constant(Tensor::zeros(&[1, c + 1, 3, 3, 3]));
-        let err = ref_feat.cost_volume(&src_feat, &homs, &hyp, &bad).unwrap_err();
+        let err = ref_feat
+            .cost_volume(&src_feat, &homs, &hyp, &bad)
+            .unwrap_err();
         assert!(err.to_string().contains("cost_volume"), "{err}");
     }
 }
