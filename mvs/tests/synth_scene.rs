@@ -527,3 +527,38 @@ fn cli_documents_and_runs_synth() {
     assert!(!bad.status.success());
     assert!(String::from_utf8_lossy(&bad.stderr).contains("expected HxW"));
 }
+
+#[test]
+fn several_scenes_share_cameras_in_the_dtu_layout() {
+    let mut cfg = config(11);
+    cfg.scenes = 2;
+    cfg.layouts.test = false;
+    cfg.layouts.blended = false;
+    let dir = TempDir::new("two-scenes");
+    assert_eq!(
+        generate(&cfg, dir.path(), &|| {}).unwrap(),
+        vec!["scan1".to_string(), "scan2".to_string()]
+    );
+    let root = dir.path().join("dtu");
+    let scans = mvs::data::lists::read_list(&root.join("scans.txt")).unwrap();
+    let mut dtu = DtuTrainConfig::new(&root, scans);
+    dtu.shuffle_views = false;
+    let ds = DtuTrainDataset::open(dtu).unwrap();
+    assert_eq!(ds.len(), 2 * VIEWS * 7);
+    let (a, b) = (ds.get(0, 0).unwrap(), ds.get(VIEWS * 7, 0).unwrap());
+    assert_eq!((a.scene.as_str(), b.scene.as_str()), ("scan1", "scan2"));
+    assert_eq!(
+        (&a.view_ids, &a.proj),
+        (&b.view_ids, &b.proj),
+        "cameras and pair file are shared"
+    );
+    assert_ne!(a.images, b.images, "the objects differ");
+    assert_ne!(a.gt, b.gt);
+    // The camera count is the same for both scans: exactly one Cameras/train folder.
+    assert_eq!(
+        std::fs::read_dir(root.join("Cameras/train"))
+            .unwrap()
+            .count(),
+        VIEWS
+    );
+}
