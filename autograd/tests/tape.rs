@@ -188,3 +188,26 @@ fn set_value_keeps_the_leaf_identity() {
     assert_eq!(w.value().data(), &[0.75]);
     assert_eq!(w.grad().unwrap().data(), &[1.0]);
 }
+
+#[test]
+fn each_thread_records_its_own_tape() {
+    let x = Var::leaf(t(&[2], &[1.0, 2.0]));
+    let y = x.exp().unwrap();
+    let other = std::thread::spawn(|| {
+        // A fresh thread starts with no tape; its graph is invisible here.
+        assert_eq!(dump::<f64>(), "");
+        let z = Var::leaf(t(&[1], &[3.0]));
+        let w = z.mul(&z).unwrap();
+        w.backward().unwrap();
+        z.grad().unwrap().data()[0]
+    })
+    .join()
+    .unwrap();
+    assert_eq!(other, 6.0);
+    assert_eq!(
+        dump::<f64>().lines().count(),
+        2,
+        "this thread's tape is untouched"
+    );
+    drop(y);
+}
