@@ -332,6 +332,87 @@ fn scatter<T: Element>(plane: &mut [T], c: &Corners<T>, value: T) {
     }
 }
 
+/// Lanes of the channel-vector loops below (one AVX register of `f32`).
+const CHANNEL_LANES: usize = 8;
+
+/// `out[c] = Σ_k weight_k · src[offset_k · C + c]` over the corners inside,
+/// for all `C = out.len()` channels of a channels-last image: per channel the
+/// same operations in the same order as [`gather`], so the same bits.
+#[inline(always)]
+fn gather_channels<T: Element>(src: &[T], corner: &Corners<T>, out: &mut [T]) {
+    let n = out.len();
+    if corner.mask == ALL_CORNERS {
+        let [a, b, c, e] = corner.offset.map(|o| &src[o * n..][..n]);
+        let [w0, w1, w2, w3] = corner.weight;
+        let lanes = |v: &[T], i: usize| -> [T; CHANNEL_LANES] {
+            v[i..i + CHANNEL_LANES]
+                .try_into()
+                .expect("CHANNEL_LANES long")
+        };
+        let mut i = 0;
+        while i + CHANNEL_LANES <= n {
+            let (a8, b8, c8, e8) = (lanes(a, i), lanes(b, i), lanes(c, i), lanes(e, i));
+            let o8: &mut [T; CHANNEL_LANES] = (&mut out[i..i + CHANNEL_LANES])
+                .try_into()
+                .expect("CHANNEL_LANES long");
+            for l in 0..CHANNEL_LANES {
+                o8[l] = a8[l] * w0 + b8[l] * w1 + c8[l] * w2 + e8[l] * w3;
+            }
+            i += CHANNEL_LANES;
+        }
+        for l in i..n {
+            out[l] = a[l] * w0 + b[l] * w1 + c[l] * w2 + e[l] * w3;
+        }
+    } else {
+        out.fill(T::zero());
+        for k in 0..4 {
+            if corner.mask & (1 << k) != 0 {
+                let (v, wt) = (&src[corner.offset[k] * n..][..n], corner.weight[k]);
+                for (o, &x) in out.iter_mut().zip(v) {
+                    *o += x * wt;
+                }
+            }
+        }
+    }
+}
+
+/// `acc[offset_k · C + c] += weight_k · values[c]` over the corners inside
+/// (the adjoint of [`gather_channels`]).
+#[inline(always)]
+fn scatter_channels<T: Element>(acc: &mut [T], corner: &Corners<T>, values: &[T]) {
+    let n = values.len();
+    for k in 0..4 {
+        if corner.mask & (1 << k) != 0 {
+            let (dst, wt) = (&mut acc[corner.offset[k] * n..][..n], corner.weight[k]);
+            for (o, &v) in dst.iter_mut().zip(values) {
+                *o += wt * v;
+            }
+        }
+    }
+}
+
+/// `[B, C, H, W]` → `[B, H·W, C]` (channels last), so the four corners of a
+/// sample are four contiguous channel vectors.
+fn channels_last<T: Element>(x: &[T], d: &Dims) -> Vec<T> {
+    let (c, plane) = (d.channels, d.plane());
+    let mut out = vec![T::zero(); x.len()];
+    if c == 0 {
+        return out;
+    }
+    out.par_chunks_mut(d.width * c)
+        .enumerate()
+        .for_each(|(row, dst)| {
+            let (b, y) = (row / d.height, row % d.height);
+            for ch in 0..c {
+                let src = &x[(b * c + ch) * plane + y * d.width..][..d.width];
+                for (xx, &v) in src.iter().enumerate() {
+                    dst[xx * c + ch] = v;
+                }
+            }
+        });
+    out
+}
+
 /// The normalised sampling grid `[B, D·H, W, 2]` (x then y) of the warp:
 /// what the reference's `homography_warp` passes to `F.grid_sample`
 /// (see the module docs for the arithmetic). `hypotheses [B, D, H, W]`,
@@ -480,7 +561,8 @@ pub fn cost_volume<T: Element>(
         let tiles = d.height.div_ceil(rows);
         let taps = taps_by_plane(weight.data(), d.channels);
         let out_ptr = SharedMut(out.as_mut_ptr());
-        let inputs = (ref_feat.data(), src_feat.data(), hypotheses.data());
+        let src_last = channels_last(src_feat.data(), &d);
+        let inputs = (ref_feat.data(), &src_last[..], hypotheses.data());
         (0..d.batch * tiles).into_par_iter().for_each(|task| {
             let (b, tile) = (task / tiles, task % tiles);
             let y0 = tile * rows;
@@ -503,13 +585,14 @@ simd_dispatch!(forward_tile => forward_tile_body(
     out: SharedMut<T>,
 ));
 
-/// One task of the forward: output rows `y0..y1` of every plane of image `b`.
+/// One task of the forward: output rows `y0..y1` of every plane of image `b`
+/// (`src_last` is the source feature channels-last, `[B, H·W, C]`).
 #[inline(always)]
 #[allow(clippy::too_many_arguments)]
 fn forward_tile_body<T: Element>(
     d: &Dims,
     proj: &Projector<T>,
-    (ref_feat, src_feat, hyp): (&[T], &[T], &[T]),
+    (ref_feat, src_last, hyp): (&[T], &[T], &[T]),
     taps: &[[T; 3]],
     b: usize,
     (y0, y1): (usize, usize),
@@ -529,8 +612,10 @@ fn forward_tile_body<T: Element>(
         .map(|(x, y)| proj.ray(x, y))
         .collect();
     let mut corners = vec![Corners::default(); w];
+    // The samples S of one row, channels last: [W, C].
+    let mut samples = vec![T::zero(); w * d.channels];
     let ref_b = &ref_feat[b * d.channels * plane..][..d.channels * plane];
-    let src_b = &src_feat[b * d.channels * plane..][..d.channels * plane];
+    let src_b = &src_last[b * d.channels * plane..][..d.channels * plane];
     let out_b = b * d.depth * plane;
     for j in 0..d.depth {
         // 1. The product plane V[:, j] on the tile's rows and halo.
@@ -540,43 +625,42 @@ fn forward_tile_body<T: Element>(
             for (x, (corner, &ray)) in corners.iter_mut().zip(ray_row).enumerate() {
                 *corner = proj.corners(ray, hyp_j[y * w + x]);
             }
+            for (s_x, corner) in samples.chunks_exact_mut(d.channels).zip(&corners) {
+                gather_channels(src_b, corner, s_x);
+            }
             let r = y + 1 - y0;
             for c in 0..d.channels {
-                let src_plane = &src_b[c * plane..][..plane];
                 let ref_row = &ref_b[c * plane + y * w..][..w];
                 let dst = &mut products[(c * p_rows + r) * stride + 1..][..w];
-                for ((v, corner), &f) in dst.iter_mut().zip(&corners).zip(ref_row) {
-                    *v = f * gather(src_plane, corner);
+                for (x, (v, &f)) in dst.iter_mut().zip(ref_row).enumerate() {
+                    *v = f * samples[x * d.channels + c];
                 }
             }
         }
         // 2. Its contribution to output planes j + 1 − dk, dk = 0, 1, 2.
         for y in y0..y1 {
             let r = y - y0;
+            // SAFETY: row y of plane k of image b lies in `out` and belongs
+            // to this task's rows y0..y1 only; the three planes differ.
+            let row_of = |dk: usize| {
+                let k = (j + 1).checked_sub(dk).filter(|&k| k < d.depth)?;
+                Some(unsafe { out.slice(out_b + k * plane + y * w, w) })
+            };
+            let mut dst = [row_of(0), row_of(1), row_of(2)];
             let mut x0 = 0;
             while x0 < w {
-                let acc = forward_block(&products, p_rows * stride, stride, taps, r, x0);
-                let n = BLOCK.min(w - x0);
-                for (dk, acc_dk) in acc.iter().enumerate() {
-                    let Some(k) = (j + 1).checked_sub(dk).filter(|&k| k < d.depth) else {
-                        continue;
-                    };
-                    // SAFETY: row y of plane k of image b lies in `out` and
-                    // belongs to this task's rows y0..y1 only.
-                    let dst = unsafe { out.slice(out_b + k * plane + y * w + x0, n) };
-                    for (o, &a) in dst.iter_mut().zip(acc_dk) {
-                        *o += a;
-                    }
-                }
+                forward_block(&products, p_rows * stride, stride, taps, r, x0, &mut dst);
                 x0 += BLOCK;
             }
         }
     }
 }
 
-/// `acc[dk][i] = Σ_{c, dy, dx} w[c, dk, dy, dx] · P[c, r + dy, x0 + i + dx]`
-/// for `BLOCK` consecutive outputs (scratch coordinates: the output row `y`
-/// reads scratch rows `r..r + 3` and columns `x0 + i .. x0 + i + 3`).
+/// `out[dk][x0 + i] += Σ_{c, dy, dx} w[c, dk, dy, dx] · P[c, r + dy, x0 + i + dx]`
+/// for `BLOCK` consecutive outputs (clipped to the row) of the three output
+/// rows that exist (scratch coordinates: output row `y` reads scratch rows
+/// `r..r + 3` and columns `x0 + i .. x0 + i + 3`). The accumulators are
+/// locals so they stay in registers.
 #[inline(always)]
 fn forward_block<T: Element>(
     products: &[T],
@@ -585,8 +669,11 @@ fn forward_block<T: Element>(
     taps: &[[T; 3]],
     r: usize,
     x0: usize,
-) -> [[T; BLOCK]; 3] {
-    let mut acc = [[T::zero(); BLOCK]; 3];
+    out: &mut [Option<&mut [T]>; 3],
+) {
+    let mut acc0 = [T::zero(); BLOCK];
+    let mut acc1 = [T::zero(); BLOCK];
+    let mut acc2 = [T::zero(); BLOCK];
     for (c, taps_c) in taps.chunks_exact(9).enumerate() {
         for dy in 0..3 {
             let row = &products[c * channel_len + (r + dy) * stride + x0..][..BLOCK + 2];
@@ -594,14 +681,20 @@ fn forward_block<T: Element>(
                 let seg: &[T; BLOCK] = row[dx..dx + BLOCK].try_into().expect("BLOCK long");
                 let [w0, w1, w2] = taps_c[dy * 3 + dx];
                 for i in 0..BLOCK {
-                    acc[0][i] = seg[i].mul_add(w0, acc[0][i]);
-                    acc[1][i] = seg[i].mul_add(w1, acc[1][i]);
-                    acc[2][i] = seg[i].mul_add(w2, acc[2][i]);
+                    acc0[i] = seg[i].mul_add(w0, acc0[i]);
+                    acc1[i] = seg[i].mul_add(w1, acc1[i]);
+                    acc2[i] = seg[i].mul_add(w2, acc2[i]);
                 }
             }
         }
     }
-    acc
+    for (dst, acc) in out.iter_mut().zip([&acc0, &acc1, &acc2]) {
+        if let Some(row) = dst {
+            for (o, &a) in row[x0..].iter_mut().zip(acc) {
+                *o += a;
+            }
+        }
+    }
 }
 
 // ---------------------------------------------------------------------------
