@@ -27,6 +27,23 @@ fn random(shape: &[usize], seed: u64, lo: f32, hi: f32) -> Tensor<f32> {
     Tensor::from_fn(shape, |_| rng.gen_range(lo..hi))
 }
 
+/// CPU time (user + system) of this process so far, in seconds, from
+/// `/proc/self/stat` (clock ticks of 10 ms). Wall time on a shared machine
+/// is inflated by other processes; CPU time per call is not.
+fn process_cpu_seconds() -> f64 {
+    let stat = std::fs::read_to_string("/proc/self/stat").unwrap_or_default();
+    // Fields after the parenthesised command name; utime and stime are the 12th and 13th.
+    let after = stat.rsplit(')').next().unwrap_or("");
+    let fields: Vec<&str> = after.split_whitespace().collect();
+    let ticks = |i: usize| {
+        fields
+            .get(i)
+            .and_then(|v| v.parse::<f64>().ok())
+            .unwrap_or(0.0)
+    };
+    (ticks(11) + ticks(12)) / 100.0
+}
+
 struct Bench {
     filter: Option<String>,
     records: Vec<String>,
@@ -47,6 +64,7 @@ impl Bench {
             f();
         }
         let mut times = Vec::new();
+        let cpu_start = process_cpu_seconds();
         let start = Instant::now();
         while times.len() < 5 || start.elapsed().as_secs_f64() < 1.0 {
             let t = Instant::now();
@@ -56,6 +74,7 @@ impl Bench {
                 break;
             }
         }
+        let cpu_per_call = (process_cpu_seconds() - cpu_start) / times.len() as f64;
         times.sort_by(|a, b| a.total_cmp(b));
         let median = if times.len() % 2 == 1 {
             times[times.len() / 2]
@@ -64,17 +83,19 @@ impl Bench {
         };
         let rate = flops.map(|fl| fl / median / 1e9);
         println!(
-            "  {:<58} {:>9.3} ms{}",
+            "  {:<58} {:>9.3} ms{}   (CPU {:.1} ms/call)",
             name,
             median * 1e3,
             rate.map(|r| format!("  {r:7.1} GFLOP/s"))
-                .unwrap_or_default()
+                .unwrap_or_default(),
+            cpu_per_call * 1e3
         );
         let mut rec = format!(
-            "\"{name}\": {{\"median_ms\": {:.4}, \"min_ms\": {:.4}, \"reps\": {}",
+            "\"{name}\": {{\"median_ms\": {:.4}, \"min_ms\": {:.4}, \"reps\": {}, \"cpu_ms_per_call\": {:.3}",
             median * 1e3,
             times[0] * 1e3,
-            times.len()
+            times.len(),
+            cpu_per_call * 1e3
         );
         if let (Some(fl), Some(r)) = (flops, rate) {
             rec += &format!(", \"gflop\": {:.4}, \"gflops_per_s\": {:.2}", fl / 1e9, r);
