@@ -314,11 +314,11 @@ pub(super) fn conv_forward<T: Element>(g: &Geometry, x: &[T], w: &[T], y: &mut [
 }
 
 /// `dx [B, c_in, input] = convᵀ(dy [B, c_out, output], w)`: the input gradient
-/// of [`conv_forward`], and the transposed convolution's forward. `dx` is
-/// fully overwritten. Parallel over `(b, input channel)` planes, so the
-/// col2im scatter never races.
+/// of [`conv_forward`], and the transposed convolution's forward. `dx` must
+/// come in zeroed (a fresh `vec![0; n]`): the scatter accumulates into it.
+/// Parallel over `(b, input channel)` planes, so the col2im scatter never races.
 pub(super) fn conv_adjoint<T: Element>(g: &Geometry, dy: &[T], w: &[T], dx: &mut [T]) {
-    dx.fill(T::zero());
+    debug_assert!(dx.iter().all(|v| *v == T::zero()), "dx must be zeroed");
     if g.c_out <= DIRECT_MAX_C_OUT {
         return direct_adjoint(g, dy, w, dx);
     }
