@@ -217,6 +217,22 @@ fn gather<T: Element>(plane: &[T], c: &Corners<T>) -> T {
     }
 }
 
+/// `plane[offset_k] += weight_k · value` over the corners inside the image.
+#[inline]
+fn scatter<T: Element>(plane: &mut [T], c: &Corners<T>, value: T) {
+    if c.mask == ALL_CORNERS {
+        for k in 0..4 {
+            plane[c.offset[k]] += c.weight[k] * value;
+        }
+    } else {
+        for k in 0..4 {
+            if c.mask & (1 << k) != 0 {
+                plane[c.offset[k]] += c.weight[k] * value;
+            }
+        }
+    }
+}
+
 /// A raw pointer that rayon tasks may share; each task writes rows no other
 /// task touches.
 #[derive(Clone, Copy)]
@@ -328,11 +344,7 @@ pub fn grid_sample_backward_input<T: Element>(
                             let src = &dy[(b * d.channels + c) * d.out_plane() + r * d.w_out..]
                                 [..d.w_out];
                             for (corner, &gy) in row.iter().zip(src) {
-                                for k in 0..4 {
-                                    if corner.mask & (1 << k) != 0 {
-                                        plane[corner.offset[k]] += corner.weight[k] * gy;
-                                    }
-                                }
+                                scatter(plane, corner, gy);
                             }
                         }
                     }
