@@ -10,6 +10,13 @@ use rayon::prelude::*;
 /// (a GEMM with `M ≤ 2` is bandwidth-bound on the column buffer).
 const DIRECT_MAX_C_OUT: usize = 2;
 
+/// Whether the direct kernel runs, given how many independent planes it can
+/// spread over the threads (`units`): with fewer than two per thread (a 2-D
+/// conv at batch 1) the tiled GEMM path parallelises better.
+fn use_direct(g: &Geometry, units: usize) -> bool {
+    g.c_out <= DIRECT_MAX_C_OUT && units >= 2 * rayon::current_num_threads()
+}
+
 /// Target size, in elements, of one column tile: small enough to stay in L2
 /// next to GEMM's packing buffers.
 const TILE_ELEMENTS: usize = 1 << 16;
@@ -260,7 +267,7 @@ fn add_assign<T: Element>(dst: &mut [T], src: &[T]) {
 /// `y [B, c_out, output] = conv(x [B, c_in, input], w [c_out, c_in, kernel])`,
 /// bias not included. `y` is fully overwritten.
 pub(super) fn conv_forward<T: Element>(g: &Geometry, x: &[T], w: &[T], y: &mut [T]) {
-    if g.c_out <= DIRECT_MAX_C_OUT {
+    if use_direct(g, g.batch * g.c_out * g.output[0]) {
         return direct_forward(g, x, w, y);
     }
     let k_vol = g.kernel_volume();
@@ -320,6 +327,7 @@ pub(super) fn conv_forward<T: Element>(g: &Geometry, x: &[T], w: &[T], y: &mut [
 pub(super) fn conv_adjoint<T: Element>(g: &Geometry, dy: &[T], w: &[T], dx: &mut [T]) {
     debug_assert!(dx.iter().all(|v| *v == T::zero()), "dx must be zeroed");
     if g.c_out <= DIRECT_MAX_C_OUT {
+        // same (b, c_in) parallelism as the GEMM path, so always direct
         return direct_adjoint(g, dy, w, dx);
     }
     let k_vol = g.kernel_volume();
@@ -386,7 +394,7 @@ pub(super) fn conv_adjoint<T: Element>(g: &Geometry, dy: &[T], w: &[T], dx: &mut
 
 /// `dW [c_out, c_in, kernel] = Σ_b Σ_tiles dy_tile · col(x)_tileᵀ`.
 pub(super) fn conv_weight_grad<T: Element>(g: &Geometry, x: &[T], dy: &[T]) -> Vec<T> {
-    if g.c_out <= DIRECT_MAX_C_OUT {
+    if use_direct(g, g.batch * g.output[0]) {
         return direct_weight_grad(g, x, dy);
     }
     let k_vol = g.kernel_volume();

@@ -37,8 +37,12 @@
 //! `dW = Σ dY·colᵀ` on the same tiles with a per-task accumulator; the input
 //! gradient is `dcol = Wᵀ·dY` then col2im, parallel over `(batch, input
 //! channel)` planes so the scatter never races. Convolutions with one or two
-//! output channels use a direct row-AXPY kernel instead (a GEMM with `M = 1`
-//! is bandwidth-bound on the column buffer).
+//! output channels use direct row-AXPY / row-dot kernels instead (a GEMM with
+//! `M = 1` is bandwidth-bound on the column buffer), which stream the input
+//! rows per output plane; they fall back to the GEMM path when there are too
+//! few planes to share out (a 2-D conv at batch 1). Strided convs first
+//! rewrite each input row phase by phase (`x[0], x[s], …, x[1], x[1+s], …`)
+//! so every tap reads a contiguous run.
 //!
 //! The `naive_*` functions are direct loops straight from the formulas above;
 //! they are the oracle of the tests.
