@@ -8,11 +8,12 @@
 //! ```
 //!
 //! Each case: one warm-up, then `reps` timed runs (default 5; backward of the
-//! unfused path: 3); prints the median in ms and the effective GFLOP/s of the
-//! convolution alone (`2·C·27` FLOPs per output; backward counted as 2× that),
-//! the figure BASELINE.md quotes for PyTorch's Conv3d C→1 (stage 1: 272 ms =
-//! 6.2 GFLOP/s, stage 3: 168 ms = 6.8 GFLOP/s, 2 threads; grid_sample alone
-//! at stage 1: 186 ms).
+//! unfused path: 3); prints the median wall time, the effective GFLOP/s of
+//! the convolution alone (`2·C·27` FLOPs per output; backward counted as 2×
+//! that) and the CPU time per run (steadier on a shared machine). PyTorch
+//! (BASELINE.md, 2 threads): Conv3d C→1 alone 272 ms = 6.2 GFLOP/s at
+//! stage 1 and 168 ms = 6.8 GFLOP/s at stage 3; grid_sample alone at stage 1
+//! 186 ms (617 ms with its backward).
 
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -55,8 +56,20 @@ fn homography(h: usize, w: usize) -> Homography {
     Homography { rot, trans }
 }
 
-fn median_ms(reps: usize, mut f: impl FnMut()) -> f64 {
+/// CPU time (user + system, all threads) of this process in ms, from
+/// `/proc/self/stat` (10 ms ticks); `None` where that file does not exist.
+fn cpu_ms() -> Option<f64> {
+    let stat = std::fs::read_to_string("/proc/self/stat").ok()?;
+    let fields: Vec<&str> = stat.rsplit(')').next()?.split_whitespace().collect();
+    let ticks: f64 = fields.get(11)?.parse::<f64>().ok()? + fields.get(12)?.parse::<f64>().ok()?;
+    Some(ticks * 10.0)
+}
+
+/// `(median wall ms, mean CPU ms per run)`. The CPU time is the steadier
+/// figure on a shared machine: waiting for a core does not count.
+fn measure(reps: usize, mut f: impl FnMut()) -> (f64, f64) {
     f();
+    let cpu0 = cpu_ms();
     let mut times: Vec<f64> = (0..reps)
         .map(|_| {
             let t = Instant::now();
@@ -64,8 +77,12 @@ fn median_ms(reps: usize, mut f: impl FnMut()) -> f64 {
             t.elapsed().as_secs_f64() * 1e3
         })
         .collect();
+    let cpu = match (cpu0, cpu_ms()) {
+        (Some(a), Some(b)) => (b - a) / reps as f64,
+        _ => f64::NAN,
+    };
     times.sort_by(|a, b| a.total_cmp(b));
-    times[times.len() / 2]
+    (times[times.len() / 2], cpu)
 }
 
 fn main() {
@@ -92,9 +109,9 @@ fn main() {
             if filter.as_ref().is_some_and(|f| !full.contains(f.as_str())) {
                 return;
             }
-            let ms = median_ms(reps, f);
+            let (ms, cpu) = measure(reps, f);
             println!(
-                "{full:<28} C={c:<2} D={d:<2} {h}x{w}: {ms:9.1} ms  {:6.1} GFLOP/s (conv FLOPs)",
+                "{full:<22} C={c:<2} D={d:<2} {h}x{w}: {ms:8.1} ms wall {:6.1} GFLOP/s | {cpu:8.1} ms CPU",
                 flops / (ms / 1e3)
             );
         };

@@ -253,13 +253,67 @@ impl<T: Element> Projector<T> {
         (u / self.half_w - T::one(), v / self.half_h - T::one())
     }
 
-    /// The bilinear corners of a ray at depth `depth`, as `grid_sample`
-    /// (align_corners = true, zero padding) computes them from the grid point.
+    /// The rays of image rows `rows`, one array per component.
+    fn rays(&self, rows: std::ops::Range<usize>) -> Rays<T> {
+        let first_row = rows.start;
+        let mut rays = Rays {
+            x: Vec::new(),
+            y: Vec::new(),
+            z: Vec::new(),
+            first_row,
+        };
+        for y in rows {
+            for x in 0..self.width {
+                let [rx, ry, rz] = self.ray(x, y);
+                rays.x.push(rx);
+                rays.y.push(ry);
+                rays.z.push(rz);
+            }
+        }
+        rays
+    }
+
+    /// The bilinear corners of image row `y` at per-pixel depths `depth_row`,
+    /// as `grid_sample` (align_corners = true, zero padding) computes them
+    /// from the grid points of [`grid_point`](Self::grid_point). The
+    /// arithmetic runs first over the whole row (it vectorises; same
+    /// operations, same bits), then the corner logic per pixel.
+    /// `ix`, `iy` are scratch rows.
     #[inline(always)]
-    fn corners(&self, ray: [T; 3], depth: T) -> Corners<T> {
-        let (gx, gy) = self.grid_point(ray, depth);
-        let ix = (gx + T::one()) * self.scale_w;
-        let iy = (gy + T::one()) * self.scale_h;
+    fn row_corners(
+        &self,
+        rays: &Rays<T>,
+        y: usize,
+        depth_row: &[T],
+        (ix, iy): (&mut [T], &mut [T]),
+        out: &mut [Corners<T>],
+    ) {
+        let w = self.width;
+        let at = (y - rays.first_row) * w;
+        let (rx, ry, rz) = (&rays.x[at..][..w], &rays.y[at..][..w], &rays.z[at..][..w]);
+        let (ix, iy, depth_row) = (&mut ix[..w], &mut iy[..w], &depth_row[..w]);
+        let guard = T::of(1e-5);
+        for x in 0..w {
+            let depth = depth_row[x];
+            let qx = rx[x] * depth + self.trans[0];
+            let qy = ry[x] * depth + self.trans[1];
+            let qz = rz[x] * depth + self.trans[2];
+            let qz = if qz == T::zero() { qz + guard } else { qz };
+            let (gx, gy) = (
+                qx / qz / self.half_w - T::one(),
+                qy / qz / self.half_h - T::one(),
+            );
+            ix[x] = (gx + T::one()) * self.scale_w;
+            iy[x] = (gy + T::one()) * self.scale_h;
+        }
+        for ((corner, &px), &py) in out.iter_mut().zip(ix.iter()).zip(iy.iter()) {
+            *corner = self.pixel_corners(px, py);
+        }
+    }
+
+    /// The bilinear corners of source pixel coordinate `(ix, iy)`.
+    #[inline(always)]
+    fn pixel_corners(&self, ix: T, iy: T) -> Corners<T> {
         let (Some(x0), Some(y0)) = (floor_near(ix, self.width), floor_near(iy, self.height)) else {
             return Corners::default();
         };
@@ -282,6 +336,15 @@ impl<T: Element> Projector<T> {
     }
 }
 
+/// `R'·[x, y, 1]ᵀ` for a block of image rows from `first_row`, one array per
+/// component (row-major over `(y, x)`).
+struct Rays<T> {
+    x: Vec<T>,
+    y: Vec<T>,
+    z: Vec<T>,
+    first_row: usize,
+}
+
 /// `⌊pixel⌋` if the pixel is close enough to touch an image of `size` pixels;
 /// `None` for NaN, ±∞ and anything a pixel or more outside.
 #[inline(always)]
@@ -302,42 +365,13 @@ struct Corners<T> {
 
 const ALL_CORNERS: u8 = 0b1111;
 
-/// `Σ_k weight_k · plane[offset_k]` over the corners inside, in
-/// `grid_sample`'s order.
-#[inline(always)]
-fn gather<T: Element>(plane: &[T], c: &Corners<T>) -> T {
-    if c.mask == ALL_CORNERS {
-        plane[c.offset[0]] * c.weight[0]
-            + plane[c.offset[1]] * c.weight[1]
-            + plane[c.offset[2]] * c.weight[2]
-            + plane[c.offset[3]] * c.weight[3]
-    } else {
-        let mut sum = T::zero();
-        for k in 0..4 {
-            if c.mask & (1 << k) != 0 {
-                sum += plane[c.offset[k]] * c.weight[k];
-            }
-        }
-        sum
-    }
-}
-
-/// `plane[offset_k] += weight_k · value` over the corners inside.
-#[inline(always)]
-fn scatter<T: Element>(plane: &mut [T], c: &Corners<T>, value: T) {
-    for k in 0..4 {
-        if c.mask & (1 << k) != 0 {
-            plane[c.offset[k]] += c.weight[k] * value;
-        }
-    }
-}
-
 /// Lanes of the channel-vector loops below (one AVX register of `f32`).
 const CHANNEL_LANES: usize = 8;
 
 /// `out[c] = Σ_k weight_k · src[offset_k · C + c]` over the corners inside,
 /// for all `C = out.len()` channels of a channels-last image: per channel the
-/// same operations in the same order as [`gather`], so the same bits.
+/// same operations in the same order as `grid_sample`'s gather, so the same
+/// bits.
 #[inline(always)]
 fn gather_channels<T: Element>(src: &[T], corner: &Corners<T>, out: &mut [T]) {
     let n = out.len();
@@ -607,11 +641,9 @@ fn forward_tile_body<T: Element>(
     let mut products = vec![T::zero(); d.channels * p_rows * stride];
     let lo = y0.saturating_sub(1);
     let hi = (y1 + 1).min(d.height);
-    let rays: Vec<[T; 3]> = (lo..hi)
-        .flat_map(|y| (0..w).map(move |x| (x, y)))
-        .map(|(x, y)| proj.ray(x, y))
-        .collect();
+    let rays = proj.rays(lo..hi);
     let mut corners = vec![Corners::default(); w];
+    let (mut ix, mut iy) = (vec![T::zero(); w], vec![T::zero(); w]);
     // The samples S of one row, channels last: [W, C].
     let mut samples = vec![T::zero(); w * d.channels];
     let ref_b = &ref_feat[b * d.channels * plane..][..d.channels * plane];
@@ -621,10 +653,8 @@ fn forward_tile_body<T: Element>(
         // 1. The product plane V[:, j] on the tile's rows and halo.
         let hyp_j = &hyp[(b * d.depth + j) * plane..][..plane];
         for y in lo..hi {
-            let ray_row = &rays[(y - lo) * w..][..w];
-            for (x, (corner, &ray)) in corners.iter_mut().zip(ray_row).enumerate() {
-                *corner = proj.corners(ray, hyp_j[y * w + x]);
-            }
+            let depth_row = &hyp_j[y * w..][..w];
+            proj.row_corners(&rays, y, depth_row, (&mut ix, &mut iy), &mut corners);
             for (s_x, corner) in samples.chunks_exact_mut(d.channels).zip(&corners) {
                 gather_channels(src_b, corner, s_x);
             }
@@ -731,28 +761,31 @@ pub fn cost_volume_backward<T: Element>(
         weight.shape(),
     )?;
     check_d_out(op, &d, d_out.shape())?;
-    let image = d.channels * d.plane();
+    let (channels, plane) = (d.channels, d.plane());
+    let image = channels * plane;
     let mut d_ref = vec![T::zero(); d.batch * image];
     let mut d_src = vec![T::zero(); d.batch * image];
-    let mut d_weight = vec![0.0f64; d.channels * 27];
-    if d.channels > 0 && d.depth > 0 {
+    let mut d_weight = vec![0.0f64; channels * 27];
+    if channels > 0 && d.depth > 0 {
         let rows = rows_per_tile(d.height);
         let tiles = d.height.div_ceil(rows);
         let groups = BACKWARD_GROUPS.min(tiles);
         let d_ref_ptr = SharedMut(d_ref.as_mut_ptr());
+        let src_last = channels_last(src_feat.data(), &d);
         let inputs = (
             ref_feat.data(),
-            src_feat.data(),
+            &src_last[..],
             hypotheses.data(),
             d_out.data(),
         );
         for b in 0..d.batch {
             let proj = Projector::new(&homographies[b], d.height, d.width);
+            // Per group: d_src channels-last [H·W, C] and d_w [C, 27].
             let partials: Vec<(Vec<T>, Vec<f64>)> = (0..groups)
                 .into_par_iter()
                 .map(|g| {
                     let mut d_src_acc = vec![T::zero(); image];
-                    let mut d_w_acc = vec![0.0f64; d.channels * 27];
+                    let mut d_w_acc = vec![0.0f64; channels * 27];
                     for tile in g * tiles / groups..(g + 1) * tiles / groups {
                         let y0 = tile * rows;
                         let y1 = (y0 + rows).min(d.height);
@@ -772,15 +805,14 @@ pub fn cost_volume_backward<T: Element>(
                     (d_src_acc, d_w_acc)
                 })
                 .collect();
-            // Reduce the private accumulators in group order.
-            let chunk = 4096;
+            // Reduce the private accumulators in group order, back to [C, H, W].
             d_src[b * image..][..image]
-                .par_chunks_mut(chunk)
+                .par_chunks_mut(plane)
                 .enumerate()
-                .for_each(|(i, dst)| {
-                    for (src, _) in &partials {
-                        for (o, &v) in dst.iter_mut().zip(&src[i * chunk..]) {
-                            *o += v;
+                .for_each(|(c, dst)| {
+                    for (acc, _) in &partials {
+                        for (p, o) in dst.iter_mut().enumerate() {
+                            *o += acc[p * channels + c];
                         }
                     }
                 });
@@ -791,12 +823,12 @@ pub fn cost_volume_backward<T: Element>(
             }
         }
     }
-    let shape = [d.batch, d.channels, d.height, d.width];
+    let shape = [d.batch, channels, d.height, d.width];
     Ok((
         Tensor::from_vec(&shape, d_ref)?,
         Tensor::from_vec(&shape, d_src)?,
         Tensor::from_vec(
-            &[1, d.channels, 3, 3, 3],
+            &[1, channels, 3, 3, 3],
             d_weight.into_iter().map(T::of).collect(),
         )?,
     ))
@@ -816,13 +848,14 @@ simd_dispatch!(backward_tile => backward_tile_body(
 ));
 
 /// One task of the backward: the gradient contributions of the product
-/// volume's rows `y0..y1` (every plane) of image `b`.
+/// volume's rows `y0..y1` (every plane) of image `b`. `src_last` and
+/// `d_src_acc` are channels-last (`[H·W, C]` per image).
 #[inline(always)]
 #[allow(clippy::too_many_arguments)]
 fn backward_tile_body<T: Element>(
     d: &Dims,
     proj: &Projector<T>,
-    (ref_feat, src_feat, hyp, d_out): (&[T], &[T], &[T], &[T]),
+    (ref_feat, src_last, hyp, d_out): (&[T], &[T], &[T], &[T]),
     weight: &[T],
     b: usize,
     (y0, y1): (usize, usize),
@@ -856,28 +889,31 @@ fn backward_tile_body<T: Element>(
     };
     stage(&mut ring, 0);
     stage(&mut ring, 1);
-    let rays: Vec<[T; 3]> = (y0..y1)
-        .flat_map(|y| (0..w).map(move |x| (x, y)))
-        .map(|(x, y)| proj.ray(x, y))
-        .collect();
+    let rays = proj.rays(y0..y1);
     let mut corners = vec![Corners::default(); w];
+    let (mut ix, mut iy) = (vec![T::zero(); w], vec![T::zero(); w]);
     // dV and V of one row, per channel, padded to whole blocks with zeros.
     let mut d_v = vec![T::zero(); channels * row_len];
     let mut v = vec![T::zero(); channels * row_len];
+    // S and ref·dV of one row, channels last [W, C].
+    let mut samples = vec![T::zero(); w * channels];
+    let mut d_samples = vec![T::zero(); w * channels];
+    // d_w lane partial sums [C · 27][BLOCK], flushed to `d_w_acc` per plane.
+    let mut d_w_lanes = vec![[T::zero(); BLOCK]; channels * 27];
     let ref_b = &ref_feat[b * channels * plane..][..channels * plane];
-    let src_b = &src_feat[b * channels * plane..][..channels * plane];
+    let src_b = &src_last[b * channels * plane..][..channels * plane];
     for j in 0..d.depth {
         stage(&mut ring, j + 2);
-        // Taps whose G plane j − dk + 1 exists, as (tap index, slot offset).
+        // Taps whose G plane j − dk + 1 exists: (tap, offset of its shifted
+        // row start relative to the slot row of image row y − 1).
         let taps: Vec<(usize, usize)> = (0..27)
             .filter_map(|tap| {
                 let (dk, dy, dx) = (tap / 9, tap / 3 % 3, tap % 3);
                 let p = (j + 2)
                     .checked_sub(dk)
                     .filter(|&p| p >= 1 && p <= d.depth)?;
-                Some((tap, (p % 3) * slot_len, dy, dx))
+                Some((tap, (p % 3) * slot_len + (2 - dy) * stride + 2 - dx))
             })
-            .map(|(tap, slot, dy, dx)| (tap, slot + (2 - dy) * stride + 2 - dx))
             .collect();
         let hyp_j = &hyp[(b * d.depth + j) * plane..][..plane];
         for y in y0..y1 {
@@ -885,75 +921,82 @@ fn backward_tile_body<T: Element>(
             // 1. dV of row y for every channel (the adjoint convolution).
             let mut c = 0;
             while c < channels {
-                let n = CHANNEL_BLOCK.min(channels - c);
-                let d_v_block = &mut d_v[c * row_len..][..n * row_len];
-                if n == CHANNEL_BLOCK {
-                    adjoint_rows::<T, CHANNEL_BLOCK>(
-                        &ring,
-                        r * stride,
-                        &taps,
-                        weight,
-                        c,
-                        d_v_block,
-                    );
+                if c + CHANNEL_BLOCK <= channels {
+                    let d_v_block = &mut d_v[c * row_len..][..CHANNEL_BLOCK * row_len];
+                    adjoint_rows4(&ring, r * stride, &taps, weight, c, d_v_block);
+                    c += CHANNEL_BLOCK;
                 } else {
-                    for (i, d_v_row) in d_v_block.chunks_exact_mut(row_len).enumerate() {
-                        adjoint_rows::<T, 1>(&ring, r * stride, &taps, weight, c + i, d_v_row);
-                    }
+                    let d_v_row = &mut d_v[c * row_len..][..row_len];
+                    adjoint_rows1(&ring, r * stride, &taps, weight, c, d_v_row);
+                    c += 1;
                 }
-                c += n;
             }
             // 2. Resample S, form V, and send dV to d_ref and d_src.
-            let ray_row = &rays[r * w..][..w];
-            for (x, (corner, &ray)) in corners.iter_mut().zip(ray_row).enumerate() {
-                *corner = proj.corners(ray, hyp_j[y * w + x]);
+            let depth_row = &hyp_j[y * w..][..w];
+            proj.row_corners(&rays, y, depth_row, (&mut ix, &mut iy), &mut corners);
+            for (s_x, corner) in samples.chunks_exact_mut(channels).zip(&corners) {
+                gather_channels(src_b, corner, s_x);
             }
             for c in 0..channels {
-                let src_plane = &src_b[c * plane..][..plane];
                 let ref_row = &ref_b[c * plane + y * w..][..w];
-                let d_src_plane = &mut d_src_acc[c * plane..][..plane];
                 // SAFETY: row y of channel c of image b is written by the one
                 // task that owns rows y0..y1 of image b.
                 let d_ref_row = unsafe { d_ref.slice((b * channels + c) * plane + y * w, w) };
                 let d_v_row = &d_v[c * row_len..][..w];
                 let v_row = &mut v[c * row_len..][..w];
                 for x in 0..w {
-                    let corner = &corners[x];
-                    let s = gather(src_plane, corner);
+                    let s = samples[x * channels + c];
                     v_row[x] = ref_row[x] * s;
                     d_ref_row[x] += d_v_row[x] * s;
-                    if corner.mask != 0 {
-                        scatter(d_src_plane, corner, d_v_row[x] * ref_row[x]);
-                    }
+                    d_samples[x * channels + c] = d_v_row[x] * ref_row[x];
                 }
+            }
+            for (g_x, corner) in d_samples.chunks_exact(channels).zip(&corners) {
+                scatter_channels(d_src_acc, corner, g_x);
             }
             // 3. d_w += V row · shifted G rows.
             let mut c = 0;
             while c < channels {
-                let n = CHANNEL_BLOCK.min(channels - c);
-                let v_block = &v[c * row_len..][..n * row_len];
-                let d_w_block = &mut d_w_acc[c * 27..][..n * 27];
-                if n == CHANNEL_BLOCK {
-                    weight_rows::<T, CHANNEL_BLOCK>(&ring, r * stride, &taps, v_block, d_w_block);
+                if c + CHANNEL_BLOCK <= channels {
+                    let v_block = &v[c * row_len..][..CHANNEL_BLOCK * row_len];
+                    let d_w_block = &mut d_w_lanes[c * 27..][..CHANNEL_BLOCK * 27];
+                    weight_rows4(&ring, r * stride, &taps, v_block, d_w_block);
+                    c += CHANNEL_BLOCK;
                 } else {
-                    for (v_row, d_w_c) in v_block
-                        .chunks_exact(row_len)
-                        .zip(d_w_block.chunks_exact_mut(27))
-                    {
-                        weight_rows::<T, 1>(&ring, r * stride, &taps, v_row, d_w_c);
-                    }
+                    let v_row = &v[c * row_len..][..row_len];
+                    weight_rows1(
+                        &ring,
+                        r * stride,
+                        &taps,
+                        v_row,
+                        &mut d_w_lanes[c * 27..][..27],
+                    );
+                    c += 1;
                 }
-                c += n;
             }
         }
+        flush_weight_lanes(&mut d_w_lanes, d_w_acc);
     }
 }
 
-/// `d_v[n][x] = Σ_taps w[c0 + n, tap] · G_tap[x]` for `N` channels of one row,
-/// where `G_tap` starts at `ring[row_offset + tap offset]` (the shifted,
-/// zero-padded `d_out` row of that tap). `d_v` is `N` rows of whole blocks.
+/// The shifted, zero-padded `d_out` row segment of one tap at block `x0`.
 #[inline(always)]
-fn adjoint_rows<T: Element, const N: usize>(
+fn tap_segment<T: Element>(
+    ring: &[T],
+    row_offset: usize,
+    tap_offset: usize,
+    x0: usize,
+) -> &[T; BLOCK] {
+    ring[row_offset + tap_offset + x0..][..BLOCK]
+        .try_into()
+        .expect("BLOCK long")
+}
+
+/// `d_v[n][x] = Σ_taps w[c0 + n, tap] · G_tap[x]` for 4 channels of one row
+/// (`d_v` is 4 rows of whole blocks). Four named accumulators, so they stay
+/// in registers.
+#[inline(always)]
+fn adjoint_rows4<T: Element>(
     ring: &[T],
     row_offset: usize,
     taps: &[(usize, usize)],
@@ -961,59 +1004,128 @@ fn adjoint_rows<T: Element, const N: usize>(
     c0: usize,
     d_v: &mut [T],
 ) {
-    let row_len = d_v.len() / N;
+    let row_len = d_v.len() / 4;
+    let w_c = |n: usize, tap: usize| weight[(c0 + n) * 27 + tap];
     let mut x0 = 0;
     while x0 < row_len {
-        let mut acc = [[T::zero(); BLOCK]; N];
+        let mut acc0 = [T::zero(); BLOCK];
+        let mut acc1 = [T::zero(); BLOCK];
+        let mut acc2 = [T::zero(); BLOCK];
+        let mut acc3 = [T::zero(); BLOCK];
         for &(tap, offset) in taps {
-            let seg: &[T; BLOCK] = ring[row_offset + offset + x0..][..BLOCK]
-                .try_into()
-                .expect("BLOCK long");
-            for (n, acc_n) in acc.iter_mut().enumerate() {
-                let wt = weight[(c0 + n) * 27 + tap];
-                for i in 0..BLOCK {
-                    acc_n[i] = seg[i].mul_add(wt, acc_n[i]);
-                }
+            let seg = tap_segment(ring, row_offset, offset, x0);
+            let (w0, w1, w2, w3) = (w_c(0, tap), w_c(1, tap), w_c(2, tap), w_c(3, tap));
+            for i in 0..BLOCK {
+                acc0[i] = seg[i].mul_add(w0, acc0[i]);
+                acc1[i] = seg[i].mul_add(w1, acc1[i]);
+                acc2[i] = seg[i].mul_add(w2, acc2[i]);
+                acc3[i] = seg[i].mul_add(w3, acc3[i]);
             }
         }
-        for (n, acc_n) in acc.iter().enumerate() {
-            d_v[n * row_len + x0..][..BLOCK].copy_from_slice(acc_n);
+        for (n, acc) in [&acc0, &acc1, &acc2, &acc3].into_iter().enumerate() {
+            d_v[n * row_len + x0..][..BLOCK].copy_from_slice(acc);
         }
         x0 += BLOCK;
     }
 }
 
-/// `d_w[n · 27 + tap] += Σ_x v[n][x] · G_tap[x]` for `N` channels of one row
-/// (`v` is `N` rows of whole blocks, zero past `W`).
+/// [`adjoint_rows4`] for one channel.
 #[inline(always)]
-fn weight_rows<T: Element, const N: usize>(
+fn adjoint_rows1<T: Element>(
+    ring: &[T],
+    row_offset: usize,
+    taps: &[(usize, usize)],
+    weight: &[T],
+    c: usize,
+    d_v: &mut [T],
+) {
+    let mut x0 = 0;
+    while x0 < d_v.len() {
+        let mut acc = [T::zero(); BLOCK];
+        for &(tap, offset) in taps {
+            let seg = tap_segment(ring, row_offset, offset, x0);
+            let wt = weight[c * 27 + tap];
+            for i in 0..BLOCK {
+                acc[i] = seg[i].mul_add(wt, acc[i]);
+            }
+        }
+        d_v[x0..][..BLOCK].copy_from_slice(&acc);
+        x0 += BLOCK;
+    }
+}
+
+/// `d_w[n · 27 + tap][i] += Σ_{x ≡ i} v[n][x] · G_tap[x]` for 4 channels of
+/// one row, kept as `BLOCK` lane partial sums (`v` is 4 rows of whole blocks,
+/// zero past `W`); [`flush_weight_lanes`] reduces them.
+#[inline(always)]
+fn weight_rows4<T: Element>(
     ring: &[T],
     row_offset: usize,
     taps: &[(usize, usize)],
     v: &[T],
-    d_w: &mut [f64],
+    d_w: &mut [[T; BLOCK]],
 ) {
-    let row_len = v.len() / N;
+    let row_len = v.len() / 4;
+    let v_seg = |n: usize, x0: usize| -> &[T; BLOCK] {
+        v[n * row_len + x0..][..BLOCK]
+            .try_into()
+            .expect("BLOCK long")
+    };
     for &(tap, offset) in taps {
-        let mut acc = [[T::zero(); BLOCK]; N];
+        let [mut acc0, mut acc1, mut acc2, mut acc3] = [
+            d_w[tap],
+            d_w[27 + tap],
+            d_w[2 * 27 + tap],
+            d_w[3 * 27 + tap],
+        ];
         let mut x0 = 0;
         while x0 < row_len {
-            let seg: &[T; BLOCK] = ring[row_offset + offset + x0..][..BLOCK]
-                .try_into()
-                .expect("BLOCK long");
-            for (n, acc_n) in acc.iter_mut().enumerate() {
-                let v_n: &[T; BLOCK] = v[n * row_len + x0..][..BLOCK]
-                    .try_into()
-                    .expect("BLOCK long");
-                for i in 0..BLOCK {
-                    acc_n[i] = v_n[i].mul_add(seg[i], acc_n[i]);
-                }
+            let seg = tap_segment(ring, row_offset, offset, x0);
+            let (v0, v1, v2, v3) = (v_seg(0, x0), v_seg(1, x0), v_seg(2, x0), v_seg(3, x0));
+            for i in 0..BLOCK {
+                acc0[i] = v0[i].mul_add(seg[i], acc0[i]);
+                acc1[i] = v1[i].mul_add(seg[i], acc1[i]);
+                acc2[i] = v2[i].mul_add(seg[i], acc2[i]);
+                acc3[i] = v3[i].mul_add(seg[i], acc3[i]);
             }
             x0 += BLOCK;
         }
-        for (n, acc_n) in acc.iter().enumerate() {
-            d_w[n * 27 + tap] += acc_n.iter().map(|a| a.as_f64()).sum::<f64>();
+        for (n, acc) in [acc0, acc1, acc2, acc3].into_iter().enumerate() {
+            d_w[n * 27 + tap] = acc;
         }
+    }
+}
+
+/// [`weight_rows4`] for one channel.
+#[inline(always)]
+fn weight_rows1<T: Element>(
+    ring: &[T],
+    row_offset: usize,
+    taps: &[(usize, usize)],
+    v: &[T],
+    d_w: &mut [[T; BLOCK]],
+) {
+    for &(tap, offset) in taps {
+        let mut acc = d_w[tap];
+        let mut x0 = 0;
+        while x0 < v.len() {
+            let seg = tap_segment(ring, row_offset, offset, x0);
+            let v_x: &[T; BLOCK] = v[x0..][..BLOCK].try_into().expect("BLOCK long");
+            for i in 0..BLOCK {
+                acc[i] = v_x[i].mul_add(seg[i], acc[i]);
+            }
+            x0 += BLOCK;
+        }
+        d_w[tap] = acc;
+    }
+}
+
+/// `d_w[k] += Σ_i lanes[k][i]` in `f64`, then zeroes the lanes. Called once
+/// per plane, so the `T` lane sums run over one tile of rows only.
+fn flush_weight_lanes<T: Element>(lanes: &mut [[T; BLOCK]], d_w: &mut [f64]) {
+    for (acc, o) in lanes.iter_mut().zip(d_w) {
+        *o += acc.iter().map(|a| a.as_f64()).sum::<f64>();
+        *acc = [T::zero(); BLOCK];
     }
 }
 
@@ -1266,6 +1378,27 @@ mod tests {
         // D = 1 and 2 (every plane touches the depth padding), H = W = 2.
         compare_with_naive(2, 1, 2, 2, 30);
         compare_with_naive(5, 2, 3, 33, 40);
+    }
+
+    #[test]
+    fn f32_samples_are_grid_sample_bit_for_bit() {
+        // One channel and only the centre tap = 1: out = 1·V + 0 exactly, so
+        // the fused kernel must reproduce ref · grid_sample(src, grid) exactly
+        // (up to the sign of zero: 0 + (−0) = +0).
+        let k = case(1, 5, 7, 9, 80);
+        let f = |t: &Tensor<f64>| t.cast::<f32>();
+        let (r, s, hy) = (f(&k.ref_feat), f(&k.src_feat), f(&k.hyp));
+        let mut weight = Tensor::<f32>::zeros(&[1, 1, 3, 3, 3]);
+        weight.data_mut()[13] = 1.0;
+        let out = cost_volume(&r, &s, &k.homs, &hy, &weight).unwrap();
+        let grid = homography_grid(&k.homs, &hy).unwrap();
+        let warped = grid_sample(&s, &grid, true).unwrap();
+        let ref_vol = r.clone().reshape(&[2, 1, 1, 7, 9]).unwrap();
+        let want = mul(&ref_vol, &warped.reshape(&[2, 1, 5, 7, 9]).unwrap()).unwrap();
+        assert_eq!(out.shape(), want.shape());
+        for (i, (a, b)) in out.data().iter().zip(want.data()).enumerate() {
+            assert!(a == b, "element {i}: {a} vs {b}");
+        }
     }
 
     #[test]
