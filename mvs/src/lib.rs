@@ -4,8 +4,10 @@
 //! network-ready [`data::Sample`]s), [`synth`] (synthetic scenes with exact
 //! ground truth). The `lamvs` binary (`src/bin/lamvs.rs`) is the command line.
 
+pub mod cli;
 pub mod data;
 pub mod error;
+pub mod golden;
 pub mod io;
 pub mod synth;
 

@@ -34,6 +34,15 @@ enum Command {
     /// layout (OUT/blended/scanK), with pair.txt scores computed from the
     /// geometry as MVSNet's colmap2mvsnet does. Deterministic from --seed.
     Synth(SynthArgs),
+    /// Run the network on a golden case and compare with the reference.
+    ///
+    /// Reads CASE_DIR (manifest.json, weights.safetensors, inputs as .npy),
+    /// runs eval mode (and with --train train mode with the loss, parameter
+    /// gradients and BN running statistics), optionally writes every output
+    /// into --out, and prints per tensor the max abs and relative difference
+    /// from the reference outputs the case holds. Exit status 0: all within
+    /// tolerance; 1: a tolerance is exceeded; 2: the case is unreadable.
+    Forward(mvs::cli::forward::ForwardArgs),
 }
 
 #[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
@@ -178,6 +187,7 @@ fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Synth(args) => synth(args),
+        Command::Forward(args) => return mvs::cli::forward::run(&args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

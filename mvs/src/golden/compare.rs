@@ -1,0 +1,893 @@
+//! Comparing a run of the Rust network with a case's reference outputs:
+//! one [`Row`] per compared tensor, collected in a [`Report`] that prints as
+//! a table.
+//!
+//! Winner-take-all depth must pick the reference's hypothesis: equal up to
+//! the rounding of the hypotheses themselves (|Δ| ≤
+//! [`Tolerances::hypotheses_abs`], 1e-3 by default, far below the ≥ 1.5 mm
+//! hypothesis spacing; the cascade formulas evaluated in another order move
+//! a hypothesis by an ulp, 6e-5 near 1000), except at pixels where the
+//! reference's two largest probabilities differ by less than
+//! [`Tolerances::tie_gap`]: there float32 rounding may legitimately pick the
+//! other hypothesis. A depth that differs at such a near-tie moves the next
+//! stage's hypotheses around that pixel (bilinear ×2 upsampling: outputs
+//! `2i − 1 … 2i + 2` read input `i`), and the regulariser spreads that change
+//! over its receptive field ([`COST_RECEPTIVE_RADIUS`] pixels), so those
+//! downstream pixels are excluded from every later stage's comparison and
+//! counted in the row's note. Train-mode BN couples all pixels through the
+//! batch statistics; that effect of a few moved hypotheses is far below the
+//! tolerances and is not excluded.
+
+use std::fmt;
+
+use layers::{Array, ArrayData};
+use tensor::Tensor;
+
+use super::case::{f32_values, Pass, Reference, STAGES};
+use super::{PassOutputs, TrainOutputs};
+use layers::safetensors::SafeTensors;
+
+/// Comparison limits. Defaults are the project's acceptance criteria.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Tolerances {
+    /// Near-tie threshold: depth may differ where the reference's two largest
+    /// probabilities (of the winning pass) differ by less than this, or where
+    /// the two most confident passes (`N' > N_t`) do. Default 1e-5.
+    pub tie_gap: f32,
+    /// Max |Δ| of probability volumes. Default 1e-4.
+    pub prob_abs: f32,
+    /// Max |Δ| of confidences. Default 1e-4.
+    pub confidence_abs: f32,
+    /// Max |Δ| of hypotheses, in depth units (f32 spacing near 1000 mm is
+    /// 6e-5, so 1e-3 means "the same up to rounding"). Default 1e-3.
+    pub hypotheses_abs: f32,
+    /// Max relative |Δ| of the per-stage loss bin widths. Default 1e-5.
+    pub interval_rel: f32,
+    /// Max |Δ| / |loss| of the total loss. Default 1e-5.
+    pub loss_rel: f32,
+    /// Max ‖g − g_ref‖ / ‖g_ref‖ of every parameter gradient. Default 1e-3.
+    pub grad_rel: f32,
+    /// Max |Δ| of BN running means and variances after the train pass
+    /// (`num_batches_tracked` must be equal). Default 1e-5.
+    pub bn_abs: f32,
+}
+
+impl Default for Tolerances {
+    fn default() -> Self {
+        Tolerances {
+            tie_gap: 1e-5,
+            prob_abs: 1e-4,
+            confidence_abs: 1e-4,
+            hypotheses_abs: 1e-3,
+            interval_rel: 1e-5,
+            loss_rel: 1e-5,
+            grad_rel: 1e-3,
+            bn_abs: 1e-5,
+        }
+    }
+}
+
+/// What a row's numbers must satisfy.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Criterion {
+    /// max |a − b| ≤ limit.
+    Abs(f64),
+    /// ‖a − b‖ / ‖b‖ ≤ limit.
+    RelNorm(f64),
+    /// max |a − b| / |b| ≤ limit (scalars and short vectors).
+    Rel(f64),
+    /// The same hypothesis: |a − b| ≤ `abs` (hypothesis rounding), except
+    /// at reference near-ties (top-2 probability gap below `tie_gap`).
+    SameHypothesis { abs: f64, tie_gap: f64 },
+    /// Bit-for-bit equal.
+    Equal,
+}
+
+impl fmt::Display for Criterion {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            Criterion::Abs(l) => write!(f, "abs <= {l:.0e}"),
+            Criterion::RelNorm(l) => write!(f, "rel(norm) <= {l:.0e}"),
+            Criterion::Rel(l) => write!(f, "rel <= {l:.0e}"),
+            Criterion::SameHypothesis { abs, tie_gap } => {
+                write!(f, "abs <= {abs:.0e} ex.ties<{tie_gap:.0e}")
+            }
+            Criterion::Equal => write!(f, "="),
+        }
+    }
+}
+
+/// One compared tensor.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Row {
+    /// The golden file name without extension, or `grad <param>` / `bn <buffer>`.
+    pub name: String,
+    /// Rows of one group (all gradients, all BN buffers) print as one summary line.
+    pub group: Option<&'static str>,
+    /// max |rust − reference| over the compared elements (∞ if a NaN differs).
+    pub max_abs: f64,
+    /// ‖rust − reference‖ / ‖reference‖ over the compared elements
+    /// (for scalars |Δ| / |reference|).
+    pub rel: f64,
+    pub criterion: Criterion,
+    pub ok: bool,
+    /// Differing-pixel counts, exclusions, first mismatches, shape problems.
+    pub note: String,
+}
+
+/// All comparisons of one case.
+#[derive(Debug, Clone, Default)]
+pub struct Report {
+    pub rows: Vec<Row>,
+}
+
+impl Report {
+    /// `true` if every row is within its tolerance.
+    pub fn passed(&self) -> bool {
+        self.rows.iter().all(|r| r.ok)
+    }
+
+    /// The rows that exceed their tolerance.
+    pub fn failures(&self) -> impl Iterator<Item = &Row> {
+        self.rows.iter().filter(|r| !r.ok)
+    }
+
+    /// The row called `name`.
+    pub fn row(&self, name: &str) -> Option<&Row> {
+        self.rows.iter().find(|r| r.name == name)
+    }
+
+    /// The table; with `detail` every gradient and BN buffer gets its own
+    /// line, otherwise each group is one summary line (failing members are
+    /// always listed).
+    pub fn table(&self, detail: bool) -> String {
+        let mut out = format!(
+            "{:<48} {:>10} {:>10}  {:<24} {:<4}  note\n",
+            "tensor", "max|diff|", "rel", "tolerance", "ok"
+        );
+        let line = |out: &mut String,
+                    name: &str,
+                    abs: f64,
+                    rel: f64,
+                    crit: String,
+                    ok: bool,
+                    note: &str| {
+            out.push_str(&format!(
+                "{name:<48} {abs:>10.3e} {rel:>10.3e}  {crit:<24} {:<4}  {note}\n",
+                if ok { "ok" } else { "FAIL" }
+            ));
+        };
+        let mut done_groups: Vec<&'static str> = Vec::new();
+        for row in &self.rows {
+            match row.group {
+                Some(group) if !detail => {
+                    if !done_groups.contains(&group) {
+                        done_groups.push(group);
+                        let members: Vec<&Row> = self
+                            .rows
+                            .iter()
+                            .filter(|r| r.group == Some(group))
+                            .collect();
+                        let worst = members
+                            .iter()
+                            .max_by(|a, b| a.rel.total_cmp(&b.rel))
+                            .expect("a group has a member");
+                        let max_abs = members.iter().map(|r| r.max_abs).fold(0.0, f64::max);
+                        let ok = members.iter().all(|r| r.ok);
+                        let note = format!("{} tensors; worst rel: {}", members.len(), worst.name);
+                        line(
+                            &mut out,
+                            group,
+                            max_abs,
+                            worst.rel,
+                            worst.criterion.to_string(),
+                            ok,
+                            &note,
+                        );
+                    }
+                    if !row.ok {
+                        line(
+                            &mut out,
+                            &format!("  {}", row.name),
+                            row.max_abs,
+                            row.rel,
+                            row.criterion.to_string(),
+                            false,
+                            &row.note,
+                        );
+                    }
+                }
+                _ => line(
+                    &mut out,
+                    &row.name,
+                    row.max_abs,
+                    row.rel,
+                    row.criterion.to_string(),
+                    row.ok,
+                    &row.note,
+                ),
+            }
+        }
+        let failed = self.failures().count();
+        if failed == 0 {
+            out.push_str(&format!(
+                "PASS: all {} comparisons within tolerance\n",
+                self.rows.len()
+            ));
+        } else {
+            out.push_str(&format!(
+                "FAIL: {failed} of {} comparisons exceed their tolerance\n",
+                self.rows.len()
+            ));
+        }
+        out
+    }
+}
+
+impl fmt::Display for Report {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(&self.table(false))
+    }
+}
+
+/// Element statistics of `a` against the reference `b`, skipping `skip(i)`.
+struct Stats {
+    max_abs: f64,
+    diff_sq: f64,
+    ref_sq: f64,
+    compared: usize,
+    /// First few `(index, a, b)` with |a − b| above the tolerance given.
+    first_bad: Vec<(usize, f32, f32)>,
+    bad: usize,
+}
+
+fn stats(a: &[f32], b: &[f32], tol: f64, skip: impl Fn(usize) -> bool) -> Stats {
+    let mut s = Stats {
+        max_abs: 0.0,
+        diff_sq: 0.0,
+        ref_sq: 0.0,
+        compared: 0,
+        first_bad: Vec::new(),
+        bad: 0,
+    };
+    for (i, (&x, &y)) in a.iter().zip(b).enumerate() {
+        if skip(i) {
+            continue;
+        }
+        s.compared += 1;
+        let d = (x as f64 - y as f64).abs();
+        let d = if x.is_nan() != y.is_nan() || (d.is_nan() && x.to_bits() != y.to_bits()) {
+            f64::INFINITY
+        } else if d.is_nan() {
+            0.0
+        } else {
+            d
+        };
+        s.max_abs = s.max_abs.max(d);
+        s.diff_sq += d * d;
+        s.ref_sq += (y as f64) * (y as f64);
+        if d > tol {
+            s.bad += 1;
+            if s.first_bad.len() < 3 {
+                s.first_bad.push((i, x, y));
+            }
+        }
+    }
+    s
+}
+
+fn rel_of(diff_sq: f64, ref_sq: f64) -> f64 {
+    if diff_sq == 0.0 {
+        0.0
+    } else if ref_sq == 0.0 {
+        f64::INFINITY
+    } else {
+        (diff_sq / ref_sq).sqrt()
+    }
+}
+
+/// Row-major multi-index of flat index `i` in `shape`.
+fn unravel(mut i: usize, shape: &[usize]) -> Vec<usize> {
+    let mut idx = vec![0; shape.len()];
+    for (k, &d) in shape.iter().enumerate().rev() {
+        if d > 0 {
+            idx[k] = i % d;
+            i /= d;
+        }
+    }
+    idx
+}
+
+fn mismatch_note(first_bad: &[(usize, f32, f32)], bad: usize, shape: &[usize]) -> String {
+    if first_bad.is_empty() {
+        return String::new();
+    }
+    let shown: Vec<String> = first_bad
+        .iter()
+        .map(|&(i, x, y)| format!("{:?}: rust {x:.7e} ref {y:.7e}", unravel(i, shape)))
+        .collect();
+    format!("{bad} above tolerance; {}", shown.join("; "))
+}
+
+fn shape_row(name: String, got: &[usize], want: &[usize], criterion: Criterion) -> Row {
+    Row {
+        name,
+        group: None,
+        max_abs: f64::INFINITY,
+        rel: f64::INFINITY,
+        criterion,
+        ok: false,
+        note: format!("shape {got:?}, reference {want:?}"),
+    }
+}
+
+/// A tensor within `tol` abs, skipping elements `skip(i)`.
+fn abs_row(
+    name: String,
+    got: &Tensor,
+    want: &Tensor,
+    tol: f32,
+    skip: impl Fn(usize) -> bool,
+    skipped_note: &str,
+) -> Row {
+    let criterion = Criterion::Abs(tol as f64);
+    if got.shape() != want.shape() {
+        return shape_row(name, got.shape(), want.shape(), criterion);
+    }
+    let s = stats(got.data(), want.data(), tol as f64, skip);
+    let mut note = mismatch_note(&s.first_bad, s.bad, want.shape());
+    if !skipped_note.is_empty() {
+        note = if note.is_empty() {
+            skipped_note.to_string()
+        } else {
+            format!("{skipped_note}; {note}")
+        };
+    }
+    Row {
+        name,
+        group: None,
+        max_abs: s.max_abs,
+        rel: rel_of(s.diff_sq, s.ref_sq),
+        criterion,
+        ok: s.max_abs <= tol as f64,
+        note,
+    }
+}
+
+/// Per pixel of `[Q, D, h, w]` (batch 1): is the reference's winner ambiguous?
+/// The winning pass `q*` has the largest maximum; a near-tie is a top-2 gap
+/// below `gap` inside `q*`, or a second pass whose maximum is within `gap`.
+fn near_ties(prob: &Tensor, gap: f32) -> Vec<bool> {
+    let &[q, d, h, w] = prob.shape() else {
+        return Vec::new();
+    };
+    let plane = h * w;
+    let p = prob.data();
+    (0..plane)
+        .map(|px| {
+            let mut pass_best: Vec<(f32, f32)> = Vec::with_capacity(q);
+            for qi in 0..q {
+                let (mut first, mut second) = (f32::NEG_INFINITY, f32::NEG_INFINITY);
+                for k in 0..d {
+                    let v = p[(qi * d + k) * plane + px];
+                    if v > first {
+                        second = first;
+                        first = v;
+                    } else if v > second {
+                        second = v;
+                    }
+                }
+                pass_best.push((first, second));
+            }
+            let winner = (0..q).fold(0, |best, qi| {
+                if pass_best[qi].0 > pass_best[best].0 {
+                    qi
+                } else {
+                    best
+                }
+            });
+            let (top, runner_up) = pass_best[winner];
+            let inside = top - runner_up < gap;
+            let across =
+                (0..q).any(|qi| qi != winner && pass_best[winner].0 - pass_best[qi].0 < gap);
+            inside || across
+        })
+        .collect()
+}
+
+/// Spatial receptive-field radius, in pixels of a stage, of one output of the
+/// per-view cost convolution followed by the 3-D U-Net (SPEC §3.3–3.4): the
+/// sum over layers of (kernel radius 1) × (input pixel spacing): cost conv 1,
+/// encoder conv0 1, conv1 1, conv2 2, conv3 2, conv4 4, conv5 4, conv6 8,
+/// decoder conv7 8, conv9 4, conv11 2, prob 1.
+pub const COST_RECEPTIVE_RADIUS: usize = 38;
+
+/// The stage-(s+1) pixels (`2h × 2w`) whose outputs can depend on a marked
+/// stage-s pixel (`h × w`): the bilinear ×2 footprint of its hypotheses
+/// (outputs `2i − 1 … 2i + 2`), dilated by the regulariser's receptive
+/// field `radius` (square window, separable max filter).
+fn downstream(marked: &[bool], h: usize, w: usize, radius: usize) -> Vec<bool> {
+    let (h2, w2) = (2 * h, 2 * w);
+    // 1. Upsampling footprint, extended by `radius` along x: one row pass.
+    let mut rows = vec![false; h2 * w2];
+    for y in 0..h {
+        for x in 0..w {
+            if !marked[y * w + x] {
+                continue;
+            }
+            let x_lo = (2 * x).saturating_sub(1 + radius);
+            let x_hi = (2 * x + 3 + radius).min(w2);
+            for oy in (2 * y).saturating_sub(1)..(2 * y + 3).min(h2) {
+                rows[oy * w2 + x_lo..oy * w2 + x_hi].fill(true);
+            }
+        }
+    }
+    // 2. The same extension along y.
+    let mut out = vec![false; h2 * w2];
+    for y in 0..h2 {
+        for x in 0..w2 {
+            if rows[y * w2 + x] {
+                for oy in y.saturating_sub(radius)..(y + radius + 1).min(h2) {
+                    out[oy * w2 + x] = true;
+                }
+            }
+        }
+    }
+    out
+}
+
+/// Compares one pass's outputs with the reference; returns the number of
+/// depth pixels (over all stages) that differ at near-ties.
+pub(crate) fn compare_pass(
+    rows: &mut Vec<Row>,
+    pass: Pass,
+    got: &PassOutputs,
+    want: &Reference,
+    tol: &Tolerances,
+) -> usize {
+    let tag = pass.tag();
+    let mut tie_flips = 0;
+    // Pixels of the current stage excluded because an earlier stage's depth
+    // differed at a near-tie (batch 1: one flag per pixel).
+    let mut excluded: Option<Vec<bool>> = None;
+    for (s, key) in STAGES.iter().enumerate() {
+        let o = &got.stages[s];
+        let r = &want.stages[s];
+        let name = |what: &str| format!("{tag}_{key}_{what}");
+        let plane = o.depth.numel();
+        let is_excluded = |px: usize| {
+            excluded
+                .as_ref()
+                .is_some_and(|e| e.get(px).copied().unwrap_or(false))
+        };
+        let n_excluded = (0..plane).filter(|&px| is_excluded(px)).count();
+        let skipped_note = if n_excluded > 0 {
+            format!("{n_excluded} px skipped (downstream of a near-tie)")
+        } else {
+            String::new()
+        };
+        let ties = r.prob_volume.as_ref().map(|p| near_ties(p, tol.tie_gap));
+        // Depth: exact, except at reference near-ties.
+        let mut flipped = vec![false; plane];
+        if let Some(ref_depth) = &r.depth {
+            let criterion = Criterion::SameHypothesis {
+                abs: tol.hypotheses_abs as f64,
+                tie_gap: tol.tie_gap as f64,
+            };
+            if o.depth.shape() != ref_depth.shape() {
+                rows.push(shape_row(
+                    name("depth"),
+                    o.depth.shape(),
+                    ref_depth.shape(),
+                    criterion,
+                ));
+            } else {
+                let st = stats(
+                    o.depth.data(),
+                    ref_depth.data(),
+                    tol.hypotheses_abs as f64,
+                    is_excluded,
+                );
+                let (mut at_ties, mut not_ties) = (Vec::new(), Vec::new());
+                for (px, (&a, &b)) in o.depth.data().iter().zip(ref_depth.data()).enumerate() {
+                    let same = (a as f64 - b as f64).abs() <= tol.hypotheses_abs as f64;
+                    if is_excluded(px) || same || (a.is_nan() && b.is_nan()) {
+                        continue;
+                    }
+                    flipped[px] = true;
+                    if ties.as_ref().is_some_and(|t| t[px]) {
+                        at_ties.push(px);
+                    } else {
+                        not_ties.push((px, a, b));
+                    }
+                }
+                tie_flips += at_ties.len();
+                let n_ties = ties
+                    .as_ref()
+                    .map_or(0, |t| t.iter().filter(|&&t| t).count());
+                let (h, w) = (ref_depth.shape()[1], ref_depth.shape()[2]);
+                let tie_places: Vec<String> = at_ties
+                    .iter()
+                    .take(3)
+                    .map(|&px| format!("(y {}, x {})", (px / w) % h, px % w))
+                    .collect();
+                let mut note = format!(
+                    "{} of {} px pick another hypothesis ({} at near-ties{}; {n_ties} near-ties)",
+                    at_ties.len() + not_ties.len(),
+                    st.compared,
+                    at_ties.len(),
+                    if tie_places.is_empty() {
+                        String::new()
+                    } else {
+                        format!(": {}", tie_places.join(", "))
+                    }
+                );
+                if !not_ties.is_empty() {
+                    let bad = not_ties.len();
+                    not_ties.truncate(3);
+                    note = format!(
+                        "{note}; not at a tie: {}",
+                        mismatch_note(&not_ties, bad, ref_depth.shape())
+                    );
+                }
+                if !skipped_note.is_empty() {
+                    note = format!("{skipped_note}; {note}");
+                }
+                rows.push(Row {
+                    name: name("depth"),
+                    group: None,
+                    max_abs: st.max_abs,
+                    rel: rel_of(st.diff_sq, st.ref_sq),
+                    criterion,
+                    ok: not_ties.is_empty(),
+                    note,
+                });
+            }
+        }
+        if let Some(ref_conf) = &r.confidence {
+            rows.push(abs_row(
+                name("confidence"),
+                &o.confidence,
+                ref_conf,
+                tol.confidence_abs,
+                is_excluded,
+                &skipped_note,
+            ));
+        }
+        if let Some(ref_prob) = &r.prob_volume {
+            rows.push(abs_row(
+                name("prob_volume"),
+                &o.prob_volume,
+                ref_prob,
+                tol.prob_abs,
+                |i| is_excluded(i % plane),
+                &skipped_note,
+            ));
+        }
+        if let Some(ref_hyp) = &r.hypotheses {
+            rows.push(abs_row(
+                name("hypotheses"),
+                &o.hypotheses,
+                ref_hyp,
+                tol.hypotheses_abs,
+                |i| is_excluded(i % plane),
+                &skipped_note,
+            ));
+        }
+        // The next stage skips what this stage's differing or skipped pixels feed.
+        let &[_, h, w] = o.depth.shape() else {
+            continue;
+        };
+        if s + 1 < STAGES.len() {
+            let marked: Vec<bool> = (0..plane)
+                .map(|px| flipped[px] || is_excluded(px))
+                .collect();
+            excluded = marked
+                .iter()
+                .any(|&m| m)
+                .then(|| downstream(&marked, h, w, COST_RECEPTIVE_RADIUS));
+        }
+    }
+    if let Some(ref_iv) = &want.intervals {
+        let got_iv = Tensor::from_fn(&[3], |s| got.stages.get(s).map_or(f32::NAN, |o| o.interval));
+        let worst = got_iv
+            .data()
+            .iter()
+            .zip(ref_iv.data())
+            .map(|(&a, &b)| {
+                (
+                    (a as f64 - b as f64).abs(),
+                    (a as f64 - b as f64).abs() / (b as f64).abs(),
+                )
+            })
+            .fold((0.0f64, 0.0f64), |acc, (d, r)| {
+                (
+                    acc.0.max(d),
+                    acc.1.max(if r.is_nan() { f64::INFINITY } else { r }),
+                )
+            });
+        rows.push(Row {
+            name: format!("{tag}_intervals"),
+            group: None,
+            max_abs: worst.0,
+            rel: worst.1,
+            criterion: Criterion::Rel(tol.interval_rel as f64),
+            ok: worst.1 <= tol.interval_rel as f64,
+            note: format!("rust {:?}, ref {:?}", got_iv.data(), ref_iv.data()),
+        });
+    }
+    if let Some(ref_loss) = want.loss {
+        let criterion = Criterion::Rel(tol.loss_rel as f64);
+        rows.push(match got.loss {
+            None => Row {
+                name: format!("{tag}_loss"),
+                group: None,
+                max_abs: f64::INFINITY,
+                rel: f64::INFINITY,
+                criterion,
+                ok: false,
+                note: "no loss computed (the case lacks ground truth?)".into(),
+            },
+            Some(l) => {
+                let d = (l as f64 - ref_loss as f64).abs();
+                let rel = if d == 0.0 {
+                    0.0
+                } else {
+                    d / (ref_loss as f64).abs()
+                };
+                let mut note = format!("rust {l:.8}, ref {ref_loss:.8}");
+                if tie_flips > 0 {
+                    note.push_str(&format!("; {tie_flips} near-tie depth px differ upstream"));
+                }
+                Row {
+                    name: format!("{tag}_loss"),
+                    group: None,
+                    max_abs: d,
+                    rel,
+                    criterion,
+                    ok: rel <= tol.loss_rel as f64,
+                    note,
+                }
+            }
+        });
+    }
+    tie_flips
+}
+
+/// Every parameter gradient against a reference gradient file; rows are
+/// named `{prefix} <param>` and grouped under `group`.
+pub(crate) fn compare_grads(
+    rows: &mut Vec<Row>,
+    got: &TrainOutputs,
+    want: &SafeTensors,
+    tol: &Tolerances,
+    (prefix, group, file): (&str, &'static str, &str),
+) {
+    let criterion = Criterion::RelNorm(tol.grad_rel as f64);
+    let failed = |name: &str, note: String| Row {
+        name: format!("{prefix} {name}"),
+        group: Some(group),
+        max_abs: f64::INFINITY,
+        rel: f64::INFINITY,
+        criterion,
+        ok: false,
+        note,
+    };
+    for (key, array) in &want.tensors {
+        let Some(g) = got.grads.get(key) else {
+            rows.push(failed(key, "no gradient in the Rust run".into()));
+            continue;
+        };
+        let Some(values) = f32_values(array) else {
+            rows.push(failed(
+                key,
+                format!("reference dtype {}, expected float32", array.dtype()),
+            ));
+            continue;
+        };
+        if g.shape() != array.shape.as_slice() {
+            rows.push(failed(
+                key,
+                format!("shape {:?}, reference {:?}", g.shape(), array.shape),
+            ));
+            continue;
+        }
+        let s = stats(g.data(), values, f64::INFINITY, |_| false);
+        let rel = rel_of(s.diff_sq, s.ref_sq);
+        rows.push(Row {
+            name: format!("{prefix} {key}"),
+            group: Some(group),
+            max_abs: s.max_abs,
+            rel,
+            criterion,
+            ok: rel <= tol.grad_rel as f64,
+            note: String::new(),
+        });
+    }
+    let mut extra: Vec<&str> = got
+        .grads
+        .iter()
+        .map(|(n, _)| n)
+        .filter(|n| want.get(n).is_none())
+        .collect();
+    extra.sort_unstable();
+    for name in extra {
+        rows.push(failed(name, format!("not in the reference's {file}")));
+    }
+}
+
+/// Every BN buffer after the train pass against `bn_after_train.safetensors`.
+pub(crate) fn compare_bn(
+    rows: &mut Vec<Row>,
+    got: &TrainOutputs,
+    want: &SafeTensors,
+    tol: &Tolerances,
+) {
+    let find = |name: &str| got.bn.iter().find(|(n, _)| n == name).map(|(_, a)| a);
+    let failed = |name: &str, criterion: Criterion, note: String| Row {
+        name: format!("bn {name}"),
+        group: Some("train BN buffers"),
+        max_abs: f64::INFINITY,
+        rel: f64::INFINITY,
+        criterion,
+        ok: false,
+        note,
+    };
+    for (key, array) in &want.tensors {
+        let int = array.is_int();
+        let criterion = if int {
+            Criterion::Equal
+        } else {
+            Criterion::Abs(tol.bn_abs as f64)
+        };
+        let Some(mine) = find(key) else {
+            rows.push(failed(
+                key,
+                criterion,
+                "no such buffer in the Rust model".into(),
+            ));
+            continue;
+        };
+        if mine.shape != array.shape {
+            rows.push(failed(
+                key,
+                criterion,
+                format!("shape {:?}, reference {:?}", mine.shape, array.shape),
+            ));
+            continue;
+        }
+        let row = match (&mine.data, &array.data) {
+            (ArrayData::F32(a), ArrayData::F32(b)) => {
+                let s = stats(a, b, tol.bn_abs as f64, |_| false);
+                Row {
+                    name: format!("bn {key}"),
+                    group: Some("train BN buffers"),
+                    max_abs: s.max_abs,
+                    rel: rel_of(s.diff_sq, s.ref_sq),
+                    criterion,
+                    ok: s.max_abs <= tol.bn_abs as f64,
+                    note: mismatch_note(&s.first_bad, s.bad, &array.shape),
+                }
+            }
+            _ if int && mine.is_int() => {
+                let (a, b) = (int_values(mine), int_values(array));
+                let max_abs = a
+                    .iter()
+                    .zip(&b)
+                    .map(|(x, y)| (x - y).unsigned_abs() as f64)
+                    .fold(0.0, f64::max);
+                Row {
+                    name: format!("bn {key}"),
+                    group: Some("train BN buffers"),
+                    max_abs,
+                    rel: 0.0,
+                    criterion,
+                    ok: a == b,
+                    note: if a == b {
+                        String::new()
+                    } else {
+                        format!("rust {a:?}, ref {b:?}")
+                    },
+                }
+            }
+            _ => failed(
+                key,
+                criterion,
+                format!("dtype {}, reference {}", mine.dtype(), array.dtype()),
+            ),
+        };
+        rows.push(row);
+    }
+    for (name, _) in &got.bn {
+        if want.get(name).is_none() {
+            rows.push(failed(
+                name,
+                Criterion::Equal,
+                "not in the reference's bn_after_train.safetensors".into(),
+            ));
+        }
+    }
+}
+
+fn int_values(array: &Array) -> Vec<i64> {
+    match &array.data {
+        ArrayData::I64(v) => v.clone(),
+        ArrayData::I32(v) => v.iter().map(|&x| x as i64).collect(),
+        _ => Vec::new(),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn near_ties_find_close_top_two_and_close_passes() {
+        // [Q=2, D=3, h=1, w=3]: pixel 0 clear winner; pixel 1 tie inside the
+        // winning pass; pixel 2 two passes with nearly equal maxima.
+        let p = Tensor::from_vec(
+            &[2, 3, 1, 3],
+            vec![
+                0.8,
+                0.5,
+                0.6, //
+                0.1,
+                0.5 - 5e-6,
+                0.2, //
+                0.1,
+                0.0,
+                0.2, //
+                0.1,
+                0.1,
+                0.6 - 5e-6, //
+                0.1,
+                0.1,
+                0.2, //
+                0.3,
+                0.3,
+                0.2,
+            ],
+        )
+        .unwrap();
+        assert_eq!(near_ties(&p, 1e-5), vec![false, true, true]);
+        assert_eq!(near_ties(&p, 1e-7), vec![false, false, false]);
+    }
+
+    #[test]
+    fn downstream_covers_the_bilinear_footprint_and_the_receptive_field() {
+        // 2×2 input, pixel (0, 1) marked → output rows 0..2, columns 1..3.
+        let out = downstream(&[false, true, false, false], 2, 2, 0);
+        let marked: Vec<(usize, usize)> = (0..16)
+            .filter(|&i| out[i])
+            .map(|i| (i / 4, i % 4))
+            .collect();
+        let footprint: Vec<(usize, usize)> =
+            (0..3).flat_map(|y| (1..4).map(move |x| (y, x))).collect();
+        assert_eq!(marked, footprint);
+        // 4×4 input, pixel (3, 0) marked, radius 2 → rows 3..7, columns 0..4 of 8×8.
+        let mut input = vec![false; 16];
+        input[12] = true;
+        let out = downstream(&input, 4, 4, 2);
+        let marked: Vec<(usize, usize)> = (0..64)
+            .filter(|&i| out[i])
+            .map(|i| (i / 8, i % 8))
+            .collect();
+        let window: Vec<(usize, usize)> =
+            (3..8).flat_map(|y| (0..5).map(move |x| (y, x))).collect();
+        assert_eq!(marked, window);
+    }
+
+    #[test]
+    fn abs_row_reports_the_first_mismatch_and_skips() {
+        let a = Tensor::from_vec(&[2, 2], vec![1.0, 2.0, 3.0, 4.5]).unwrap();
+        let b = Tensor::from_vec(&[2, 2], vec![1.0, 2.0, 3.0, 4.0]).unwrap();
+        let row = abs_row("x".into(), &a, &b, 1e-4, |_| false, "");
+        assert!(!row.ok);
+        assert_eq!(row.max_abs, 0.5);
+        assert!(row.note.contains("[1, 1]"), "{}", row.note);
+        let skipped = abs_row("x".into(), &a, &b, 1e-4, |i| i == 3, "1 px skipped");
+        assert!(skipped.ok);
+        let nan = Tensor::from_vec(&[2, 2], vec![1.0, f32::NAN, 3.0, 4.0]).unwrap();
+        assert!(!abs_row("x".into(), &nan, &b, 1e-4, |_| false, "").ok);
+    }
+}
