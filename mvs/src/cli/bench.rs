@@ -109,6 +109,12 @@ pub struct BenchArgs {
     /// infer: add a per-part time split from one extra eval run.
     #[arg(long)]
     pub parts: bool,
+    /// With --parts: build each pairwise cost with the fused kernel
+    /// (`Var::cost_volume`) instead of the model's warp + product + conv3d,
+    /// to measure what the model would gain (the depth check then shows
+    /// the rounding difference between the two paths).
+    #[arg(long)]
+    pub fused_cost: bool,
     /// Size of the train-mode pass that calibrates the BN running statistics.
     #[arg(long, default_value = "128x160", value_parser = parse_size)]
     pub calib_size: (usize, usize),
@@ -478,7 +484,15 @@ fn bench_network(args: &BenchArgs) -> Result<Value> {
         )),
     );
     if args.parts && args.case == BenchCase::Infer {
-        let (parts, depth_diff) = part_times(&net, &config, &inputs)?;
+        let (parts, depth_diff) = part_times(&net, &config, &inputs, args.fused_cost)?;
+        obj.insert(
+            "parts_cost_path".into(),
+            json!(if args.fused_cost {
+                "fused Var::cost_volume"
+            } else {
+                "model pairwise_cost (warp + mul + conv3d)"
+            }),
+        );
         obj.insert("parts_s".into(), parts);
         obj.insert("parts_check_max_abs_depth_diff".into(), json!(depth_diff));
     }
@@ -493,6 +507,7 @@ fn part_times(
     net: &LamvsNet<f32>,
     config: &LamvsConfig,
     inputs: &Inputs<f32>,
+    fused_cost: bool,
 ) -> Result<(Value, f64)> {
     let (b, n, height, width) = inputs.dims()?;
     if n != config.train_views {
@@ -540,14 +555,27 @@ fn part_times(
         let mut costs = Vec::with_capacity(n - 1);
         for v in 1..n {
             let poses: Vec<RelativeProjection> = (0..b).map(|bi| rel[bi][v - 1]).collect();
-            costs.push(pairwise_cost(
-                aggregation.conv(s),
-                &vars,
-                &features[0][s],
-                &features[v][s],
-                &poses,
-                &hyp,
-            )?); // [B, 1, D, h, w]
+            let cost = if fused_cost {
+                let homographies: Vec<Homography> = poses
+                    .iter()
+                    .map(|p| Homography {
+                        rot: p.rot,
+                        trans: p.trans,
+                    })
+                    .collect();
+                let weight = vars.get(&aggregation.conv(s).weight_name())?;
+                features[0][s].cost_volume(&features[v][s], &homographies, &hyp, weight)?
+            } else {
+                pairwise_cost(
+                    aggregation.conv(s),
+                    &vars,
+                    &features[0][s],
+                    &features[v][s],
+                    &poses,
+                    &hyp,
+                )?
+            };
+            costs.push(cost); // [B, 1, D, h, w]
         }
         let volume = fit_views(&costs, config.train_views - 1)?.remove(0); // [B, N−1, D, h, w]
         drop(costs);
