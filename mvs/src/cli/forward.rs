@@ -39,7 +39,8 @@ pub struct ForwardArgs {
     /// Max |diff| of the confidences.
     #[arg(long, default_value_t = 1e-4)]
     pub confidence_tol: f32,
-    /// Max |diff| of the hypotheses (depth units).
+    /// Max |diff| of the hypotheses (depth units); also how close a depth
+    /// must be to count as the same hypothesis.
     #[arg(long, default_value_t = 1e-3)]
     pub hypotheses_tol: f32,
     /// Max relative difference of the per-stage loss bin widths.
@@ -48,7 +49,8 @@ pub struct ForwardArgs {
     /// Max relative difference of the total loss.
     #[arg(long, default_value_t = 1e-5)]
     pub loss_rel_tol: f32,
-    /// Max ||g - g_ref|| / ||g_ref|| of every parameter gradient.
+    /// Max ||g - g_ref|| / ||g_ref|| of every parameter gradient (against
+    /// grads.safetensors and, if present, grads_f64.safetensors).
     #[arg(long, default_value_t = 1e-3)]
     pub grad_rel_tol: f32,
     /// Max |diff| of the BN running means/variances after the train pass.

@@ -60,6 +60,8 @@ CASE FORMAT (lamvsnet-golden-v1, written by /work/shared/ref/export_case.py)
   {eval,train}_intervals.npy             (3,) per-stage loss bin widths
   {eval,train}_loss.npy                  () or (1,) total loss
   grads.safetensors             d train_loss / d parameter, float32, official names
+  grads_f64.safetensors         the same computed in float64 (stored as float32); PyTorch's
+                                float32 gradients are ~1 % off these (tests/fixtures/golden)
   bn_after_train.safetensors    BN running_mean / running_var (float32) and
                                 num_batches_tracked (int64) after the train pass
   --out writes the same names (and grads.safetensors, bn_after_train.safetensors).
