@@ -146,7 +146,10 @@ fn train_writes_gradients_and_bn_and_an_impossible_tolerance_fails() {
         .lines()
         .find(|l| l.starts_with("eval_stage1_prob_volume"))
         .unwrap_or_else(|| panic!("no prob row: {stdout}"));
-    assert!(prob_row.contains("abs <= 0e0") && prob_row.contains("FAIL"), "{prob_row}");
+    assert!(
+        prob_row.contains("abs <= 0e0") && prob_row.contains("FAIL"),
+        "{prob_row}"
+    );
     assert!(stdout.contains("train grads"), "{stdout}");
     assert!(stdout.contains("train BN buffers"), "{stdout}");
     let grads = safetensors::read(out_dir.join("grads.safetensors")).unwrap();
