@@ -109,10 +109,11 @@ pub struct BenchArgs {
     /// infer: add a per-part time split from one extra eval run.
     #[arg(long)]
     pub parts: bool,
-    /// With --parts: build each pairwise cost with the fused kernel
+    /// infer: build each pairwise cost with the fused kernel
     /// (`Var::cost_volume`) instead of the model's warp + product + conv3d,
-    /// to measure what the model would gain (the depth check then shows
-    /// the rounding difference between the two paths).
+    /// to measure what the model would gain: the timed runs (and peak RSS)
+    /// go through the `--parts` replica of the cascade, and with --parts the
+    /// depth check shows the difference between the two paths.
     #[arg(long)]
     pub fused_cost: bool,
     /// Size of the train-mode pass that calibrates the BN running statistics.
@@ -456,6 +457,16 @@ fn bench_network(args: &BenchArgs) -> Result<Value> {
             args.warmup,
             args.repeats,
         )?,
+        // --fused-cost: time the split path with the fused cost kernel (what
+        // the model would do with it) instead of the model itself.
+        _ if args.fused_cost => time_runs(
+            || {
+                drop(eval_by_parts(&net, &config, &inputs, true)?);
+                Ok(())
+            },
+            args.warmup,
+            args.repeats,
+        )?,
         _ => time_runs(
             || {
                 drop(net.forward(&inputs, Mode::Eval)?);
@@ -467,6 +478,12 @@ fn bench_network(args: &BenchArgs) -> Result<Value> {
     };
     let obj = res.as_object_mut().expect("time_runs returns an object");
     obj.insert("waited_for_idle_s_and_busy_frac".into(), json!(waited));
+    let timed_path = if args.fused_cost && args.case == BenchCase::Infer {
+        "bench replica of the eval cascade with the fused cost kernel"
+    } else {
+        "LamvsNet::forward"
+    };
+    obj.insert("timed_path".into(), json!(timed_path));
     obj.insert("rss_before_mib".into(), json!(round(rss0, 1)));
     obj.insert("peak_rss_mib".into(), json!(round(status_mib("VmHWM"), 1)));
     obj.insert(
@@ -499,16 +516,37 @@ fn bench_network(args: &BenchArgs) -> Result<Value> {
     Ok(res)
 }
 
-/// Wall-time split of one eval forward. The model's cascade is private, so
-/// this runs the same steps from the model's public parts with the net's
-/// parameters (late aggregation, `N = N_t`), and checks its final depth
-/// against [`LamvsNet::forward`] (the returned max |diff|).
+/// Wall-time split of one eval forward ([`eval_by_parts`]), and the max
+/// |diff| of its final depth from [`LamvsNet::forward`]'s.
 fn part_times(
     net: &LamvsNet<f32>,
     config: &LamvsConfig,
     inputs: &Inputs<f32>,
     fused_cost: bool,
 ) -> Result<(Value, f64)> {
+    let (parts, ours) = eval_by_parts(net, config, inputs, fused_cost)?;
+    // The same forward through the model, for the consistency check.
+    let mut net = net.clone();
+    let out = net.forward(inputs, Mode::Eval)?;
+    let diff = ours
+        .data()
+        .iter()
+        .zip(out.last().depth.data())
+        .map(|(a, b)| (a - b).abs() as f64)
+        .fold(0.0, f64::max);
+    Ok((parts, diff))
+}
+
+/// One eval forward, timed per part. The model's cascade is private, so this
+/// runs the same steps from the model's public parts with the net's
+/// parameters (late aggregation, `N = N_t`); returns the split and the final
+/// depth `[B, H, W]`.
+fn eval_by_parts(
+    net: &LamvsNet<f32>,
+    config: &LamvsConfig,
+    inputs: &Inputs<f32>,
+    fused_cost: bool,
+) -> Result<(Value, Tensor<f32>)> {
     let (b, n, height, width) = inputs.dims()?;
     if n != config.train_views {
         return Err(MvsError::invalid(
@@ -597,17 +635,7 @@ fn part_times(
         .map(|(k, v)| (k, json!(round(v.as_f64().unwrap_or(0.0), 4))))
         .collect();
     parts.insert("total".into(), json!(round(total, 4)));
-    // The same forward through the model, for the consistency check.
-    let mut net = net.clone();
-    let out = net.forward(inputs, Mode::Eval)?;
-    let ours = prev_depth.expect("three stages ran");
-    let diff = ours
-        .data()
-        .iter()
-        .zip(out.last().depth.data())
-        .map(|(a, b)| (a - b).abs() as f64)
-        .fold(0.0, f64::max);
-    Ok((Value::Object(parts), diff))
+    Ok((Value::Object(parts), prev_depth.expect("three stages ran")))
 }
 
 /// View `v` of `images [B, N, 3, H, W]` → `[B, 3, H, W]`.
