@@ -596,7 +596,8 @@ pub fn cost_volume<T: Element>(
         let taps = taps_by_plane(weight.data(), d.channels);
         let out_ptr = SharedMut(out.as_mut_ptr());
         let src_last = channels_last(src_feat.data(), &d);
-        let inputs = (ref_feat.data(), &src_last[..], hypotheses.data());
+        let ref_last = channels_last(ref_feat.data(), &d);
+        let inputs = (&ref_last[..], &src_last[..], hypotheses.data());
         (0..d.batch * tiles).into_par_iter().for_each(|task| {
             let (b, tile) = (task / tiles, task % tiles);
             let y0 = tile * rows;
@@ -620,13 +621,13 @@ simd_dispatch!(forward_tile => forward_tile_body(
 ));
 
 /// One task of the forward: output rows `y0..y1` of every plane of image `b`
-/// (`src_last` is the source feature channels-last, `[B, H·W, C]`).
+/// (both features channels-last, `[B, H·W, C]`).
 #[inline(always)]
 #[allow(clippy::too_many_arguments)]
 fn forward_tile_body<T: Element>(
     d: &Dims,
     proj: &Projector<T>,
-    (ref_feat, src_last, hyp): (&[T], &[T], &[T]),
+    (ref_last, src_last, hyp): (&[T], &[T], &[T]),
     taps: &[[T; 3]],
     b: usize,
     (y0, y1): (usize, usize),
@@ -646,7 +647,7 @@ fn forward_tile_body<T: Element>(
     let (mut ix, mut iy) = (vec![T::zero(); w], vec![T::zero(); w]);
     // The samples S of one row, channels last: [W, C].
     let mut samples = vec![T::zero(); w * d.channels];
-    let ref_b = &ref_feat[b * d.channels * plane..][..d.channels * plane];
+    let ref_b = &ref_last[b * d.channels * plane..][..d.channels * plane];
     let src_b = &src_last[b * d.channels * plane..][..d.channels * plane];
     let out_b = b * d.depth * plane;
     for j in 0..d.depth {
@@ -655,15 +656,23 @@ fn forward_tile_body<T: Element>(
         for y in lo..hi {
             let depth_row = &hyp_j[y * w..][..w];
             proj.row_corners(&rays, y, depth_row, (&mut ix, &mut iy), &mut corners);
-            for (s_x, corner) in samples.chunks_exact_mut(d.channels).zip(&corners) {
-                gather_channels(src_b, corner, s_x);
+            // V = ref · S, channels last, then transposed into the scratch.
+            let ref_row = &ref_b[y * w * d.channels..][..w * d.channels];
+            for ((v_x, corner), f_x) in samples
+                .chunks_exact_mut(d.channels)
+                .zip(&corners)
+                .zip(ref_row.chunks_exact(d.channels))
+            {
+                gather_channels(src_b, corner, v_x);
+                for (v, &f) in v_x.iter_mut().zip(f_x) {
+                    *v = f * *v;
+                }
             }
             let r = y + 1 - y0;
             for c in 0..d.channels {
-                let ref_row = &ref_b[c * plane + y * w..][..w];
                 let dst = &mut products[(c * p_rows + r) * stride + 1..][..w];
-                for (x, (v, &f)) in dst.iter_mut().zip(ref_row).enumerate() {
-                    *v = f * samples[x * d.channels + c];
+                for (v, v_x) in dst.iter_mut().zip(samples.chunks_exact(d.channels)) {
+                    *v = v_x[c];
                 }
             }
         }
