@@ -79,6 +79,9 @@ impl fmt::Display for StateMismatch {
 pub enum LayersError {
     /// A tensor kernel rejected its arguments.
     Tensor(TensorError),
+    /// A recorded op (a layer module's forward) failed; the autograd error
+    /// names the op, the node ids and the shapes.
+    Autograd(autograd::AutogradError),
     /// The operating system failed to read, write or rename a file.
     Io {
         path: PathBuf,
@@ -169,6 +172,7 @@ impl fmt::Display for LayersError {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         match self {
             LayersError::Tensor(e) => write!(f, "{e}"),
+            LayersError::Autograd(e) => write!(f, "{e}"),
             LayersError::Io {
                 path,
                 action,
@@ -217,6 +221,7 @@ impl std::error::Error for LayersError {
     fn source(&self) -> Option<&(dyn std::error::Error + 'static)> {
         match self {
             LayersError::Tensor(e) => Some(e),
+            LayersError::Autograd(e) => Some(e),
             LayersError::Io { source, .. } => Some(source),
             _ => None,
         }
@@ -226,6 +231,12 @@ impl std::error::Error for LayersError {
 impl From<TensorError> for LayersError {
     fn from(e: TensorError) -> Self {
         LayersError::Tensor(e)
+    }
+}
+
+impl From<autograd::AutogradError> for LayersError {
+    fn from(e: autograd::AutogradError) -> Self {
+        LayersError::Autograd(e)
     }
 }
 

@@ -4,6 +4,7 @@ pub mod adam;
 pub mod checkpoint;
 pub mod error;
 pub mod init;
+pub mod modules;
 pub mod npy;
 pub mod params;
 pub mod safetensors;

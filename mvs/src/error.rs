@@ -38,6 +38,11 @@ pub enum MvsError {
     },
     /// A tensor kernel rejected its input (a broken shape contract).
     Tensor(tensor::TensorError),
+    /// A recorded network op failed (names the op, node ids and shapes).
+    Autograd(autograd::AutogradError),
+    /// Parameters, weight files or layer modules: a missing, extra or
+    /// mis-shaped tensor, an unreadable file, a failing layer.
+    Layers(layers::LayersError),
 }
 
 impl MvsError {
@@ -93,6 +98,8 @@ impl fmt::Display for MvsError {
             MvsError::Dataset { path, message } => write!(f, "{}: {message}", path.display()),
             MvsError::InvalidArgument { field, message } => write!(f, "{field}: {message}"),
             MvsError::Tensor(e) => write!(f, "tensor: {e}"),
+            MvsError::Autograd(e) => write!(f, "autograd: {e}"),
+            MvsError::Layers(e) => write!(f, "{e}"),
         }
     }
 }
@@ -102,6 +109,8 @@ impl std::error::Error for MvsError {
         match self {
             MvsError::Io { source, .. } => Some(source),
             MvsError::Tensor(e) => Some(e),
+            MvsError::Autograd(e) => Some(e),
+            MvsError::Layers(e) => Some(e),
             _ => None,
         }
     }
@@ -110,6 +119,18 @@ impl std::error::Error for MvsError {
 impl From<tensor::TensorError> for MvsError {
     fn from(e: tensor::TensorError) -> Self {
         MvsError::Tensor(e)
+    }
+}
+
+impl From<autograd::AutogradError> for MvsError {
+    fn from(e: autograd::AutogradError) -> Self {
+        MvsError::Autograd(e)
+    }
+}
+
+impl From<layers::LayersError> for MvsError {
+    fn from(e: layers::LayersError) -> Self {
+        MvsError::Layers(e)
     }
 }
 

@@ -9,6 +9,7 @@ pub mod data;
 pub mod error;
 pub mod golden;
 pub mod io;
+pub mod model;
 pub mod synth;
 
 pub use error::{MvsError, Result};

@@ -1,0 +1,105 @@
+//! [`BatchNorm`]: `nn.BatchNorm2d` / `nn.BatchNorm3d` (the rank of the input decides).
+
+use autograd::Var;
+use tensor::{Element, Tensor};
+
+use super::{join, Mode, ParamVars};
+use crate::error::{LayersError, Result};
+use crate::init::add_batch_norm;
+use crate::params::Params;
+
+/// Batch normalisation over the channel axis of `x [B, C, …]` (rank 4 or 5):
+///
+/// ```text
+/// train: y = γ·(x − μ_B)/√(σ²_B + eps) + β     μ_B, σ²_B (biased) over (B, spatial)
+///        running_mean ← (1 − m)·running_mean + m·μ_B
+///        running_var  ← (1 − m)·running_var  + m·σ²_B·n/(n − 1)   (unbiased, n = B·spatial)
+///        num_batches_tracked += 1
+/// eval:  y = γ·(x − running_mean)/√(running_var + eps) + β
+/// ```
+///
+/// PyTorch: `nn.BatchNorm{2,3}d(C, eps=1e-5, momentum=0.1, affine=True,
+/// track_running_stats=True)`; sub-names `weight` (γ), `bias` (β),
+/// `running_mean`, `running_var`, `num_batches_tracked`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct BatchNorm {
+    pub prefix: String,
+    pub channels: usize,
+    /// Running-average factor `m`. Default 0.1 (SPEC §3.1).
+    pub momentum: f64,
+    /// Added to the variance. Default 1e-5.
+    pub eps: f64,
+}
+
+impl BatchNorm {
+    /// A batch norm over `channels` with PyTorch's defaults (momentum 0.1, eps 1e-5).
+    pub fn new(prefix: &str, channels: usize) -> Self {
+        BatchNorm {
+            prefix: prefix.to_string(),
+            channels,
+            momentum: 0.1,
+            eps: 1e-5,
+        }
+    }
+
+    fn name(&self, sub: &str) -> String {
+        join(&self.prefix, sub)
+    }
+
+    /// Number of trainable scalars (γ and β).
+    pub fn num_parameters(&self) -> usize {
+        2 * self.channels
+    }
+
+    /// Registers γ = 1, β = 0, running mean 0, running var 1, counter 0.
+    pub fn init<T: Element>(&self, params: &mut Params<T>) -> Result<()> {
+        if self.channels == 0 {
+            return Err(LayersError::InvalidArgument {
+                op: "BatchNorm::init",
+                message: format!("{}: zero channels", self.prefix),
+            });
+        }
+        add_batch_norm(params, &self.prefix, self.channels)
+    }
+
+    /// Normalises `x`; in [`Mode::Train`] also updates the running statistics
+    /// and the counter in `vars`.
+    pub fn forward<T: Element>(
+        &self,
+        vars: &mut ParamVars<T>,
+        x: &Var<T>,
+        mode: Mode,
+    ) -> Result<Var<T>> {
+        let weight = vars.get(&self.name("weight"))?.clone();
+        let bias = vars.get(&self.name("bias"))?.clone();
+        let (mean_name, var_name) = (self.name("running_mean"), self.name("running_var"));
+        match mode {
+            Mode::Eval => {
+                let running_mean = vars.get(&mean_name)?.value();
+                let running_var = vars.get(&var_name)?.value();
+                Ok(x.batch_norm_eval(running_mean, running_var, &weight, &bias, self.eps)?)
+            }
+            Mode::Train => {
+                let (y, stats) = x.batch_norm_train(&weight, &bias, self.eps)?;
+                let m = self.momentum;
+                let update = |running: &Tensor<T>, batch: &Tensor<T>| {
+                    Tensor::from_vec(
+                        running.shape(),
+                        running
+                            .data()
+                            .iter()
+                            .zip(batch.data())
+                            .map(|(&r, &b)| T::of((1.0 - m) * r.as_f64() + m * b.as_f64()))
+                            .collect(),
+                    )
+                };
+                let new_mean = update(vars.get(&mean_name)?.value(), &stats.mean)?;
+                let new_var = update(vars.get(&var_name)?.value(), &stats.var_unbiased)?;
+                vars.set_buffer(&mean_name, new_mean)?;
+                vars.set_buffer(&var_name, new_var)?;
+                vars.increment_counter(&self.name("num_batches_tracked"))?;
+                Ok(y)
+            }
+        }
+    }
+}

@@ -1,0 +1,119 @@
+//! Cost construction (SPEC §1.3, §5.1–5.2): late (view-preserved) pairwise
+//! costs, and the early variance aggregation of the ablation baseline.
+
+use autograd::Var;
+use layers::modules::{Conv, ParamVars};
+use layers::{Init, Params};
+use tensor::{Element, Tensor};
+
+use super::camera::RelativeProjection;
+use super::config::FEATURE_CHANNELS;
+use super::warp::warp_source;
+use crate::error::{MvsError, Result};
+
+/// The per-stage convolutions `g_s = cost_aggregation.prob.{s}`:
+/// `Conv3d(C_s → 1, 3×3×3, padding 1, no bias)`, shared by all source views.
+#[derive(Debug, Clone)]
+pub struct CostAggregation {
+    probs: [Conv; 3],
+}
+
+impl Default for CostAggregation {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+impl CostAggregation {
+    /// The three stage convolutions under the official names.
+    pub fn new() -> Self {
+        CostAggregation {
+            probs: std::array::from_fn(|s| {
+                Conv::conv3d(
+                    &format!("cost_aggregation.prob.{s}"),
+                    FEATURE_CHANNELS[s],
+                    1,
+                    3,
+                    1,
+                    1,
+                    false,
+                )
+            }),
+        }
+    }
+
+    /// Registers `cost_aggregation.prob.{0,1,2}.weight`.
+    pub fn init<T: Element>(&self, params: &mut Params<T>, init: &mut Init) -> Result<()> {
+        for conv in &self.probs {
+            conv.init(params, init)?;
+        }
+        Ok(())
+    }
+
+    /// Stage `s`'s `g_s`.
+    pub fn conv(&self, stage: usize) -> &Conv {
+        &self.probs[stage]
+    }
+}
+
+/// `c_i = g_s(F_0 ⊙ warp(F_i))` for one source view: reference feature
+/// `ref_feat [B, C, h, w]` broadcast along D, source feature
+/// `src_feat [B, C, h, w]`, hypotheses `[B, D, h, w]` → `[B, 1, D, h, w]`.
+/// The warped and the product volumes are dropped on return (at inference
+/// nothing else holds them).
+pub fn pairwise_cost<T: Element>(
+    g: &Conv,
+    vars: &ParamVars<T>,
+    ref_feat: &Var<T>,
+    src_feat: &Var<T>,
+    poses: &[RelativeProjection],
+    hyp: &Tensor<T>,
+) -> Result<Var<T>> {
+    let &[b, c, h, w] = ref_feat.shape() else {
+        return Err(MvsError::invalid(
+            "features",
+            format!(
+                "reference feature must be [B, C, h, w], got {:?}",
+                ref_feat.shape()
+            ),
+        ));
+    };
+    let ref_vol = ref_feat.reshape(&[b, c, 1, h, w])?; // [B, C, 1, h, w]
+    let warped = warp_source(src_feat, poses, hyp)?; // [B, C, D, h, w]
+    let pairwise = ref_vol.mul(&warped)?; // [B, C, D, h, w]
+    drop(warped);
+    Ok(g.forward(vars, &pairwise)?) // [B, 1, D, h, w]
+}
+
+/// Early aggregation: `V = (1/N)·Σ_i F_i² − ((1/N)·Σ_i F_i)²` over the
+/// reference and every warped source, `[B, C, D, h, w]`. Reference: `variance_cost`.
+pub fn variance_cost<T: Element>(
+    ref_feat: &Var<T>,
+    src_feats: &[Var<T>],
+    poses: &[Vec<RelativeProjection>],
+    hyp: &Tensor<T>,
+) -> Result<Var<T>> {
+    let &[b, c, h, w] = ref_feat.shape() else {
+        return Err(MvsError::invalid(
+            "features",
+            format!(
+                "reference feature must be [B, C, h, w], got {:?}",
+                ref_feat.shape()
+            ),
+        ));
+    };
+    let d = hyp.shape().get(1).copied().unwrap_or(0);
+    let ref_vol = ref_feat
+        .reshape(&[b, c, 1, h, w])?
+        .broadcast_to(&[b, c, d, h, w])?; // [B, C, D, h, w]
+    let mut sum = ref_vol.clone(); // [B, C, D, h, w]
+    let mut sum_sq = ref_vol.mul(&ref_vol)?; // [B, C, D, h, w]
+    for (src, pose) in src_feats.iter().zip(poses) {
+        let warped = warp_source(src, pose, hyp)?; // [B, C, D, h, w]
+        sum = sum.add(&warped)?;
+        sum_sq = sum_sq.add(&warped.mul(&warped)?)?;
+    }
+    let n = Var::constant(Tensor::scalar(T::of((src_feats.len() + 1) as f64)));
+    let mean = sum.div(&n)?; // [B, C, D, h, w]
+    Ok(sum_sq.div(&n)?.sub(&mean.mul(&mean)?)?) // [B, C, D, h, w]
+}
