@@ -40,8 +40,10 @@
 //!
 //! # Kernels
 //!
-//! Work is split into `(batch, tile of output rows)` tasks that stream over
-//! the hypotheses. Forward: for each product plane `j` a task samples its rows
+//! The features are first copied channels-last (`[B, H·W, C]`), so each
+//! bilinear corner is one contiguous channel vector (gathers and scatters
+//! vectorise over `C`). Work is split into `(batch, tile of output rows)`
+//! tasks that stream over the hypotheses. Forward: for each product plane `j` a task samples its rows
 //! plus a one-row halo once into a `[C, rows + 2, W + pad]` scratch, then adds
 //! that plane's contribution to output planes `j − 1, j, j + 1` (one pass over
 //! the plane feeds all three, register-blocked along `x`). Backward: per plane a
