@@ -11,5 +11,6 @@ pub mod golden;
 pub mod io;
 pub mod model;
 pub mod synth;
+pub mod viz;
 
 pub use error::{MvsError, Result};

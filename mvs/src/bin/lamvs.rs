@@ -43,6 +43,18 @@ enum Command {
     /// from the reference outputs the case holds. Exit status 0: all within
     /// tolerance; 1: a tolerance is exceeded; 2: the case is unreadable.
     Forward(mvs::cli::forward::ForwardArgs),
+    /// The whole pipeline on a synthetic scene lamvs makes itself.
+    ///
+    /// Ray-casts a scene with exact ground truth, builds LAMVSNet with
+    /// PyTorch's default initialisation, measures depth error on held-out
+    /// views, trains briefly with the paper's recipe (Adam, warm-up,
+    /// classification loss, view shuffle), measures again, and writes depth,
+    /// confidence and error pictures plus the trained weights.
+    Demo(mvs::cli::demo::DemoArgs),
+    /// Time the network (train step, inference) or its kernels (micro) on
+    /// synthetic inputs; one JSON line per case, with the field names of the
+    /// PyTorch reference script ref/bench_torch.py.
+    Bench(mvs::cli::bench::BenchArgs),
 }
 
 #[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
@@ -188,6 +200,8 @@ fn main() -> ExitCode {
     let result = match cli.command {
         Command::Synth(args) => synth(args),
         Command::Forward(args) => return mvs::cli::forward::run(&args),
+        Command::Demo(args) => mvs::cli::demo::run(&args),
+        Command::Bench(args) => return mvs::cli::bench::run(&args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -2,4 +2,5 @@
 //! other tools can call them): argument structs (clap) and their runners.
 
 pub mod bench;
+pub mod demo;
 pub mod forward;
