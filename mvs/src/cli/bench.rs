@@ -8,7 +8,9 @@
 //!   statistics) + [`lamvs_loss`] + `backward`; no optimiser step.
 //! * `infer --size HxW --views N`: `Mode::Eval` forward, no graph.
 //!   `--parts` adds a wall-time split (FeatureNet, cost construction per
-//!   stage, CostRegNet per stage, rest) from one extra eval run.
+//!   stage, CostRegNet per stage, rest) from one extra eval run;
+//!   `--fused-cost` times the same cascade with the fused cost kernel
+//!   (`Var::cost_volume`) in place of the model's warp + product + conv3d.
 //! * `micro`: single kernels of `tensor` (sgemm, Conv3d / ConvTranspose3d /
 //!   Conv2d forward and backward, grid_sample, BN + ReLU, the fused cost
 //!   kernel) on the shapes of bench_torch.py's micro case, with GFLOP/s.
