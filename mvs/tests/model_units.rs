@@ -111,6 +111,7 @@ fn config_validation_names_the_bad_field() {
 }
 
 /// `[1, n, 2, 4, 4]` cameras: every view gets `K` and extrinsic `[I | t_v]`.
+#[allow(clippy::needless_range_loop)]
 fn cameras(k: [[f32; 3]; 3], translations: &[[f32; 3]]) -> Tensor {
     let mut data = Vec::new();
     for t in translations {

@@ -120,7 +120,7 @@ pub fn fit_views<T: Element>(costs: &[Var<T>], n_t: usize) -> Result<Vec<Var<T>>
     let cat = |parts: Vec<&Var<T>>| -> Result<Var<T>> { Ok(Var::concat(&parts, 1)?) };
     if n <= n_t {
         let mut parts: Vec<&Var<T>> = costs.iter().collect();
-        parts.extend(std::iter::repeat(&costs[0]).take(n_t - n));
+        parts.extend((n..n_t).map(|_| &costs[0]));
         return Ok(vec![cat(parts)?]); // [B, n_t, D, h, w]
     }
     (0..=n - n_t)

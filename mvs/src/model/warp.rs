@@ -69,7 +69,7 @@ pub fn homography_grid<T: Element>(
                     let qy = ray(1) * dep + trans[1];
                     let mut qz = ray(2) * dep + trans[2];
                     if qz == T::zero() {
-                        qz = qz + guard;
+                        qz += guard;
                     }
                     let (u, v) = (qx / qz, qy / qz);
                     let i = (y * w + x) * 2;
