@@ -168,7 +168,7 @@ mod tests {
         assert!(write_map_png(&dir.join("a.png"), &map, 0.0, 1.0, None).is_err());
         let map = Tensor::zeros(&[3, 4]);
         assert!(write_map_png(&dir.join("a.png"), &map, 1.0, 1.0, None).is_err());
-        let mask = Tensor::zeros(&[4, 3, 1]);
+        let mask = Tensor::zeros(&[2, 2]);
         assert!(write_map_png(&dir.join("a.png"), &map, 0.0, 1.0, Some(&mask)).is_err());
         write_map_png(&dir.join("ok.png"), &map, 0.0, 1.0, None).unwrap();
         let a = colour_map(&map, 0.0, 1.0, None).unwrap();
