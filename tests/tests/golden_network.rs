@@ -17,7 +17,8 @@
 use std::path::{Path, PathBuf};
 
 use mvs::golden::{
-    compare_case, run_case, run_case_in, CaseRun, GoldenCase, Precision, Report, Row, Tolerances,
+    compare_case, reference_f32_error, run_case, run_case_in, CaseRun, Criterion, GoldenCase,
+    Precision, Report, Row, Tolerances,
 };
 
 fn fixtures() -> PathBuf {
@@ -37,26 +38,6 @@ const CASES: [&str; 6] = [
 /// Gradient groups of the report (see `mvs::golden::compare_case`).
 const VS_F32: &str = "train grads vs torch f32";
 const VS_F64: &str = "train grads vs torch f64";
-
-/// Worst ‖g32 − g64‖ / ‖g64‖ over the parameters between the reference's own
-/// float32 and float64 gradients: the float32 noise floor of the case.
-fn reference_f32_error(case: &GoldenCase) -> f64 {
-    let g32 = case.reference_grads().unwrap().expect("grads.safetensors");
-    let g64 = case
-        .reference_grads_f64()
-        .unwrap()
-        .expect("grads_f64.safetensors");
-    let values = |a: &layers::Array| a.to_tensor::<f64>().unwrap().into_data();
-    g64.tensors
-        .iter()
-        .map(|(name, exact)| {
-            let (a, b) = (values(g32.get(name).expect("same names")), values(exact));
-            let diff: f64 = a.iter().zip(&b).map(|(x, y)| (x - y) * (x - y)).sum();
-            let norm: f64 = b.iter().map(|y| y * y).sum();
-            (diff / norm).sqrt()
-        })
-        .fold(0.0, f64::max)
-}
 
 fn describe_failures<'a>(rows: impl Iterator<Item = &'a Row>) -> Vec<String> {
     rows.map(|r| {
@@ -102,18 +83,25 @@ fn check_case(name: &str) {
         report.table(false)
     );
     assert_covered(name, &case, &report, train);
-    let mut failures = describe_failures(
-        report
-            .failures()
-            .filter(|r| r.group != Some(VS_F32) && r.group != Some(VS_F64)),
-    );
+    // compare_case judges float32 gradients against the float64 reference
+    // (within 1e-3, or the reference's own float32 error where that is
+    // larger) and prints the float32-vs-float32 rows for information.
+    let mut failures = describe_failures(report.failures());
     if train {
-        let floor = reference_f32_error(&case).max(tol.grad_rel as f64);
-        eprintln!("{name}: float32 gradient bound vs float64 reference {floor:.3e}");
-        failures.extend(describe_failures(report.rows.iter().filter(|r| {
-            r.group == Some(VS_F64) && (r.rel > floor || r.rel.is_nan())
-        })));
-
+        let g32 = case.reference_grads().unwrap().expect("grads.safetensors");
+        let g64 = case
+            .reference_grads_f64()
+            .unwrap()
+            .expect("grads_f64.safetensors");
+        let floor = reference_f32_error(&g32, &g64).unwrap();
+        eprintln!("{name}: PyTorch's own float32 gradient error {floor:.3e}");
+        assert!(
+            report
+                .rows
+                .iter()
+                .any(|r| r.group == Some(VS_F32) && r.criterion == Criterion::Info),
+            "{name}: the float32-vs-float32 rows are informational"
+        );
         let run64 = run_case_in(&case, true, Precision::F64).unwrap();
         let exact = Tolerances {
             grad_rel: 1e-5,

@@ -25,6 +25,7 @@ use tensor::Tensor;
 
 use super::case::{f32_values, Pass, Reference, STAGES};
 use super::{PassOutputs, TrainOutputs};
+use crate::error::{MvsError, Result};
 use layers::safetensors::SafeTensors;
 
 /// Comparison limits. Defaults are the project's acceptance criteria.
@@ -81,6 +82,8 @@ pub enum Criterion {
     SameHypothesis { abs: f64, tie_gap: f64 },
     /// Bit-for-bit equal.
     Equal,
+    /// Printed for information, not judged.
+    Info,
 }
 
 impl fmt::Display for Criterion {
@@ -93,6 +96,7 @@ impl fmt::Display for Criterion {
                 write!(f, "abs <= {abs:.0e} ex.ties<{tie_gap:.0e}")
             }
             Criterion::Equal => write!(f, "="),
+            Criterion::Info => write!(f, "(info)"),
         }
     }
 }
@@ -660,10 +664,10 @@ pub(crate) fn compare_grads(
     rows: &mut Vec<Row>,
     got: &TrainOutputs,
     want: &SafeTensors,
-    tol: &Tolerances,
+    limit: Option<f64>,
     (prefix, group, file): (&str, &'static str, &str),
 ) {
-    let criterion = Criterion::RelNorm(tol.grad_rel as f64);
+    let criterion = limit.map_or(Criterion::Info, Criterion::RelNorm);
     let failed = |name: &str, note: String| Row {
         name: format!("{prefix} {name}"),
         group: Some(group),
@@ -700,7 +704,7 @@ pub(crate) fn compare_grads(
             max_abs: s.max_abs,
             rel,
             criterion,
-            ok: rel <= tol.grad_rel as f64,
+            ok: limit.is_none_or(|l| rel <= l),
             note: String::new(),
         });
     }
@@ -714,6 +718,36 @@ pub(crate) fn compare_grads(
     for name in extra {
         rows.push(failed(name, format!("not in the reference's {file}")));
     }
+}
+
+/// Worst `‖g32 − g64‖ / ‖g64‖` over the parameters between a reference's
+/// float32 and float64 gradients: the float32 noise floor of a case.
+pub fn reference_f32_error(g32: &SafeTensors, g64: &SafeTensors) -> Result<f64> {
+    let mut worst = 0.0f64;
+    for (name, exact) in &g64.tensors {
+        let rounded = g32.get(name).ok_or_else(|| {
+            MvsError::invalid(
+                "grads.safetensors",
+                format!("no `{name}`, which grads_f64.safetensors has"),
+            )
+        })?;
+        let (a, b) = (rounded.to_tensor::<f64>()?, exact.to_tensor::<f64>()?);
+        if a.shape() != b.shape() {
+            return Err(MvsError::invalid(
+                "grads.safetensors",
+                format!("`{name}` is {:?}, grads_f64 has {:?}", a.shape(), b.shape()),
+            ));
+        }
+        let diff: f64 = a
+            .data()
+            .iter()
+            .zip(b.data())
+            .map(|(x, y)| (x - y) * (x - y))
+            .sum();
+        let norm: f64 = b.data().iter().map(|y| y * y).sum();
+        worst = worst.max((diff / norm).sqrt());
+    }
+    Ok(worst)
 }
 
 /// Every BN buffer after the train pass against `bn_after_train.safetensors`.
