@@ -6,7 +6,7 @@ use autograd::Var;
 use layers::modules::{BatchNorm, Conv, ConvBnRelu, Mode, ParamVars};
 use layers::{Init, Params};
 use mvs::model::camera::RelativeProjection;
-use mvs::model::cost::pairwise_cost;
+use mvs::model::cost::{pairwise_cost, CostPath};
 use mvs::model::regnet::CostRegNet;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -61,12 +61,31 @@ fn conv_modules_gradcheck() {
     let c2 = Conv::conv2d("a", 2, 3, 3, 2, 1, true);
     let c3 = Conv::conv3d("b", 2, 2, 3, 2, 1, false);
     let t3 = Conv::conv_transpose3d("c", 2, 2, 3, 2, 1, 1, false);
-    for c in [&c2, &c3, &t3] {
+    let t2 = Conv::conv_transpose2d("d", 2, 3, 3, 2, 1, 1, true);
+    for c in [&c2, &c3, &t3, &t2] {
         c.init(&mut p, &mut init).unwrap();
     }
+    // nn.ConvTranspose2d keeps (C_in, C_out, k, k) and its init's fan_in is C_out·k².
+    assert_eq!(p.tensor("d.weight").unwrap().shape(), &[2, 3, 3, 3]);
+    let bound = 1.0 / (3.0f64 * 9.0).sqrt();
+    assert!(p
+        .tensor("d.weight")
+        .unwrap()
+        .data()
+        .iter()
+        .all(|w| w.abs() <= bound));
     check_module(&p, random(&[1, 2, 5, 6], 2), |v, x| c2.forward(v, x));
     check_module(&p, random(&[1, 2, 4, 5, 3], 3), |v, x| c3.forward(v, x));
     check_module(&p, random(&[1, 2, 2, 3, 2], 4), |v, x| t3.forward(v, x));
+    // (n − 1)·2 − 2 + 3 + 1 = 2n: [3, 4] → [6, 8].
+    let y = t2
+        .forward(
+            &ParamVars::constants(&p),
+            &Var::constant(random(&[2, 2, 3, 4], 5)),
+        )
+        .unwrap();
+    assert_eq!(y.shape(), &[2, 3, 6, 8]);
+    check_module(&p, random(&[2, 2, 3, 4], 5), |v, x| t2.forward(v, x));
 }
 
 #[test]
@@ -171,18 +190,20 @@ fn pairwise_cost_gradcheck_wrt_features() {
         trans: [0.37, -0.21, 0.0],
     };
     let hyp = Tensor::from_fn(&[1, 2, 4, 5], |i| 1.0 + 0.5 * (i / 20) as f64);
-    let report = gradcheck(
-        |v| {
-            let vars = ParamVars::constants(&p);
-            pairwise_cost(&g, &vars, &v[0], &v[1], &[pose], &hyp).map_err(|e| {
-                autograd::AutogradError::Gradcheck {
-                    message: e.to_string(),
-                }
-            })
-        },
-        &[random(&[1, 2, 4, 5], 10), random(&[1, 2, 4, 5], 11)],
-        &config(),
-    )
-    .unwrap();
-    assert!(report.passed(), "{report}");
+    for path in [CostPath::Fused, CostPath::Composed] {
+        let report = gradcheck(
+            |v| {
+                let vars = ParamVars::constants(&p);
+                pairwise_cost(&g, &vars, &v[0], &v[1], &[pose], &hyp, path).map_err(|e| {
+                    autograd::AutogradError::Gradcheck {
+                        message: e.to_string(),
+                    }
+                })
+            },
+            &[random(&[1, 2, 4, 5], 10), random(&[1, 2, 4, 5], 11)],
+            &config(),
+        )
+        .unwrap();
+        assert!(report.passed(), "{path:?}: {report}");
+    }
 }

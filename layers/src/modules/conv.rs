@@ -1,4 +1,4 @@
-//! [`Conv`]: 2-D / 3-D convolution and 3-D transposed convolution with square
+//! [`Conv`]: 2-D / 3-D convolution and transposed convolution with square
 //! kernels and the same stride and padding on every spatial dimension.
 
 use autograd::Var;
@@ -17,6 +17,8 @@ pub enum ConvKind {
     Conv2d,
     /// `nn.Conv3d`: weight `[C_out, C_in, k, k, k]`.
     Conv3d,
+    /// `nn.ConvTranspose2d`: weight `[C_in, C_out, k, k]` (input channels first).
+    ConvTranspose2d,
     /// `nn.ConvTranspose3d`: weight `[C_in, C_out, k, k, k]` (input channels first).
     ConvTranspose3d,
 }
@@ -26,7 +28,7 @@ pub enum ConvKind {
 /// Output size per spatial dim of input length `n`:
 /// convolution `⌊(n + 2p − k)/s⌋ + 1`; transposed `(n − 1)s − 2p + k + output_padding`.
 /// PyTorch: `nn.Conv2d(cin, cout, k, stride, padding, bias=bias)`,
-/// `nn.Conv3d(...)`, `nn.ConvTranspose3d(cin, cout, k, stride, padding,
+/// `nn.Conv3d(...)`, `nn.ConvTranspose2d/3d(cin, cout, k, stride, padding,
 /// output_padding, bias=bias)` (dilation 1, groups 1, zero padding).
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct Conv {
@@ -86,6 +88,31 @@ impl Conv {
             stride,
             padding,
             0,
+            bias,
+        )
+    }
+
+    /// `nn.ConvTranspose2d(cin, cout, kernel, stride, padding, output_padding, bias=bias)`.
+    #[allow(clippy::too_many_arguments)]
+    pub fn conv_transpose2d(
+        prefix: &str,
+        cin: usize,
+        cout: usize,
+        kernel: usize,
+        stride: usize,
+        padding: usize,
+        output_padding: usize,
+        bias: bool,
+    ) -> Self {
+        Self::with_kind(
+            ConvKind::ConvTranspose2d,
+            prefix,
+            cin,
+            cout,
+            kernel,
+            stride,
+            padding,
+            output_padding,
             bias,
         )
     }
@@ -156,6 +183,7 @@ impl Conv {
         match self.kind {
             ConvKind::Conv2d => vec![self.out_channels, self.in_channels, k, k],
             ConvKind::Conv3d => vec![self.out_channels, self.in_channels, k, k, k],
+            ConvKind::ConvTranspose2d => vec![self.in_channels, self.out_channels, k, k],
             ConvKind::ConvTranspose3d => vec![self.in_channels, self.out_channels, k, k, k],
         }
     }
@@ -177,7 +205,10 @@ impl Conv {
                 ),
             });
         }
-        let transposed = self.kind == ConvKind::ConvTranspose3d;
+        let transposed = matches!(
+            self.kind,
+            ConvKind::ConvTranspose2d | ConvKind::ConvTranspose3d
+        );
         init.add_conv(
             params,
             &self.prefix,
@@ -199,6 +230,11 @@ impl Conv {
         let y = match self.kind {
             ConvKind::Conv2d => x.conv2d(weight, bias, &Conv2dParams::uniform(s, p))?,
             ConvKind::Conv3d => x.conv3d(weight, bias, &Conv3dParams::uniform(s, p))?,
+            ConvKind::ConvTranspose2d => {
+                let params =
+                    Conv2dParams::uniform(s, p).with_output_padding([self.output_padding; 2]);
+                x.conv_transpose2d(weight, bias, &params)?
+            }
             ConvKind::ConvTranspose3d => {
                 let params =
                     Conv3dParams::uniform(s, p).with_output_padding([self.output_padding; 3]);
