@@ -6,7 +6,7 @@ use autograd::Var;
 use layers::modules::{BatchNorm, Conv, ConvBnRelu, Mode, ParamVars};
 use layers::{Init, Params};
 use mvs::model::camera::RelativeProjection;
-use mvs::model::cost::pairwise_cost;
+use mvs::model::cost::{pairwise_cost, CostPath};
 use mvs::model::regnet::CostRegNet;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -190,18 +190,20 @@ fn pairwise_cost_gradcheck_wrt_features() {
         trans: [0.37, -0.21, 0.0],
     };
     let hyp = Tensor::from_fn(&[1, 2, 4, 5], |i| 1.0 + 0.5 * (i / 20) as f64);
-    let report = gradcheck(
-        |v| {
-            let vars = ParamVars::constants(&p);
-            pairwise_cost(&g, &vars, &v[0], &v[1], &[pose], &hyp).map_err(|e| {
-                autograd::AutogradError::Gradcheck {
-                    message: e.to_string(),
-                }
-            })
-        },
-        &[random(&[1, 2, 4, 5], 10), random(&[1, 2, 4, 5], 11)],
-        &config(),
-    )
-    .unwrap();
-    assert!(report.passed(), "{report}");
+    for path in [CostPath::Fused, CostPath::Composed] {
+        let report = gradcheck(
+            |v| {
+                let vars = ParamVars::constants(&p);
+                pairwise_cost(&g, &vars, &v[0], &v[1], &[pose], &hyp, path).map_err(|e| {
+                    autograd::AutogradError::Gradcheck {
+                        message: e.to_string(),
+                    }
+                })
+            },
+            &[random(&[1, 2, 4, 5], 10), random(&[1, 2, 4, 5], 11)],
+            &config(),
+        )
+        .unwrap();
+        assert!(report.passed(), "{path:?}: {report}");
+    }
 }

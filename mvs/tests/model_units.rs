@@ -9,6 +9,7 @@ use layers::safetensors;
 use model_support::Case;
 use mvs::model::camera::{relative_projections, RelativeProjection};
 use mvs::model::cascade::{base_interval, initial_hypotheses, refined_hypotheses, winner_take_all};
+use mvs::model::cost::CostPath;
 use mvs::model::warp::{homography_grid, warp_source};
 use mvs::model::{Aggregation, Inputs, LamvsConfig, LamvsNet, Mode};
 use tensor::ops::layout::concat;
@@ -335,6 +336,41 @@ fn more_views_pick_the_most_confident_pass_per_pixel_also_in_a_batch() {
                 &fused.stages[s].depth.data()[b * n..(b + 1) * n],
                 alone.stages[s].depth.data(),
                 "b {b} stage {s}"
+            );
+        }
+    }
+}
+
+/// Largest `|a − b|` over two equally shaped tensors.
+fn max_abs_diff(a: &Tensor, b: &Tensor) -> f32 {
+    assert_eq!(a.shape(), b.shape());
+    a.data()
+        .iter()
+        .zip(b.data())
+        .map(|(x, y)| (x - y).abs())
+        .fold(0.0, f32::max)
+}
+
+#[test]
+fn fused_cost_kernel_matches_the_composed_path_through_the_model() {
+    let case = Case::open("s0_64x96_v5");
+    let inputs = case.inputs();
+    for mode in [Mode::Eval, Mode::Train] {
+        let mut net = golden_net(&case, LamvsConfig::default());
+        let fused = net.forward(&inputs, mode).unwrap();
+        let mut net = golden_net(&case, LamvsConfig::default());
+        net.set_cost_path(CostPath::Composed);
+        let composed = net.forward(&inputs, mode).unwrap();
+        for s in 0..3 {
+            let (f, c) = (&fused.stages[s], &composed.stages[s]);
+            let prob = max_abs_diff(f.prob_volume.value(), c.prob_volume.value());
+            let conf = max_abs_diff(&f.confidence, &c.confidence);
+            // Same sample points; only the conv's summation order differs.
+            assert!(prob < 1e-5, "{mode:?} stage {s}: prob diff {prob}");
+            assert!(conf < 1e-5, "{mode:?} stage {s}: confidence diff {conf}");
+            assert!(
+                max_abs_diff(&f.hypotheses, &c.hypotheses) < 1e-3,
+                "{mode:?} stage {s}: hypotheses"
             );
         }
     }

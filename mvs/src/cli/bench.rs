@@ -9,8 +9,9 @@
 //! * `infer --size HxW --views N`: `Mode::Eval` forward, no graph.
 //!   `--parts` adds a wall-time split (FeatureNet, cost construction per
 //!   stage, CostRegNet per stage, rest) from one extra eval run;
-//!   `--fused-cost` times the same cascade with the fused cost kernel
-//!   (`Var::cost_volume`) in place of the model's warp + product + conv3d.
+//!   The model builds its pairwise costs with the fused kernel
+//!   (`Var::cost_volume`); `--parts` replays the cascade with the composed
+//!   warp + product + conv3d twin unless `--fused-cost` is given.
 //! * `micro`: single kernels of `tensor` (sgemm, Conv3d / ConvTranspose3d /
 //!   Conv2d forward and backward, grid_sample, BN + ReLU, the fused cost
 //!   kernel) on the shapes of bench_torch.py's micro case, with GFLOP/s.
@@ -60,7 +61,7 @@ use crate::model::camera::{relative_projections, RelativeProjection};
 use crate::model::cascade::{
     base_interval, fit_views, initial_hypotheses, refined_hypotheses, winner_take_all,
 };
-use crate::model::cost::{pairwise_cost, CostAggregation};
+use crate::model::cost::{pairwise_cost, CostAggregation, CostPath};
 use crate::model::feature::FeatureNet;
 use crate::model::regnet::CostRegNet;
 use crate::model::{lamvs_loss, Inputs, LamvsConfig, LamvsNet, Mode, Targets, STAGE_SCALE};
@@ -111,11 +112,11 @@ pub struct BenchArgs {
     /// infer: add a per-part time split from one extra eval run.
     #[arg(long)]
     pub parts: bool,
-    /// infer: build each pairwise cost with the fused kernel
-    /// (`Var::cost_volume`) instead of the model's warp + product + conv3d,
-    /// to measure what the model would gain: the timed runs (and peak RSS)
-    /// go through the `--parts` replica of the cascade, and with --parts the
-    /// depth check shows the difference between the two paths.
+    /// infer: time the `--parts` replica of the cascade with the fused kernel
+    /// (`Var::cost_volume`, what the model uses) instead of the model itself;
+    /// without this flag the replica uses the composed warp + product +
+    /// conv3d twin, and with --parts the depth check shows the difference
+    /// between the replica and the model.
     #[arg(long)]
     pub fused_cost: bool,
     /// Size of the train-mode pass that calibrates the BN running statistics.
@@ -459,8 +460,8 @@ fn bench_network(args: &BenchArgs) -> Result<Value> {
             args.warmup,
             args.repeats,
         )?,
-        // --fused-cost: time the split path with the fused cost kernel (what
-        // the model would do with it) instead of the model itself.
+        // --fused-cost: time the split path with the fused cost kernel (as
+        // the model does) instead of the model itself.
         _ if args.fused_cost => time_runs(
             || {
                 drop(eval_by_parts(&net, &config, &inputs, true)?);
@@ -613,6 +614,7 @@ fn eval_by_parts(
                     &features[v][s],
                     &poses,
                     &hyp,
+                    CostPath::Composed,
                 )?
             };
             costs.push(cost); // [B, 1, D, h, w]

@@ -4,6 +4,7 @@
 use autograd::Var;
 use layers::modules::{Conv, ParamVars};
 use layers::{Init, Params};
+use tensor::ops::cost_volume::Homography;
 use tensor::{Element, Tensor};
 
 use super::camera::RelativeProjection;
@@ -56,11 +57,32 @@ impl CostAggregation {
     }
 }
 
+/// How [`pairwise_cost`] evaluates `c_i = g_s(F_0 ⊙ warp(F_i))`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum CostPath {
+    /// The fused kernel ([`Var::cost_volume`]): warp, bilinear sampling,
+    /// product and the `C → 1` convolution in one pass per depth plane; no
+    /// `[B, C, D, h, w]` tensor exists in the forward or the backward.
+    #[default]
+    Fused,
+    /// The composed naive twin (the test oracle): `warp_source` builds the
+    /// warped volume, then the product volume, then `Conv3d` — the
+    /// reference's literal steps. Same sample points; the convolution sums
+    /// in another order (f32 ~1e-6 relative).
+    Composed,
+}
+
 /// `c_i = g_s(F_0 ⊙ warp(F_i))` for one source view: reference feature
 /// `ref_feat [B, C, h, w]` broadcast along D, source feature
 /// `src_feat [B, C, h, w]`, hypotheses `[B, D, h, w]` → `[B, 1, D, h, w]`.
-/// The warped and the product volumes are dropped on return (at inference
-/// nothing else holds them).
+///
+/// PyTorch: `g(ref[:, :, None] * F.grid_sample(src, grid, mode="bilinear",
+/// padding_mode="zeros", align_corners=True).view(B, C, D, h, w))` with `g =
+/// nn.Conv3d(C, 1, 3, padding=1, bias=False)` and the grid of
+/// [`homography_grid`](super::warp::homography_grid) (a constant: gradients
+/// reach `ref_feat`, `src_feat` and `g`'s weight, not the cameras).
+/// `path` picks the fused kernel or the composed twin; both give the same
+/// result up to the summation order of the convolution.
 pub fn pairwise_cost<T: Element>(
     g: &Conv,
     vars: &ParamVars<T>,
@@ -68,6 +90,7 @@ pub fn pairwise_cost<T: Element>(
     src_feat: &Var<T>,
     poses: &[RelativeProjection],
     hyp: &Tensor<T>,
+    path: CostPath,
 ) -> Result<Var<T>> {
     let &[b, c, h, w] = ref_feat.shape() else {
         return Err(MvsError::invalid(
@@ -78,11 +101,28 @@ pub fn pairwise_cost<T: Element>(
             ),
         ));
     };
-    let ref_vol = ref_feat.reshape(&[b, c, 1, h, w])?; // [B, C, 1, h, w]
-    let warped = warp_source(src_feat, poses, hyp)?; // [B, C, D, h, w]
-    let pairwise = ref_vol.mul(&warped)?; // [B, C, D, h, w]
-    drop(warped);
-    Ok(g.forward(vars, &pairwise)?) // [B, 1, D, h, w]
+    match path {
+        CostPath::Fused => {
+            // The kernel rounds R', t' to T and builds the ray exactly as
+            // `warp::homography_grid`, so the sample points are identical.
+            let homographies: Vec<Homography> = poses
+                .iter()
+                .map(|p| Homography {
+                    rot: p.rot,
+                    trans: p.trans,
+                })
+                .collect();
+            let weight = vars.get(&g.weight_name())?; // [1, C, 3, 3, 3]
+            Ok(ref_feat.cost_volume(src_feat, &homographies, hyp, weight)?) // [B, 1, D, h, w]
+        }
+        CostPath::Composed => {
+            let ref_vol = ref_feat.reshape(&[b, c, 1, h, w])?; // [B, C, 1, h, w]
+            let warped = warp_source(src_feat, poses, hyp)?; // [B, C, D, h, w]
+            let pairwise = ref_vol.mul(&warped)?; // [B, C, D, h, w]
+            drop(warped);
+            Ok(g.forward(vars, &pairwise)?) // [B, 1, D, h, w]
+        }
+    }
 }
 
 /// Early aggregation: `V = (1/N)·Σ_i F_i² − ((1/N)·Σ_i F_i)²` over the

@@ -15,7 +15,7 @@ use super::cascade::{
     winner_take_all,
 };
 use super::config::{Aggregation, LamvsConfig, STAGE_SCALE};
-use super::cost::{pairwise_cost, variance_cost, CostAggregation};
+use super::cost::{pairwise_cost, variance_cost, CostAggregation, CostPath};
 use super::feature::FeatureNet;
 use super::regnet::CostRegNet;
 use super::weights;
@@ -226,6 +226,7 @@ pub struct LamvsNet<T: Element = f32> {
     params: Params<T>,
     feature: FeatureNet,
     cost_aggregation: Option<CostAggregation>,
+    cost_path: CostPath,
     cost_regularization: [CostRegNet; 3],
 }
 
@@ -251,6 +252,7 @@ impl<T: Element> LamvsNet<T> {
             params,
             feature,
             cost_aggregation,
+            cost_path: CostPath::Fused,
             cost_regularization,
         })
     }
@@ -281,6 +283,13 @@ impl<T: Element> LamvsNet<T> {
     /// Mutable parameters (optimiser steps, strict loads).
     pub fn params_mut(&mut self) -> &mut Params<T> {
         &mut self.params
+    }
+
+    /// How the late-aggregation pairwise costs are built: the fused kernel
+    /// (the default) or the composed naive twin (the oracle in tests and
+    /// benchmarks). Ignored by the variance baseline.
+    pub fn set_cost_path(&mut self, path: CostPath) {
+        self.cost_path = path;
     }
 
     /// Trainable scalars (926,312 for the DTU model).
@@ -371,6 +380,7 @@ impl<T: Element> LamvsNet<T> {
                             &features[v][s],
                             &poses[v - 1],
                             &hyp,
+                            self.cost_path,
                         )?;
                         costs.push(c); // [B, 1, D, h, w]
                     }
