@@ -8,6 +8,7 @@
 
 use clap::{Args, Parser, Subcommand, ValueEnum};
 use indicatif::{ProgressBar, ProgressStyle};
+use mvs::cli::parse_size;
 use mvs::synth::{generate, total_steps, ImageFormat, Layouts, SynthConfig};
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -128,18 +129,6 @@ struct SynthArgs {
     /// No progress bar.
     #[arg(long)]
     quiet: bool,
-}
-
-fn parse_size(text: &str) -> Result<(usize, usize), String> {
-    let (h, w) = text
-        .split_once(['x', 'X'])
-        .ok_or_else(|| format!("expected HxW (e.g. 128x160), got `{text}`"))?;
-    let parse = |s: &str| {
-        s.trim()
-            .parse::<usize>()
-            .map_err(|_| format!("expected HxW with integer sides, got `{text}`"))
-    };
-    Ok((parse(h)?, parse(w)?))
 }
 
 fn synth(args: SynthArgs) -> mvs::Result<()> {

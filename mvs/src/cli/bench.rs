@@ -32,6 +32,7 @@
 //! `MATMUL_NUM_THREADS`. Each timed run also records this process's CPU use
 //! in cores and the CPU share of other processes, as the reference does.
 
+use crate::cli::parse_size;
 use std::fs::OpenOptions;
 use std::io::Write;
 use std::path::PathBuf;
@@ -129,18 +130,6 @@ pub struct BenchArgs {
     /// Append the JSON record to this file (JSON lines).
     #[arg(long)]
     pub json: Option<PathBuf>,
-}
-
-fn parse_size(text: &str) -> std::result::Result<(usize, usize), String> {
-    let (h, w) = text
-        .split_once(['x', 'X'])
-        .ok_or_else(|| format!("expected HxW (e.g. 128x160), got `{text}`"))?;
-    let parse = |s: &str| {
-        s.trim()
-            .parse::<usize>()
-            .map_err(|_| format!("expected HxW with integer sides, got `{text}`"))
-    };
-    Ok((parse(h)?, parse(w)?))
 }
 
 /// Runs the subcommand: prints one JSON line (and appends it to `--json`).

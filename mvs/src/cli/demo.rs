@@ -10,6 +10,7 @@
 //!    scene's DTU-layout samples.
 //! 5. Measure again, and write depth / confidence / error pictures.
 
+use crate::cli::parse_size;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
@@ -53,19 +54,6 @@ pub struct DemoArgs {
     /// No progress bars.
     #[arg(long)]
     pub quiet: bool,
-}
-
-/// Parses `HxW`.
-pub fn parse_size(text: &str) -> std::result::Result<(usize, usize), String> {
-    let (h, w) = text
-        .split_once(['x', 'X'])
-        .ok_or_else(|| format!("expected HxW (e.g. 64x96), got `{text}`"))?;
-    let parse = |s: &str| {
-        s.trim()
-            .parse::<usize>()
-            .map_err(|_| format!("expected HxW with integer sides, got `{text}`"))
-    };
-    Ok((parse(h)?, parse(w)?))
 }
 
 fn progress(len: u64, quiet: bool, template: &str) -> ProgressBar {
