@@ -1,18 +1,19 @@
-//! The real Middlebury temple scene (`shared/data/middlebury_temple`, MVSNet
-//! test layout: 16 views of 640 × 480 PNG, metre units, 4-value depth lines)
-//! through the test-layout loader.
+//! The real Middlebury temple scene (MVSNet test layout: 16 views of
+//! 640 × 480 PNG, metre units, 4-value depth lines) through the test-layout
+//! loader. The images, cameras and pair file are committed under
+//! `tests/fixtures/middlebury_temple` (a copy of `shared/data/middlebury_temple`;
+//! provenance and citation in its README).
 
 use mvs::data::{MvsDataset, TestConfig, TestDataset};
 use mvs::io::cam::read_cam;
 use std::path::PathBuf;
 
-/// `../../shared/data/middlebury_temple` from this crate (the CI checkout has
-/// `shared/` beside the clone). Missing data is a failure, not a skip.
+/// The committed copy of the scene. Missing data is a failure, not a skip.
 fn temple() -> PathBuf {
-    let dir = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../shared/data/middlebury_temple");
+    let dir = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../tests/fixtures/middlebury_temple");
     assert!(
         dir.join("pair.txt").is_file(),
-        "the Middlebury temple scene is missing: expected {} (shared/ must sit beside the repository)",
+        "the Middlebury temple scene is missing: expected {}",
         dir.display()
     );
     dir

@@ -13,16 +13,11 @@ use tensor::Tensor;
 
 /// Where the golden cases live: `LAMVS_GOLDEN` if set, else the repository's
 /// `tests/fixtures/golden` (which also holds the float64 reference gradients
-/// `grads_f64.safetensors`), else `/work/shared/golden`.
+/// `grads_f64.safetensors`).
 pub fn golden_root() -> PathBuf {
-    if let Some(dir) = std::env::var_os("LAMVS_GOLDEN") {
-        return PathBuf::from(dir);
-    }
-    let repo = Path::new(env!("CARGO_MANIFEST_DIR")).join("../tests/fixtures/golden");
-    if repo.is_dir() {
-        repo
-    } else {
-        PathBuf::from("/work/shared/golden")
+    match std::env::var_os("LAMVS_GOLDEN") {
+        Some(dir) => PathBuf::from(dir),
+        None => Path::new(env!("CARGO_MANIFEST_DIR")).join("../tests/fixtures/golden"),
     }
 }
 
