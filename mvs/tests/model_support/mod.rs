@@ -1,6 +1,6 @@
 //! Helpers for the model tests: golden-case loading and comparison reports.
 //!
-//! Golden cases are written by `/work/shared/ref/export_case.py` (PyTorch
+//! Golden cases are written by `../shared/ref/export_case.py` (PyTorch
 //! reference `lamvs_ref.py`, torch version and flags in each case's
 //! `manifest.json`), e.g. `python3 ref/export_case.py --out golden/s0_64x96_v5
 //! --seed 0 --size 64x96 --views 5 --intermediates`.
