@@ -20,6 +20,7 @@
 use std::collections::BTreeMap;
 use std::io::Write;
 use std::path::Path;
+use std::sync::atomic::{AtomicU64, Ordering};
 
 use bincode::Options;
 use serde::{Deserialize, Serialize};
@@ -329,10 +330,14 @@ fn relabel(e: LayersError, path: &Path) -> LayersError {
     }
 }
 
-/// Writes `bytes` to `path` through a temporary file in the same directory
-/// that is flushed to disk and then renamed over `path`, so readers never
-/// see a half-written file.
-pub(crate) fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
+/// Writes `bytes` to `path` atomically: creates the parent folder if needed,
+/// writes `.<name>.<pid>-<n>.tmp` beside the target, flushes it to disk and
+/// renames it over `path`, so readers never see a half-written file and an
+/// interrupted write leaves the old file intact. The counter keeps two
+/// threads writing the same name apart. Every file lamvs writes goes through
+/// here (`mvs::io::write_atomic` wraps it).
+pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
+    static COUNTER: AtomicU64 = AtomicU64::new(0);
     let file_name = path
         .file_name()
         .ok_or_else(|| LayersError::InvalidArgument {
@@ -340,17 +345,27 @@ pub(crate) fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
             message: format!("{} does not name a file", path.display()),
         })?
         .to_string_lossy();
-    let tmp = path.with_file_name(format!(".{file_name}.{}.tmp", std::process::id()));
-    let result = (|| {
+    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir).map_err(|e| LayersError::io(dir, "creating the folder", e))?;
+    }
+    let tmp = path.with_file_name(format!(
+        ".{file_name}.{}-{}.tmp",
+        std::process::id(),
+        COUNTER.fetch_add(1, Ordering::Relaxed)
+    ));
+    let written = (|| {
         let mut f = std::fs::File::create(&tmp)?;
         f.write_all(bytes)?;
-        f.sync_all()?;
-        std::fs::rename(&tmp, path)
-    })();
-    result.map_err(|e| {
+        f.sync_all()
+    })()
+    .map_err(|e| LayersError::io(&tmp, "writing the temporary file", e));
+    let result = written.and_then(|()| {
+        std::fs::rename(&tmp, path).map_err(|e| LayersError::io(path, "renaming into place", e))
+    });
+    if result.is_err() {
         let _ = std::fs::remove_file(&tmp);
-        LayersError::io(path, "writing (via a temporary file and rename)", e)
-    })
+    }
+    result
 }
 
 #[cfg(test)]

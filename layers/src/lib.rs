@@ -11,7 +11,7 @@ pub mod safetensors;
 pub mod schedule;
 
 pub use adam::{Adam, AdamConfig, AdamSlot};
-pub use checkpoint::{Checkpoint, Resume, CHECKPOINT_FORMAT_VERSION};
+pub use checkpoint::{write_atomic, Checkpoint, Resume, CHECKPOINT_FORMAT_VERSION};
 pub use error::{LayersError, Result, StateMismatch, TensorMismatch};
 pub use init::Init;
 pub use params::{Array, ArrayData, Entry, Grads, IntTensor, Kind, Params, Value};

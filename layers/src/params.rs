@@ -82,6 +82,28 @@ pub enum ArrayData {
     Bool(Vec<bool>),
 }
 
+impl ArrayData {
+    /// Appends the elements as little-endian bytes (bools as one byte 0/1),
+    /// the raw layout of both safetensors and `.npy` bodies.
+    pub fn extend_le_bytes(&self, out: &mut Vec<u8>) {
+        match self {
+            ArrayData::F32(v) => v
+                .iter()
+                .for_each(|x| out.extend_from_slice(&x.to_le_bytes())),
+            ArrayData::F64(v) => v
+                .iter()
+                .for_each(|x| out.extend_from_slice(&x.to_le_bytes())),
+            ArrayData::I64(v) => v
+                .iter()
+                .for_each(|x| out.extend_from_slice(&x.to_le_bytes())),
+            ArrayData::I32(v) => v
+                .iter()
+                .for_each(|x| out.extend_from_slice(&x.to_le_bytes())),
+            ArrayData::Bool(v) => v.iter().for_each(|&x| out.push(u8::from(x))),
+        }
+    }
+}
+
 /// A dtype-tagged n-d array exactly as a file stores it (row-major).
 /// The bridge between [`Tensor`]/[`IntTensor`] and safetensors, npy and
 /// checkpoint files.

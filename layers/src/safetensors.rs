@@ -328,21 +328,7 @@ pub fn serialize(
     out.extend_from_slice(&(text.len() as u64).to_le_bytes());
     out.extend_from_slice(text.as_bytes());
     for (_, array) in tensors {
-        match &array.data {
-            ArrayData::F32(v) => v
-                .iter()
-                .for_each(|x| out.extend_from_slice(&x.to_le_bytes())),
-            ArrayData::F64(v) => v
-                .iter()
-                .for_each(|x| out.extend_from_slice(&x.to_le_bytes())),
-            ArrayData::I64(v) => v
-                .iter()
-                .for_each(|x| out.extend_from_slice(&x.to_le_bytes())),
-            ArrayData::I32(v) => v
-                .iter()
-                .for_each(|x| out.extend_from_slice(&x.to_le_bytes())),
-            ArrayData::Bool(v) => v.iter().for_each(|&x| out.push(u8::from(x))),
-        }
+        array.data.extend_le_bytes(&mut out);
     }
     Ok(out)
 }
