@@ -205,10 +205,10 @@ const F32_GRAD_TOL: f64 = 5e-2;
 fn train_grads_f64(name: &str) {
     let case = Case::open(name);
     let file = case.path("grads_f64.safetensors");
-    if !file.is_file() {
-        eprintln!("{name}: no grads_f64.safetensors, skipping the float64 gradient check");
-        return;
-    }
+    assert!(
+        file.is_file(),
+        "{name}: grads_f64.safetensors is missing (tests/fixtures/golden/add_f64_grads.py writes it)"
+    );
     let mut net =
         LamvsNet::<f64>::from_safetensors(case.path("weights.safetensors"), LamvsConfig::default())
             .unwrap();
