@@ -14,6 +14,7 @@
 //! `pair.txt`, as in DTU. Rendering is a pure function per pixel, so the
 //! output does not depend on the number of threads.
 
+pub mod corpus;
 pub mod geometry;
 pub mod score;
 pub mod texture;
@@ -27,6 +28,7 @@ use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
 use texture::Texture;
 
+pub use corpus::{CorpusConfig, SynthCorpus};
 pub use write::{generate, total_steps};
 
 /// Image encoding of the test layout.

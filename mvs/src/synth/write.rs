@@ -51,7 +51,7 @@ pub fn total_steps(config: &SynthConfig) -> u64 {
 
 /// 8-bit RGB of a `[0, 1]` image, with optional Gaussian noise (σ in
 /// levels, Box–Muller on ChaCha8 seeded per image), rounded to nearest.
-fn quantise(rgb: &[f64], noise: f64, seed: u64) -> Vec<u8> {
+pub(crate) fn quantise(rgb: &[f64], noise: f64, seed: u64) -> Vec<u8> {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     rgb.iter()
         .map(|&v| {
@@ -64,6 +64,11 @@ fn quantise(rgb: &[f64], noise: f64, seed: u64) -> Vec<u8> {
             (v * 255.0 + n).round().clamp(0.0, 255.0) as u8
         })
         .collect()
+}
+
+/// The noise seed of image (scene `k`, view `v`, light `l`) of a dataset with master `seed`.
+pub(crate) fn image_noise_seed(seed: u64, k: usize, v: usize, l: usize) -> u64 {
+    seed ^ ((k as u64) << 40) ^ ((v as u64) << 8) ^ l as u64
 }
 
 fn depth_tensor(depth: &[f64], height: usize, width: usize) -> Result<Tensor> {
@@ -145,8 +150,11 @@ pub fn generate(
                     .iter()
                     .position(|&x| x == l)
                     .expect("the light was rendered");
-                let seed = config.seed ^ ((k as u64) << 40) ^ ((v as u64) << 8) ^ l as u64;
-                quantise(&colours[i], config.noise, seed)
+                quantise(
+                    &colours[i],
+                    config.noise,
+                    image_noise_seed(config.seed, k, v, l),
+                )
             };
             let depth = scene.render_depth(v, &cam.k, h, w)?;
             if config.layouts.dtu {
