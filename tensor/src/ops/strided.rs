@@ -4,6 +4,7 @@
 //! Work is split into chunks of a *fixed* size (never "one per thread"), so a
 //! kernel produces bit-identical results whatever the number of threads.
 
+use crate::Element;
 use rayon::prelude::*;
 
 /// Below this many elements of work a kernel stays serial: rayon's fork/join
@@ -268,6 +269,63 @@ where
             pos += n;
         }
     });
+}
+
+/// Most partial accumulators a fixed-order parallel reduction keeps: enough
+/// tasks to balance a few threads, few enough that combining them is cheap.
+pub(crate) const REDUCE_GROUPS: usize = 16;
+
+/// A parallel fold over `0..n` whose result does not depend on scheduling:
+/// the range is cut into `min(n, REDUCE_GROUPS)` contiguous groups (a count
+/// that depends on `n` alone, never on the thread count or on timing), each
+/// group folds its items in index order into its own `init()` accumulator, and
+/// the accumulators come back in group order. Combine them in that order (e.g.
+/// [`sum_partials`]) and the result is bit-identical on any pool.
+/// `scratch()` makes working memory that `fold` may overwrite freely (it must
+/// not carry values from one item to the next); it is made once per rayon
+/// split, not once per group.
+///
+/// rayon's `fold` + `reduce` is not deterministic: its splits follow work
+/// stealing, so the grouping of the floating-point additions changes from run
+/// to run and with the thread count.
+pub(crate) fn fold_groups<S, A, M, I, F>(n: usize, scratch: M, init: I, fold: F) -> Vec<A>
+where
+    A: Send,
+    M: Fn() -> S + Sync + Send,
+    I: Fn() -> A + Sync + Send,
+    F: Fn(&mut S, &mut A, usize) + Sync + Send,
+{
+    let groups = n.clamp(1, REDUCE_GROUPS);
+    (0..groups)
+        .into_par_iter()
+        .map_init(scratch, |scratch, g| {
+            let mut acc = init();
+            for i in g * n / groups..(g + 1) * n / groups {
+                fold(scratch, &mut acc, i);
+            }
+            acc
+        })
+        .collect()
+}
+
+/// `Σ_g partials[g]`, elementwise, adding the partials in index order
+/// (`((p₀ + p₁) + p₂) + …` for every element), parallel over elements.
+/// Every partial must have the same length. Empty input gives an empty vector.
+pub(crate) fn sum_partials<T: Element>(mut partials: Vec<Vec<T>>) -> Vec<T> {
+    if partials.len() <= 1 {
+        return partials.pop().unwrap_or_default();
+    }
+    let rest = partials.split_off(1);
+    let mut total = partials.pop().unwrap_or_default();
+    fill_chunks(&mut total, rest.len(), |start, chunk| {
+        let end = start + chunk.len();
+        for p in &rest {
+            for (t, &v) in chunk.iter_mut().zip(&p[start..end]) {
+                *t += v;
+            }
+        }
+    });
+    total
 }
 
 #[cfg(test)]

@@ -4,17 +4,24 @@
 //! checked by the callers in `mod.rs`; a mismatch here is an internal bug.
 
 use crate::element::Element;
+use crate::ops::strided::{fold_groups, sum_partials};
 use rayon::prelude::*;
 
 /// Output channels up to which the direct row-AXPY kernels beat im2col + GEMM
 /// (a GEMM with `M ≤ 2` is bandwidth-bound on the column buffer).
 const DIRECT_MAX_C_OUT: usize = 2;
 
+/// Independent planes the direct kernel needs to be worth running: with fewer
+/// (a 2-D conv at batch 1) the tiled GEMM path parallelises better. A fixed
+/// count, not a multiple of the thread count, so that the choice — and with it
+/// the rounding of the result — is the same on every pool (eight is two per
+/// thread on up to four threads; the model's direct convs have ≥ 8 planes).
+const DIRECT_MIN_UNITS: usize = 8;
+
 /// Whether the direct kernel runs, given how many independent planes it can
-/// spread over the threads (`units`): with fewer than two per thread (a 2-D
-/// conv at batch 1) the tiled GEMM path parallelises better.
+/// spread over the threads (`units`).
 fn use_direct(g: &Geometry, units: usize) -> bool {
-    g.c_out <= DIRECT_MAX_C_OUT && units >= 2 * rayon::current_num_threads()
+    g.c_out <= DIRECT_MAX_C_OUT && units >= DIRECT_MIN_UNITS
 }
 
 /// Target size, in elements, of one column tile: small enough to stay in L2
@@ -410,55 +417,44 @@ pub(super) fn conv_weight_grad<T: Element>(g: &Geometry, x: &[T], dy: &[T]) -> V
     } else {
         x
     };
-    (0..tiles)
-        .into_par_iter()
-        .fold(
-            || {
-                (
-                    vec![T::zero(); col_rows * rows * w_out],
-                    vec![T::zero(); w_len],
-                )
-            },
-            |(mut col, mut acc), index| {
-                let t = g.tile(index, rows);
-                let n = t.rows * w_out;
-                let tile_col = &mut col[..col_rows * n];
-                for ci in 0..g.c_in {
-                    let plane = &x[(t.b * g.c_in + ci) * in_plane..][..in_plane];
-                    im2col_plane(g, plane, t, &mut tile_col[ci * k_vol * n..][..k_vol * n]);
-                }
-                // acc[o, r] += Σ_j dy[b, o, tile j] · col[r, j]
-                // SAFETY: pointers and strides stay inside `dy`, `col` and `acc`.
-                unsafe {
-                    T::gemm(
-                        g.c_out,
-                        n,
-                        col_rows,
-                        T::one(),
-                        dy.as_ptr()
-                            .add(t.b * g.c_out * out_plane + g.tile_offset(t)),
-                        out_plane as isize,
-                        1,
-                        tile_col.as_ptr(),
-                        1,
-                        n as isize,
-                        T::one(),
-                        acc.as_mut_ptr(),
-                        col_rows as isize,
-                        1,
-                    );
-                }
-                (col, acc)
-            },
-        )
-        .map(|(_, acc)| acc)
-        .reduce(
-            || vec![T::zero(); w_len],
-            |mut a, b| {
-                a.iter_mut().zip(&b).for_each(|(a, &b)| *a += b);
-                a
-            },
-        )
+    // Fixed groups of tiles, each with its own accumulator, summed in group
+    // order: the same additions in the same order on any pool.
+    let partials = fold_groups(
+        tiles,
+        || vec![T::zero(); col_rows * rows * w_out],
+        || vec![T::zero(); w_len],
+        |col, acc, index| {
+            let t = g.tile(index, rows);
+            let n = t.rows * w_out;
+            let tile_col = &mut col[..col_rows * n];
+            for ci in 0..g.c_in {
+                let plane = &x[(t.b * g.c_in + ci) * in_plane..][..in_plane];
+                im2col_plane(g, plane, t, &mut tile_col[ci * k_vol * n..][..k_vol * n]);
+            }
+            // acc[o, r] += Σ_j dy[b, o, tile j] · col[r, j]
+            // SAFETY: pointers and strides stay inside `dy`, `col` and `acc`.
+            unsafe {
+                T::gemm(
+                    g.c_out,
+                    n,
+                    col_rows,
+                    T::one(),
+                    dy.as_ptr()
+                        .add(t.b * g.c_out * out_plane + g.tile_offset(t)),
+                    out_plane as isize,
+                    1,
+                    tile_col.as_ptr(),
+                    1,
+                    n as isize,
+                    T::one(),
+                    acc.as_mut_ptr(),
+                    col_rows as isize,
+                    1,
+                );
+            }
+        },
+    );
+    sum_partials(partials)
 }
 
 /// Adds `bias[c]` to every element of channel `c` of `y [B, C, plane]`.
@@ -769,23 +765,16 @@ fn direct_weight_grad<T: Element>(g: &Geometry, x: &[T], dy: &[T]) -> Vec<T> {
     } else {
         x
     };
-    (0..planes)
-        .into_par_iter()
-        .fold(
-            || vec![T::zero(); w_len],
-            |mut acc, plane_index| {
-                let (b, od) = (plane_index / g.output[0], plane_index % g.output[0]);
-                let x_b = &x[b * g.c_in * in_plane..][..g.c_in * in_plane];
-                let dy_b = &dy[b * g.c_out * out_plane..][..g.c_out * out_plane];
-                weight_grad_plane_simd(g, x_b, dy_b, od, &runs, &mut acc);
-                acc
-            },
-        )
-        .reduce(
-            || vec![T::zero(); w_len],
-            |mut a, b| {
-                a.iter_mut().zip(&b).for_each(|(a, &b)| *a += b);
-                a
-            },
-        )
+    let partials = fold_groups(
+        planes,
+        || (),
+        || vec![T::zero(); w_len],
+        |_, acc, plane_index| {
+            let (b, od) = (plane_index / g.output[0], plane_index % g.output[0]);
+            let x_b = &x[b * g.c_in * in_plane..][..g.c_in * in_plane];
+            let dy_b = &dy[b * g.c_out * out_plane..][..g.c_out * out_plane];
+            weight_grad_plane_simd(g, x_b, dy_b, od, &runs, acc);
+        },
+    );
+    sum_partials(partials)
 }
