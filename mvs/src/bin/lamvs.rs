@@ -56,6 +56,15 @@ enum Command {
     /// synthetic inputs; one JSON line per case, with the field names of the
     /// PyTorch reference script ref/bench_torch.py.
     Bench(mvs::cli::bench::BenchArgs),
+    /// Depth maps for whole scenes: the test recipe (SPEC 8) for every
+    /// reference view of pair.txt.
+    ///
+    /// Writes OUT/<scene>/depth_est, confidence, cams and images (the
+    /// official per-view files `lamvs fuse` reads), colour pictures, and
+    /// infer.json with the settings used. Resumable: complete views are
+    /// skipped (--force redoes them); --shard i/n splits the views across
+    /// machines. Every input is checked before the first forward pass.
+    Infer(mvs::cli::infer::InferArgs),
 }
 
 #[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
@@ -191,6 +200,7 @@ fn main() -> ExitCode {
         Command::Forward(args) => return mvs::cli::forward::run(&args),
         Command::Demo(args) => mvs::cli::demo::run(&args),
         Command::Bench(args) => return mvs::cli::bench::run(&args),
+        Command::Infer(args) => mvs::cli::infer::run(&args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

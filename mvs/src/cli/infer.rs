@@ -1,0 +1,257 @@
+//! `lamvs infer SCENE... --model WEIGHTS --out OUT`: the test recipe of
+//! SPEC §8 over whole scenes (library: [`crate::infer`]).
+//!
+//! Every scene is validated before the first forward pass; then each
+//! reference view's official files (SPEC §8.4) are written under
+//! `OUT/<scene>/`, atomically, with a completion marker last, so a rerun
+//! skips finished views and an interrupted run never leaves a truncated
+//! file under a final name. `--shard i/n` lets a job array split the views.
+
+use std::path::PathBuf;
+use std::time::Instant;
+
+use clap::{Args, ValueEnum};
+use indicatif::{ProgressBar, ProgressStyle};
+
+use crate::cli::parse_size;
+use crate::error::{MvsError, Result};
+use crate::infer::plan::scene_name;
+use crate::infer::settings::{validate_max_size, validate_views};
+use crate::infer::{
+    load_model, plan_scene, read_scene_settings, resolve_scene, run_scene, write_manifest,
+    InferSettings, Preset, SceneOverrides, Shard,
+};
+
+/// The network and scene defaults (SPEC §8.3).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum PresetArg {
+    /// DTU: N' = 5, N_t = 5, D = 48,32,8, ratios 4,1,0.5, at most 864x1152.
+    Dtu,
+    /// Tanks and Temples: N' = 11, N_t = 9, D = 96,64,16, ratios
+    /// 2,0.5,0.25, per-scene size limits and confidence thresholds of SPEC
+    /// 9.6 (keyed by scene folder name; 864x1152 for other scenes).
+    Tanks,
+}
+
+/// Arguments of `lamvs infer`.
+#[derive(Args, Debug, Clone)]
+pub struct InferArgs {
+    /// Scene folders in the MVSNet test layout (pair.txt, cams/, images/).
+    /// Each writes OUT/<folder name>/.
+    #[arg(required = true)]
+    pub scenes: Vec<PathBuf>,
+    /// Weights: safetensors with the official parameter names (e.g. from
+    /// `lamvs demo` or exported from PyTorch).
+    #[arg(long)]
+    pub model: PathBuf,
+    /// Output root (created).
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Network and scene defaults; the flags below override single values.
+    #[arg(long, value_enum, default_value = "dtu")]
+    pub preset: PresetArg,
+    /// Test views N' per sample, reference included (any N' >= 2; the model
+    /// adapts it to its N_t) [default: 5 (dtu), 11 (tanks)].
+    #[arg(long)]
+    pub views: Option<usize>,
+    /// N_t, the views the model was trained with; must match the weights
+    /// [default: 5 (dtu), 9 (tanks)].
+    #[arg(long)]
+    pub train_views: Option<usize>,
+    /// Depth hypotheses per stage D1,D2,D3 (multiples of 8) [default:
+    /// 48,32,8 (dtu), 96,64,16 (tanks)].
+    #[arg(long, value_delimiter = ',')]
+    pub ndepths: Option<Vec<usize>>,
+    /// Hypothesis spacing ratios r1,r2,r3 in units of the base interval
+    /// (r1 is unused, SPEC 5.6) [default: 4,1,0.5 (dtu), 2,0.5,0.25 (tanks)].
+    #[arg(long, value_delimiter = ',')]
+    pub ratios: Option<Vec<f32>>,
+    /// Hypothesis list length L of the depth line (SPEC 8.2).
+    #[arg(long, default_value_t = 192)]
+    pub num_depth: usize,
+    /// Factor on the depth interval (SPEC 8.2).
+    #[arg(long, default_value_t = 1.06)]
+    pub interval_scale: f64,
+    /// Largest network input HxW in pixels; images are shrunk into it and
+    /// floored to multiples of 32 (SPEC 8.1) [default: 864x1152; tanks:
+    /// the per-scene table].
+    #[arg(long, value_parser = parse_size)]
+    pub max_size: Option<(usize, usize)>,
+    /// JSON file of per-scene settings, e.g. {"Family": {"max_size":
+    /// "1080x2048", "views": 11, "conf": [0.0, 0.6, 0.0]}}; overrides the
+    /// preset and the flags for the scenes it names.
+    #[arg(long)]
+    pub scene_settings: Option<PathBuf>,
+    /// Reference views per forward pass; only views of equal size and
+    /// depth step share one (results do not depend on it).
+    #[arg(long, default_value_t = 1)]
+    pub batch: usize,
+    /// Take only the reference views at positions k (0-based, pair.txt
+    /// order) with k % n == i, in every scene; run i = 0..n-1 on n machines,
+    /// then `lamvs fuse` once.
+    #[arg(long, value_parser = Shard::parse, default_value = "0/1")]
+    pub shard: Shard,
+    /// Take only these reference view ids (comma-separated) [default: all].
+    #[arg(long, value_delimiter = ',')]
+    pub ref_ids: Option<Vec<usize>>,
+    /// Redo views whose outputs are already complete.
+    #[arg(long)]
+    pub force: bool,
+    /// Do not write the colour PNGs (pictures/).
+    #[arg(long)]
+    pub no_pictures: bool,
+    /// No progress bar.
+    #[arg(long)]
+    pub quiet: bool,
+}
+
+/// The run-wide settings from the arguments.
+pub fn settings_from_args(args: &InferArgs) -> Result<InferSettings> {
+    let preset = match args.preset {
+        PresetArg::Dtu => Preset::Dtu,
+        PresetArg::Tanks => Preset::Tanks,
+    };
+    let mut network = preset.network();
+    if let Some(n) = args.train_views {
+        network.train_views = n;
+    }
+    if let Some(d) = &args.ndepths {
+        network.ndepths = d.as_slice().try_into().map_err(|_| {
+            MvsError::invalid(
+                "ndepths",
+                format!("expected three values D1,D2,D3, got {}", d.len()),
+            )
+        })?;
+    }
+    if let Some(r) = &args.ratios {
+        network.interval_ratios = r.as_slice().try_into().map_err(|_| {
+            MvsError::invalid(
+                "ratios",
+                format!("expected three values r1,r2,r3, got {}", r.len()),
+            )
+        })?;
+    }
+    let settings = InferSettings {
+        model: args.model.clone(),
+        preset,
+        network,
+        num_depth: args.num_depth,
+        interval_scale: args.interval_scale,
+        out: args.out.clone(),
+        batch: args.batch,
+        shard: args.shard,
+        ref_ids: args.ref_ids.clone(),
+        force: args.force,
+        pictures: !args.no_pictures,
+    };
+    settings.validate()?;
+    Ok(settings)
+}
+
+/// Runs `lamvs infer`.
+pub fn run(args: &InferArgs) -> Result<()> {
+    let start = Instant::now();
+    let settings = settings_from_args(args)?;
+    let overrides = SceneOverrides {
+        n_views: args.views.map(validate_views).transpose()?,
+        max_size: args.max_size.map(validate_max_size).transpose()?,
+    };
+    let file = args
+        .scene_settings
+        .as_deref()
+        .map(read_scene_settings)
+        .transpose()?;
+
+    // 1. Model and every scene checked before any work.
+    let mut model = load_model(&settings.model, &settings.network)?;
+    let mut plans = Vec::with_capacity(args.scenes.len());
+    for dir in &args.scenes {
+        let name = scene_name(dir)?;
+        let scene = resolve_scene(settings.preset, &overrides, file.as_ref(), &name);
+        let plan = plan_scene(dir, &scene, &settings, &model.digest)?;
+        if let Some(other) = plans.iter().find(|p: &&crate::infer::ScenePlan| p.name == plan.name) {
+            return Err(MvsError::dataset(
+                dir,
+                format!(
+                    "has the same folder name as {}; both would write {}",
+                    other.dir.display(),
+                    plan.out_dir.display()
+                ),
+            ));
+        }
+        plans.push(plan);
+    }
+    for plan in &plans {
+        write_manifest(plan, &settings, &model)?;
+    }
+    let n = &settings.network;
+    println!(
+        "model {}: N_t = {}, D = {:?}, ratios {:?}; batch {}, shard {}/{}",
+        settings.model.display(),
+        n.train_views,
+        n.ndepths,
+        n.interval_ratios,
+        settings.batch,
+        settings.shard.index,
+        settings.shard.count
+    );
+    for plan in &plans {
+        let selected = plan.selected().count();
+        let complete = plan.selected().filter(|v| v.complete).count();
+        let mut sizes: Vec<(usize, usize)> = plan.views.iter().map(|v| v.size).collect();
+        sizes.sort();
+        sizes.dedup();
+        let sizes: Vec<String> = sizes.iter().map(|(h, w)| format!("{h}x{w}")).collect();
+        println!(
+            "scene {}: {} reference views, {selected} in this run ({complete} complete{}), N' = {}, input {}",
+            plan.name,
+            plan.views.len(),
+            if settings.force && complete > 0 { ", redone by --force" } else { "" },
+            plan.settings.n_views,
+            sizes.join(", ")
+        );
+    }
+
+    // 2. The views.
+    let total: usize = plans.iter().map(|p| p.todo(settings.force).len()).sum();
+    let bar = if args.quiet {
+        ProgressBar::hidden()
+    } else {
+        ProgressBar::new(total as u64)
+    };
+    bar.set_style(
+        ProgressStyle::with_template(
+            "{msg} [{bar:30}] {pos}/{len} views, {elapsed} elapsed, eta {eta}",
+        )
+        .expect("the template is valid")
+        .progress_chars("=> "),
+    );
+    let (mut inferred, mut skipped) = (0, 0);
+    for plan in &plans {
+        let summary = run_scene(&mut model.net, plan, &settings, &mut |r| {
+            bar.set_message(format!("{} {:08} {:.2} s/view", r.scene, r.ref_id, r.seconds));
+            bar.inc(1);
+        })?;
+        bar.suspend(|| {
+            println!(
+                "{}: {} views inferred in {:.1} s ({:.2} s per view, {} passes), {} skipped (complete) -> {}",
+                summary.scene,
+                summary.inferred,
+                summary.seconds,
+                summary.seconds / summary.inferred.max(1) as f64,
+                summary.passes,
+                summary.skipped,
+                summary.out_dir.display()
+            )
+        });
+        inferred += summary.inferred;
+        skipped += summary.skipped;
+    }
+    bar.finish_and_clear();
+    println!(
+        "done: {inferred} views inferred, {skipped} skipped, {} scene(s), {:.1} s",
+        plans.len(),
+        start.elapsed().as_secs_f64()
+    );
+    Ok(())
+}
