@@ -148,6 +148,12 @@ pub fn settings_from_args(args: &InferArgs) -> Result<InferSettings> {
     Ok(settings)
 }
 
+/// `1 view`, `2 views`.
+fn count(n: usize, what: &str) -> String {
+    let plural = if what.ends_with('s') { "es" } else { "s" };
+    format!("{n} {what}{}", if n == 1 { "" } else { plural })
+}
+
 /// Runs `lamvs infer`.
 pub fn run(args: &InferArgs) -> Result<()> {
     let start = Instant::now();
@@ -169,7 +175,10 @@ pub fn run(args: &InferArgs) -> Result<()> {
         let name = scene_name(dir)?;
         let scene = resolve_scene(settings.preset, &overrides, file.as_ref(), &name);
         let plan = plan_scene(dir, &scene, &settings, &model.digest)?;
-        if let Some(other) = plans.iter().find(|p: &&crate::infer::ScenePlan| p.name == plan.name) {
+        if let Some(other) = plans
+            .iter()
+            .find(|p: &&crate::infer::ScenePlan| p.name == plan.name)
+        {
             return Err(MvsError::dataset(
                 dir,
                 format!(
@@ -229,17 +238,20 @@ pub fn run(args: &InferArgs) -> Result<()> {
     let (mut inferred, mut skipped) = (0, 0);
     for plan in &plans {
         let summary = run_scene(&mut model.net, plan, &settings, &mut |r| {
-            bar.set_message(format!("{} {:08} {:.2} s/view", r.scene, r.ref_id, r.seconds));
+            bar.set_message(format!(
+                "{} {:08} {:.2} s/view",
+                r.scene, r.ref_id, r.seconds
+            ));
             bar.inc(1);
         })?;
         bar.suspend(|| {
             println!(
-                "{}: {} views inferred in {:.1} s ({:.2} s per view, {} passes), {} skipped (complete) -> {}",
+                "{}: {} inferred in {:.1} s ({:.2} s per view, {}), {} skipped (complete) -> {}",
                 summary.scene,
-                summary.inferred,
+                count(summary.inferred, "view"),
                 summary.seconds,
                 summary.seconds / summary.inferred.max(1) as f64,
-                summary.passes,
+                count(summary.passes, "forward pass"),
                 summary.skipped,
                 summary.out_dir.display()
             )
@@ -249,8 +261,9 @@ pub fn run(args: &InferArgs) -> Result<()> {
     }
     bar.finish_and_clear();
     println!(
-        "done: {inferred} views inferred, {skipped} skipped, {} scene(s), {:.1} s",
-        plans.len(),
+        "done: {} inferred, {skipped} skipped, {}, {:.1} s",
+        count(inferred, "view"),
+        count(plans.len(), "scene"),
         start.elapsed().as_secs_f64()
     );
     Ok(())

@@ -55,7 +55,8 @@ pub fn load_model(path: &Path, config: &LamvsConfig) -> Result<LoadedModel> {
     let bytes = read_bytes(path)?;
     // The N_t check first; a file that does not parse falls through to the
     // strict load below, whose error names the file.
-    if let (Aggregation::Late, Ok(file)) = (config.aggregation, layers::safetensors::parse(&bytes)) {
+    if let (Aggregation::Late, Ok(file)) = (config.aggregation, layers::safetensors::parse(&bytes))
+    {
         if let Some(a) = file.get(CONV0) {
             let want = config.train_views - 1;
             if a.shape.len() == 5 && a.shape[1] != want {
@@ -88,7 +89,11 @@ fn f32_json(v: f32) -> f64 {
 /// every reference view with its sources and sizes. Its content depends only
 /// on the scene and the settings (not on the shard, batch or `--ref-ids`),
 /// so every shard of a job array writes the same file.
-pub fn write_manifest(plan: &ScenePlan, settings: &InferSettings, model: &LoadedModel) -> Result<()> {
+pub fn write_manifest(
+    plan: &ScenePlan,
+    settings: &InferSettings,
+    model: &LoadedModel,
+) -> Result<()> {
     let n = &settings.network;
     let s = &plan.settings;
     let model_path = std::fs::canonicalize(&settings.model).unwrap_or(settings.model.clone());

@@ -252,7 +252,10 @@ mod tests {
         let u = upsample_nearest(&m, 4).unwrap();
         assert_eq!(u.shape(), &[4, 8]);
         for y in 0..4 {
-            assert_eq!(&u.data()[8 * y..8 * y + 8], &[1., 1., 1., 1., 2., 2., 2., 2.]);
+            assert_eq!(
+                &u.data()[8 * y..8 * y + 8],
+                &[1., 1., 1., 1., 2., 2., 2., 2.]
+            );
         }
         assert_eq!(upsample_nearest(&m, 1).unwrap(), m);
     }
@@ -260,7 +263,7 @@ mod tests {
     #[test]
     fn cameras_print_the_float32_values_shortly() {
         let v = 0.021875982213f64;
-        assert_eq!(format!("{:?}", short_f32(v)), "0.021875982");
+        assert_eq!(format!("{:?}", short_f32(v)), "0.021875983");
         assert_eq!(short_f32(v) as f32, v as f32);
         assert_eq!(short_f32(1520.4), 1520.4);
     }

@@ -125,14 +125,12 @@ pub fn plan_scene(
                 ),
             ));
         }
-        let named = std::iter::once((entry.ref_id, ref_line, "reference view".to_string()))
-            .chain(entry.sources.iter().map(|&(id, _)| {
-                (
-                    id,
-                    src_line,
-                    format!("a source of view {}", entry.ref_id),
-                )
-            }));
+        let named = std::iter::once((entry.ref_id, ref_line, "reference view".to_string())).chain(
+            entry
+                .sources
+                .iter()
+                .map(|&(id, _)| (id, src_line, format!("a source of view {}", entry.ref_id))),
+        );
         for (id, line, role) in named {
             if cams.contains_key(&id) {
                 continue;
@@ -194,9 +192,9 @@ pub fn plan_scene(
         .map(|ids| ids.iter().copied().collect());
     let mut views = Vec::with_capacity(dataset.len());
     for (position, (ref_id, sources)) in dataset.views().iter().enumerate() {
-        let (cam_path, cam, image_size) = cams.get(ref_id).ok_or_else(|| {
-            MvsError::dataset(&pair_path, format!("view {ref_id} has no camera"))
-        })?;
+        let (cam_path, cam, image_size) = cams
+            .get(ref_id)
+            .ok_or_else(|| MvsError::dataset(&pair_path, format!("view {ref_id} has no camera")))?;
         let depth = cam.depth_line(cam_path)?;
         let dv = depth
             .hypotheses(
@@ -209,8 +207,8 @@ pub fn plan_scene(
         let delta = (last - first) / dv.len() as f32;
         let image_size = *image_size;
         let size = network_size(image_size.0, image_size.1, scene.max_h, scene.max_w);
-        let selected = settings.shard.takes(position)
-            && wanted.as_ref().is_none_or(|w| w.contains(ref_id));
+        let selected =
+            settings.shard.takes(position) && wanted.as_ref().is_none_or(|w| w.contains(ref_id));
         let complete = selected && is_complete(&out_dir, *ref_id, &key);
         views.push(PlannedView {
             position,

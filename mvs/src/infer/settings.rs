@@ -265,9 +265,9 @@ pub fn read_scene_settings(path: &Path) -> Result<SceneSettingsFile> {
                     entry.n_views = Some(check_views(n).map_err(|m| bad(field, m))?);
                 }
                 "max_size" => {
-                    let s = v.as_str().ok_or_else(|| {
-                        bad(field, format!("expected a string \"HxW\", got {v}"))
-                    })?;
+                    let s = v
+                        .as_str()
+                        .ok_or_else(|| bad(field, format!("expected a string \"HxW\", got {v}")))?;
                     let size = crate::cli::parse_size(s).map_err(|m| bad(field, m))?;
                     entry.max_size = Some(check_size(size).map_err(|m| bad(field, m))?);
                 }
@@ -375,7 +375,10 @@ impl InferSettings {
         if self.batch == 0 || self.batch > 64 {
             return Err(MvsError::invalid(
                 "batch",
-                format!("expected 1 ..= 64 reference views per pass, got {}", self.batch),
+                format!(
+                    "expected 1 ..= 64 reference views per pass, got {}",
+                    self.batch
+                ),
             ));
         }
         if self.num_depth < 2 || self.num_depth > 100_000 {
@@ -417,7 +420,10 @@ mod tests {
         assert_eq!((panther.max_h, panther.max_w), (896, 1216));
         // Not in the table, or the DTU preset: the defaults.
         let other = Preset::Tanks.scene("family");
-        assert_eq!((other.max_h, other.max_w, other.conf), (864, 1152, DEFAULT_CONF));
+        assert_eq!(
+            (other.max_h, other.max_w, other.conf),
+            (864, 1152, DEFAULT_CONF)
+        );
         assert_eq!(Preset::Dtu.scene("Family").n_views, 5);
 
         let flags = SceneOverrides {
