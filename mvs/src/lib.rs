@@ -7,9 +7,12 @@
 pub mod cli;
 pub mod data;
 pub mod error;
+pub mod eval;
+pub mod fusion;
 pub mod golden;
 pub mod io;
 pub mod model;
+pub mod render;
 pub mod synth;
 pub mod viz;
 

@@ -56,6 +56,17 @@ enum Command {
     /// synthetic inputs; one JSON line per case, with the field names of the
     /// PyTorch reference script ref/bench_torch.py.
     Bench(mvs::cli::bench::BenchArgs),
+    /// Filter and fuse the depth maps of `lamvs infer` into one point cloud (SPEC §9).
+    ///
+    /// Photometric mask from the three confidences, the level-wise reprojection test
+    /// against every source of pair.txt (dypcd_dtu: absolute depth bounds scaled by the
+    /// scene's interval / 2.65 mm, plus the source confidence; dypcd: relative bounds),
+    /// fused depth, masks per view, one binary PLY, and a picture of the cloud.
+    Fuse(mvs::cli::fuse::FuseArgs),
+    /// Score depth maps, point clouds or silhouettes (JSON plus a table).
+    Eval(mvs::cli::eval::EvalArgs),
+    /// Picture of a point cloud from a camera (z-buffered splats) as PNG.
+    Render(mvs::cli::render::RenderArgs),
 }
 
 #[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
@@ -191,6 +202,9 @@ fn main() -> ExitCode {
         Command::Forward(args) => return mvs::cli::forward::run(&args),
         Command::Demo(args) => mvs::cli::demo::run(&args),
         Command::Bench(args) => return mvs::cli::bench::run(&args),
+        Command::Fuse(args) => mvs::cli::fuse::run(&args),
+        Command::Eval(args) => mvs::cli::eval::run(&args),
+        Command::Render(args) => mvs::cli::render::run(&args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -3,7 +3,10 @@
 
 pub mod bench;
 pub mod demo;
+pub mod eval;
 pub mod forward;
+pub mod fuse;
+pub mod render;
 
 /// Parses an image size `HxW` (e.g. `128x160`) for `--size` options.
 pub fn parse_size(text: &str) -> Result<(usize, usize), String> {

@@ -39,6 +39,18 @@ pub enum DepthStepRule {
 }
 
 impl DepthLine {
+    /// The hypothesis step (interval) of the list [`DepthLine::hypotheses`]
+    /// builds: `(⌊num⌋ · interval / L) · scale` for [`DepthStepRule::Rescaled`]
+    /// with a third value, else `interval · scale` (SPEC §8.2). Not validated.
+    pub fn step(&self, rule: DepthStepRule, num_depth: usize, interval_scale: f64) -> f64 {
+        match (rule, self.num) {
+            (DepthStepRule::Rescaled, Some(num)) => {
+                num.floor() * self.interval / num_depth as f64 * interval_scale
+            }
+            _ => self.interval * interval_scale,
+        }
+    }
+
     /// The hypothesis list `dv_j = depth_min + j · step`, `j = 0 … L−1`, built
     /// exactly as `np.arange(depth_min, depth_min + (L − 0.5)·step, step,
     /// dtype=np.float32)` does (see [`arange_f32`]), but always with exactly
@@ -55,12 +67,7 @@ impl DepthLine {
                 format!("need at least 2 depth hypotheses, got {num_depth}"),
             ));
         }
-        let step = match (rule, self.num) {
-            (DepthStepRule::Rescaled, Some(num)) => {
-                num.floor() * self.interval / num_depth as f64 * interval_scale
-            }
-            _ => self.interval * interval_scale,
-        };
+        let step = self.step(rule, num_depth, interval_scale);
         if !(step > 0.0 && step.is_finite() && self.depth_min.is_finite()) {
             return Err(MvsError::invalid(
                 "depth line",

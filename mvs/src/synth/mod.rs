@@ -15,6 +15,7 @@
 //! output does not depend on the number of threads.
 
 pub mod geometry;
+pub mod gt_cloud;
 pub mod score;
 pub mod texture;
 pub mod write;

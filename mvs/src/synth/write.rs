@@ -10,6 +10,7 @@
 //! OUT/dtu/scans.txt                                   scan1 … scanK
 //! OUT/test/scanK/{images/{v:08}.png|jpg, cams/{v:08}_cam.txt, pair.txt}
 //! OUT/test/scanK/depth_gt/{v:08}.pfm, {v:08}_mask.png H × W exact depth and mask
+//! OUT/test/scanK/gt_points.ply                       GT surface samples (gt_cloud.rs)
 //! OUT/blended/scanK/{blended_images/{v:08}.jpg, cams/{v:08}_cam.txt, cams/pair.txt,
 //!                    rendered_depth_maps/{v:08}.pfm}   depth 0 where invalid
 //! ```
@@ -225,6 +226,13 @@ pub fn generate(
                 )?;
             }
             on_step();
+        }
+        if config.layouts.test {
+            super::gt_cloud::write_gt_points(
+                &scene,
+                config,
+                &test.join(name).join("gt_points.ply"),
+            )?;
         }
     }
     if config.layouts.dtu {

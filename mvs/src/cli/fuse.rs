@@ -1,0 +1,258 @@
+//! `lamvs fuse OUT --scene SCENE --method dypcd_dtu|dypcd`: depth filtering
+//! and fusion (SPEC §9) of the per-view files `lamvs infer` wrote under
+//! `OUT/<scene>/`, into masks, one PLY and a picture of the cloud.
+
+use crate::cli::demo::progress;
+use crate::error::{MvsError, Result};
+use crate::fusion::{
+    abs_scales, describe_thresholds, fuse_scene, AbsScale, FusionConfig, FusionPaths, Method,
+};
+use crate::io::cam::read_cam;
+use crate::render::{render_cloud, RenderConfig};
+use clap::{Args, ValueEnum};
+use serde_json::json;
+use std::path::PathBuf;
+use std::time::Instant;
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+pub enum MethodArg {
+    /// SPEC §9.2 (DTU, the paper's "FL" filter): absolute depth thresholds
+    /// 0.25·(l−1) mm and the source-confidence term.
+    #[value(name = "dypcd_dtu")]
+    DypcdDtu,
+    /// SPEC §9.3 (Tanks and Temples): relative depth thresholds l/1300.
+    Dypcd,
+}
+
+/// Parses a positive number or a fraction `a/b` (e.g. `1/1300`).
+pub fn parse_fraction(text: &str) -> std::result::Result<f64, String> {
+    let value = match text.split_once('/') {
+        Some((a, b)) => {
+            let a: f64 = a
+                .trim()
+                .parse()
+                .map_err(|_| format!("bad numerator in `{text}`"))?;
+            let b: f64 = b
+                .trim()
+                .parse()
+                .map_err(|_| format!("bad denominator in `{text}`"))?;
+            a / b
+        }
+        None => text
+            .trim()
+            .parse()
+            .map_err(|_| format!("expected a number, got `{text}`"))?,
+    };
+    if value > 0.0 && value.is_finite() {
+        Ok(value)
+    } else {
+        Err(format!("expected a positive number, got `{text}`"))
+    }
+}
+
+/// Arguments of `lamvs fuse`.
+#[derive(Args, Debug, Clone)]
+pub struct FuseArgs {
+    /// Output root of `lamvs infer`: reads OUT/<scene>/{depth_est,confidence,cams,images}/,
+    /// writes OUT/<scene>/mask/{id}_{photo,geo,final}.png, OUT/<scene>/render/{id}.png,
+    /// OUT/<scene>/fuse.json and the cloud OUT/mvsnet{NNN}_l3.ply (dypcd_dtu on a
+    /// scene folder scanNNN) or OUT/<scene>.ply.
+    pub out: PathBuf,
+    /// The input scene folder (MVSNet test layout): its name is <scene>; pair.txt
+    /// (every listed source is used) and cams/ depth lines (dypcd_dtu's interval) come
+    /// from here.
+    #[arg(long)]
+    pub scene: PathBuf,
+    /// Filter.
+    #[arg(long, value_enum, default_value = "dypcd_dtu")]
+    pub method: MethodArg,
+    /// Photometric thresholds on the stage-1, stage-2 and final confidence (strict >).
+    #[arg(long, num_args = 3, value_names = ["STAGE1", "STAGE2", "FINAL"], default_values_t = [0.1, 0.15, 0.5])]
+    pub conf: Vec<f64>,
+    /// dypcd: reprojection distance bound per level l is l * DIST_BASE pixels.
+    #[arg(long, default_value = "0.25", value_parser = parse_fraction)]
+    pub dist_base: f64,
+    /// dypcd: relative depth bound per level l is l * REL_DIFF_BASE (a number or a/b).
+    #[arg(long, default_value = "1/1300", value_parser = parse_fraction)]
+    pub rel_diff_base: f64,
+    /// dypcd_dtu: absolute depth bound per level l is ABS_DIFF_BASE * (l - 1) * s,
+    /// in millimetres at DTU's interval 2.65 mm.
+    #[arg(long, default_value = "0.25", value_parser = parse_fraction)]
+    pub abs_diff_base: f64,
+    /// dypcd_dtu: the scale s of the absolute bounds [default: per reference view
+    /// interval' / 2.65, interval' from the scene's cams depth line (SPEC §8.2), so 1 on
+    /// DTU; e.g. ~2.6e-4 on the Middlebury temple, which is in metres].
+    #[arg(long, value_parser = parse_fraction)]
+    pub abs_scale: Option<f64>,
+    /// dypcd_dtu: source-confidence bound (strict >).
+    #[arg(long, default_value_t = 0.15)]
+    pub src_conf: f64,
+    /// Pair file [default: SCENE/pair.txt].
+    #[arg(long)]
+    pub pair: Option<PathBuf>,
+    /// Hypothesis count L of the §8.2 interval rule.
+    #[arg(long, default_value_t = 192)]
+    pub num_depth: usize,
+    /// Interval scale of the §8.2 interval rule.
+    #[arg(long, default_value_t = 1.06)]
+    pub interval_scale: f64,
+    /// Reference view whose camera the picture of the cloud is taken from [default:
+    /// the first reference of pair.txt].
+    #[arg(long)]
+    pub render_view: Option<usize>,
+    /// Splat radius of the picture, pixels (a (2r+1)^2 square per point).
+    #[arg(long, default_value_t = 1)]
+    pub splat: usize,
+    /// Do not write the picture.
+    #[arg(long)]
+    pub no_render: bool,
+    /// No progress bar.
+    #[arg(long)]
+    pub quiet: bool,
+}
+
+impl FuseArgs {
+    /// The library configuration these arguments describe.
+    pub fn config(&self) -> Result<FusionConfig> {
+        let method = match self.method {
+            MethodArg::DypcdDtu => Method::DypcdDtu,
+            MethodArg::Dypcd => Method::Dypcd,
+        };
+        let mut c = FusionConfig::new(method);
+        c.conf = match self.conf.as_slice() {
+            &[a, b, f] => [a, b, f],
+            other => {
+                return Err(MvsError::invalid(
+                    "--conf",
+                    format!("expected 3 values, got {}", other.len()),
+                ))
+            }
+        };
+        c.dist_base = self.dist_base;
+        c.rel_diff_base = self.rel_diff_base;
+        c.abs_diff_base = self.abs_diff_base;
+        c.abs_scale = self.abs_scale;
+        c.src_conf = self.src_conf;
+        c.num_depth = self.num_depth;
+        c.interval_scale = self.interval_scale;
+        c.validate()?;
+        Ok(c)
+    }
+}
+
+/// Runs `lamvs fuse`.
+pub fn run(args: &FuseArgs) -> Result<()> {
+    let config = args.config()?;
+    let mut paths = FusionPaths::new(&args.out, &args.scene);
+    if let Some(p) = &args.pair {
+        paths.pair = p.clone();
+    }
+    let pair = crate::io::pair::read_pair(&paths.pair)?;
+    let refs: Vec<usize> = pair
+        .entries
+        .iter()
+        .filter(|e| !e.sources.is_empty())
+        .map(|e| e.ref_id)
+        .collect();
+    let scales = match config.method {
+        Method::DypcdDtu => abs_scales(&config, &paths.scene_dir, &refs)?,
+        Method::Dypcd => AbsScale {
+            per_view: Default::default(),
+            overridden: false,
+        },
+    };
+    println!(
+        "fuse {} ({}) with {}: {} reference views",
+        paths.view_dir().display(),
+        paths.pair.display(),
+        config.method.name(),
+        refs.len()
+    );
+    for line in describe_thresholds(&config, &scales) {
+        println!("  {line}");
+    }
+    let bar = progress(
+        refs.len() as u64,
+        args.quiet,
+        "{msg} [{bar:40}] {pos}/{len} views, {elapsed} elapsed, eta {eta}",
+    );
+    bar.set_message("fuse");
+    let start = Instant::now();
+    let report = fuse_scene(&paths, &config, &|| bar.inc(1))?;
+    bar.finish_and_clear();
+    let seconds = start.elapsed().as_secs_f64();
+    let pixels: usize = report.views.iter().map(|v| v.pixels).sum();
+    let photo: usize = report.views.iter().map(|v| v.photo).sum();
+    let geo: usize = report.views.iter().map(|v| v.geo).sum();
+    println!(
+        "{} views, {} pixels: photometric {:.1} %, geometric {:.1} %, kept {} points ({:.1} %) in {:.2} s",
+        report.views.len(),
+        pixels,
+        100.0 * photo as f64 / pixels as f64,
+        100.0 * geo as f64 / pixels as f64,
+        report.cloud.points.len(),
+        100.0 * report.cloud.points.len() as f64 / pixels as f64,
+        seconds
+    );
+    println!("wrote {}", report.ply.display());
+    println!(
+        "wrote {}/mask/{{id}}_{{photo,geo,final}}.png",
+        paths.view_dir().display()
+    );
+    let mut render_path = None;
+    if !args.no_render {
+        let id = args.render_view.unwrap_or(report.refs[0]);
+        let cam_path = crate::fusion::ViewFiles::new(&paths.view_dir(), id).cam;
+        let cam = read_cam(&cam_path)?;
+        let (h, w) = crate::cli::render::image_size_beside(&cam_path)?;
+        let (picture, landed) = render_cloud(
+            &report.cloud,
+            &cam.intrinsic,
+            &cam.extrinsic,
+            RenderConfig {
+                height: h,
+                width: w,
+                splat: args.splat,
+                background: [0, 0, 0],
+            },
+        )?;
+        let path = paths.view_dir().join("render").join(format!("{id:08}.png"));
+        picture.write_png(&path)?;
+        println!(
+            "wrote {} (the cloud from view {id}'s camera, {landed} points in view)",
+            path.display()
+        );
+        render_path = Some(path);
+    }
+    let summary = json!({
+        "method": config.method.name(),
+        "scene": paths.scene,
+        "pair": paths.pair,
+        "conf": config.conf,
+        "dist_base": config.dist_base,
+        "rel_diff_base": config.rel_diff_base,
+        "abs_diff_base": config.abs_diff_base,
+        "src_conf": config.src_conf,
+        "abs_scale_overridden": scales.overridden,
+        "thresholds": describe_thresholds(&config, &scales),
+        "ply": report.ply,
+        "render": render_path,
+        "points": report.cloud.points.len(),
+        "seconds": seconds,
+        "views": report.views.iter().map(|v| json!({
+            "id": v.id, "sources": v.sources, "pixels": v.pixels, "photo": v.photo,
+            "geo": v.geo, "points": v.points, "abs_scale": v.abs_scale,
+        })).collect::<Vec<_>>(),
+    });
+    let json_path = paths.view_dir().join("fuse.json");
+    crate::io::write_atomic(
+        &json_path,
+        format!(
+            "{}\n",
+            serde_json::to_string_pretty(&summary).unwrap_or_default()
+        )
+        .as_bytes(),
+    )?;
+    println!("wrote {}", json_path.display());
+    Ok(())
+}

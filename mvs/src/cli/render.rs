@@ -1,0 +1,86 @@
+//! `lamvs render PLY --cam CAM`: a PNG of a point cloud seen from a camera
+//! (z-buffered splats, [`crate::render`]), so a result can be looked at
+//! without a point-cloud viewer.
+
+use crate::cli::parse_size;
+use crate::error::{MvsError, Result};
+use crate::io::cam::read_cam;
+use crate::io::ply::read_ply;
+use crate::render::{render_cloud, RenderConfig};
+use clap::Args;
+use std::path::{Path, PathBuf};
+
+/// Arguments of `lamvs render`.
+#[derive(Args, Debug, Clone)]
+pub struct RenderArgs {
+    /// The point cloud (PLY, ASCII or binary; colours used if present, else white).
+    pub ply: PathBuf,
+    /// MVSNet camera file to look from (K at the picture's resolution).
+    #[arg(long)]
+    pub cam: PathBuf,
+    /// Picture size HxW [default: the size of the view's image beside the camera,
+    /// CAM_DIR/../images/{id}.jpg|png, as in the test layout and infer's output].
+    #[arg(long, value_parser = parse_size)]
+    pub size: Option<(usize, usize)>,
+    /// Splat radius in pixels (each point paints a (2r+1)^2 square).
+    #[arg(long, default_value_t = 1)]
+    pub splat: usize,
+    /// Output PNG [default: the PLY's path with extension .png].
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+}
+
+/// The size of the image of the view whose camera is `cam_path`
+/// (`…/cams/{id}_cam.txt` → `…/images/{id}.{jpg,png,jpeg}`).
+pub fn image_size_beside(cam_path: &Path) -> Result<(usize, usize)> {
+    let stem = cam_path
+        .file_name()
+        .and_then(|n| n.to_str())
+        .and_then(|n| n.strip_suffix("_cam.txt"));
+    let dir = cam_path.parent().and_then(|p| p.parent());
+    if let (Some(stem), Some(dir)) = (stem, dir) {
+        for ext in ["jpg", "png", "jpeg"] {
+            let p = dir.join("images").join(format!("{stem}.{ext}"));
+            if p.is_file() {
+                let (h, w, _) = crate::io::image::read_rgb8(&p)?;
+                return Ok((h, w));
+            }
+        }
+    }
+    Err(MvsError::dataset(
+        cam_path,
+        "no image beside the camera (expected ../images/{id}.jpg or .png); pass --size HxW",
+    ))
+}
+
+/// Runs `lamvs render`.
+pub fn run(args: &RenderArgs) -> Result<()> {
+    let cloud = read_ply(&args.ply)?;
+    let cam = read_cam(&args.cam)?;
+    let (height, width) = match args.size {
+        Some(s) => s,
+        None => image_size_beside(&args.cam)?,
+    };
+    let (picture, landed) = render_cloud(
+        &cloud,
+        &cam.intrinsic,
+        &cam.extrinsic,
+        RenderConfig {
+            height,
+            width,
+            splat: args.splat,
+            background: [0, 0, 0],
+        },
+    )?;
+    let out = args
+        .out
+        .clone()
+        .unwrap_or_else(|| args.ply.with_extension("png"));
+    picture.write_png(&out)?;
+    println!(
+        "wrote {} ({height}x{width}, {landed} of {} points in view)",
+        out.display(),
+        cloud.points.len()
+    );
+    Ok(())
+}

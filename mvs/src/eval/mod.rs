@@ -1,0 +1,9 @@
+//! Scores (SPEC §11): depth maps against GT ([`depth`]), a point cloud
+//! against a GT cloud ([`cloud`], DTU accuracy / completeness and a
+//! Tanks-and-Temples-style F-score, nearest neighbours through [`grid`]),
+//! and a cloud against object silhouettes ([`silhouette`]).
+
+pub mod cloud;
+pub mod depth;
+pub mod grid;
+pub mod silhouette;

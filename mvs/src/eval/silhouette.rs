@@ -1,0 +1,211 @@
+//! Silhouette scores for scenes with object masks (Middlebury):
+//!
+//! * precision: the share of points that project inside the silhouette in
+//!   every view (a point behind a camera or outside an image counts as outside);
+//! * completeness: the share of silhouette pixels that the projected cloud
+//!   covers, each point covering the pixel it falls in (nearest pixel centre)
+//!   and its neighbours up to `radius` pixels (a `(2r+1)²` square), over all views.
+//!
+//! Per view the inside share and the coverage are reported too.
+
+use crate::error::{MvsError, Result};
+use nalgebra::{Matrix3, Matrix4, Vector4};
+use rayon::prelude::*;
+use serde_json::{json, Value};
+
+/// One view: camera at the mask's resolution and the silhouette (row-major).
+pub struct SilhouetteView {
+    pub id: usize,
+    pub k: Matrix3<f64>,
+    pub e: Matrix4<f64>,
+    pub height: usize,
+    pub width: usize,
+    pub inside: Vec<bool>,
+}
+
+/// Per-view numbers.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ViewSilhouette {
+    pub id: usize,
+    /// Share of points inside this view's silhouette.
+    pub inside: f64,
+    /// Covered silhouette pixels / silhouette pixels.
+    pub coverage: f64,
+    pub silhouette_pixels: usize,
+}
+
+#[derive(Debug, Clone, PartialEq)]
+pub struct SilhouetteScores {
+    pub points: usize,
+    /// Share of points inside every silhouette.
+    pub precision: f64,
+    /// Covered / all silhouette pixels over all views.
+    pub completeness: f64,
+    pub radius: usize,
+    pub views: Vec<ViewSilhouette>,
+}
+
+impl SilhouetteScores {
+    pub fn json(&self) -> Value {
+        json!({
+            "points": self.points,
+            "precision": self.precision,
+            "completeness": self.completeness,
+            "radius_px": self.radius,
+            "views": self.views.iter().map(|v| json!({
+                "id": v.id, "inside": v.inside, "coverage": v.coverage,
+                "silhouette_pixels": v.silhouette_pixels,
+            })).collect::<Vec<_>>(),
+        })
+    }
+}
+
+/// The pixel `(x, y)` that world point `p` falls in (pixel centres at
+/// integers), if it is in front of the camera and inside the image.
+#[inline]
+pub fn project_pixel(
+    k: &Matrix3<f64>,
+    e: &Matrix4<f64>,
+    height: usize,
+    width: usize,
+    p: [f32; 3],
+) -> Option<(usize, usize, f64)> {
+    let c = e * Vector4::new(p[0] as f64, p[1] as f64, p[2] as f64, 1.0);
+    if !(c.z > 0.0) {
+        return None;
+    }
+    let q = k * c.xyz();
+    let (u, v) = ((q.x / q.z + 0.5).floor(), (q.y / q.z + 0.5).floor());
+    if u >= 0.0 && v >= 0.0 && u < width as f64 && v < height as f64 {
+        Some((u as usize, v as usize, c.z))
+    } else {
+        None
+    }
+}
+
+/// Scores `points` against `views` (module docs).
+pub fn silhouette_scores(
+    points: &[[f32; 3]],
+    views: &[SilhouetteView],
+    radius: usize,
+) -> Result<SilhouetteScores> {
+    if views.is_empty() || points.is_empty() {
+        return Err(MvsError::invalid(
+            "silhouette",
+            format!(
+                "need points and views, got {} points and {} views",
+                points.len(),
+                views.len()
+            ),
+        ));
+    }
+    let mut all_inside = vec![true; points.len()];
+    let mut per_view = Vec::with_capacity(views.len());
+    let (mut covered_total, mut sil_total) = (0usize, 0usize);
+    for v in views {
+        if v.inside.len() != v.height * v.width {
+            return Err(MvsError::invalid(
+                "silhouette",
+                format!("view {}: mask size mismatch", v.id),
+            ));
+        }
+        let hits: Vec<Option<(usize, usize)>> = points
+            .par_iter()
+            .map(|&p| project_pixel(&v.k, &v.e, v.height, v.width, p).map(|(x, y, _)| (x, y)))
+            .collect();
+        let mut covered = vec![false; v.height * v.width];
+        let mut inside_count = 0usize;
+        for (i, hit) in hits.iter().enumerate() {
+            let inside = hit.is_some_and(|(x, y)| v.inside[y * v.width + x]);
+            inside_count += usize::from(inside);
+            all_inside[i] &= inside;
+            if let Some((x, y)) = *hit {
+                let r = radius as isize;
+                for dy in -r..=r {
+                    for dx in -r..=r {
+                        let (xx, yy) = (x as isize + dx, y as isize + dy);
+                        if xx >= 0 && yy >= 0 && (xx as usize) < v.width && (yy as usize) < v.height
+                        {
+                            covered[yy as usize * v.width + xx as usize] = true;
+                        }
+                    }
+                }
+            }
+        }
+        let sil = v.inside.iter().filter(|&&b| b).count();
+        let cov = v
+            .inside
+            .iter()
+            .zip(&covered)
+            .filter(|(&s, &c)| s && c)
+            .count();
+        covered_total += cov;
+        sil_total += sil;
+        per_view.push(ViewSilhouette {
+            id: v.id,
+            inside: inside_count as f64 / points.len() as f64,
+            coverage: if sil == 0 {
+                f64::NAN
+            } else {
+                cov as f64 / sil as f64
+            },
+            silhouette_pixels: sil,
+        });
+    }
+    Ok(SilhouetteScores {
+        points: points.len(),
+        precision: all_inside.iter().filter(|&&b| b).count() as f64 / points.len() as f64,
+        completeness: if sil_total == 0 {
+            f64::NAN
+        } else {
+            covered_total as f64 / sil_total as f64
+        },
+        radius,
+        views: per_view,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn hand_made_silhouettes() {
+        // Camera at the origin looking down +z, f = 10, centre (2, 2), 5 x 5 image.
+        let k = Matrix3::new(10.0, 0.0, 2.0, 0.0, 10.0, 2.0, 0.0, 0.0, 1.0);
+        let e = Matrix4::identity();
+        // Silhouette: the 3 x 3 centre block.
+        let inside: Vec<bool> = (0..25)
+            .map(|i| (1..4).contains(&(i % 5)) && (1..4).contains(&(i / 5)))
+            .collect();
+        let view = SilhouetteView {
+            id: 0,
+            k,
+            e,
+            height: 5,
+            width: 5,
+            inside,
+        };
+        // (2,2) centre, (1,1) corner of the block, (0,0) outside, one behind the camera.
+        let pts = [
+            [0.0, 0.0, 10.0],
+            [-0.1, -0.1, 1.0],
+            [-0.2, -0.2, 1.0],
+            [0.0, 0.0, -5.0],
+        ];
+        let s = silhouette_scores(&pts, &[view], 0).unwrap();
+        assert_eq!(s.precision, 0.5);
+        // Covered block pixels: (2,2) and (1,1) of 9.
+        assert!((s.completeness - 2.0 / 9.0).abs() < 1e-12);
+        let view = SilhouetteView {
+            id: 0,
+            k,
+            e,
+            height: 5,
+            width: 5,
+            inside: vec![true; 25],
+        };
+        let s = silhouette_scores(&pts[..1], &[view], 1).unwrap();
+        assert!((s.completeness - 9.0 / 25.0).abs() < 1e-12);
+    }
+}
