@@ -7,10 +7,13 @@
 pub mod cli;
 pub mod data;
 pub mod error;
+pub mod eval;
+pub mod fusion;
 pub mod golden;
 pub mod infer;
 pub mod io;
 pub mod model;
+pub mod render;
 pub mod synth;
 pub mod viz;
 

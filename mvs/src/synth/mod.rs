@@ -16,6 +16,7 @@
 
 pub mod corpus;
 pub mod geometry;
+pub mod gt_cloud;
 pub mod score;
 pub mod texture;
 pub mod write;
