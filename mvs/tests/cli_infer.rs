@@ -461,13 +461,33 @@ fn bad_inputs_are_errors_naming_the_file_before_any_work() {
             "--train-views 9",
         ],
     );
-    // ... and with --train-views 9 it loads (checked on one view).
+    // ... and with the Tanks and Temples preset (N_t = 9, D = 96/64/16, N' = 11) it runs.
     ok(&infer_temple(
         &m9,
         &out,
         &scene,
-        &["--train-views", "9", "--ref-ids", "0", "--no-pictures"],
+        &["--preset", "tanks", "--ref-ids", "0", "--no-pictures"],
     ));
+    let manifest: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("temple/infer.json")).unwrap())
+            .unwrap();
+    assert_eq!(manifest["preset"], "tanks");
+    assert_eq!(manifest["views"], 11);
+    assert_eq!(
+        manifest["network"]["ndepths"],
+        serde_json::json!([96, 64, 16])
+    );
+    assert_eq!(
+        manifest["network"]["interval_ratios"],
+        serde_json::json!([2.0, 0.5, 0.25])
+    );
+    assert_eq!(
+        manifest["reference_views"][0]["sources"]
+            .as_array()
+            .unwrap()
+            .len(),
+        10
+    );
     std::fs::remove_dir_all(&out).unwrap();
 
     // An output folder that cannot be created (a file is in the way).
