@@ -91,7 +91,8 @@ pub struct InferArgs {
     /// then `lamvs fuse` once.
     #[arg(long, value_parser = Shard::parse, default_value = "0/1")]
     pub shard: Shard,
-    /// Take only these reference view ids (comma-separated) [default: all].
+    /// Take only these reference view ids (comma-separated; each must be a
+    /// reference view with sources in every scene given) [default: all].
     #[arg(long, value_delimiter = ',')]
     pub ref_ids: Option<Vec<usize>>,
     /// Redo views whose outputs are already complete.
