@@ -1,61 +1,97 @@
-//! `lamvs demo`: the whole pipeline on a scene lamvs makes itself, so it runs
-//! on a fresh machine with nothing downloaded (and no trained model shipped).
+//! `lamvs demo`: the shipped model (`models/lamvsnet_synth.safetensors`,
+//! embedded in the binary) reconstructs two scenes end to end with the
+//! library calls of `lamvs infer`, `fuse`, `eval` and `render`:
 //!
-//! 1. Ray-cast a synthetic scene with exact ground truth (DTU training and
-//!    test layouts, `lamvs synth`).
-//! 2. Build LAMVSNet with PyTorch's default initialisation (seeded).
-//! 3. Measure depth on held-out test-layout views: untrained.
-//! 4. Train with the paper's recipe in miniature (Adam, lr 1e-3 with the
-//!    0.2-epoch warm-up, classification loss 0.5/1/2, view shuffle) on the
-//!    scene's DTU-layout samples.
-//! 5. Measure again, and write depth / confidence / error pictures.
+//! 1. a synthetic scene ray-cast here with exact depth and an exact GT cloud
+//!    (`mvs::synth`, test layout; a seed outside the model's training and
+//!    validation seeds 1000–1999), and
+//! 2. the Middlebury temple (16 real photographs, `tests/fixtures/middlebury_temple`,
+//!    scored against its object silhouettes `masks/`).
+//!
+//! Per scene: infer (SPEC §8, preset dtu: `N' = 5`), fuse (dypcd_dtu, SPEC
+//! §9.2, thresholds scaled per view by `interval' / 2.65`), eval (synthetic:
+//! depth errors against the exact GT and the cloud's accuracy / completeness
+//! against the GT cloud; temple: silhouette precision / completeness), a
+//! panel picture of one reference view and a picture of the fused cloud from
+//! that view's camera; then a summary table (stdout, `summary.md`,
+//! `summary.json`). Every number printed comes from this run.
 
+use crate::cli::eval::{depth_scene, depth_view, error_picture, silhouette_views};
+use crate::cli::fuse::render_from_view;
 use crate::cli::parse_size;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use clap::Args;
 use indicatif::{ProgressBar, ProgressStyle};
-use layers::{Adam, AdamConfig, LrSchedule};
-use rand::{Rng, SeedableRng};
-use rand_chacha::ChaCha8Rng;
+use serde_json::{json, Value};
 use tensor::Tensor;
 
-use crate::data::{DtuTrainConfig, DtuTrainDataset, MvsDataset, Sample, TestConfig, TestDataset};
 use crate::error::{MvsError, Result};
-use crate::io::pfm::write_pfm;
-use crate::model::{
-    classification_loss, depth_metrics, lamvs_loss, Inputs, LamvsConfig, LamvsNet, Mode, Targets,
-};
+use crate::eval::cloud::{evaluate_cloud, CloudEvalConfig, CloudScores};
+use crate::eval::depth::DepthScores;
+use crate::eval::silhouette::{silhouette_scores, SilhouetteScores};
+use crate::fusion::{fuse_scene, mask_paths, FusionConfig, FusionPaths, FusionReport, Method};
+use crate::infer::{infer_scene, InferSettings, Preset, Shard};
+use crate::io::image::{read_gray, read_rgb8};
+use crate::io::pfm::read_pfm;
+use crate::io::ply::read_ply;
+use crate::io::write_atomic;
 use crate::synth::{generate, Layouts, SynthConfig};
-use crate::viz::{colour_map, write_map_png, Picture};
+use crate::viz::{colour_map, Picture};
+
+/// The shipped model: LAMVSNet (`N_t = 5`, `D = 48, 32, 8`, ratios
+/// `4, 1, 0.5`) trained by `lamvs train --layout synth` on synthetic scenes
+/// of seeds within 1000–1999 (provenance: `models/lamvsnet_synth.json`).
+pub const SHIPPED_MODEL: &[u8] = include_bytes!("../../../models/lamvsnet_synth.safetensors");
+
+/// Where [`SHIPPED_MODEL`] comes from in the repository.
+pub const SHIPPED_MODEL_PATH: &str = "models/lamvsnet_synth.safetensors";
+
+/// Synthetic seeds the shipped model was trained or validated on (and
+/// their reserve): the demo's scene must not be one of them.
+pub const TRAINING_SEEDS: std::ops::RangeInclusive<u64> = 1000..=1999;
 
 /// Arguments of `lamvs demo`.
 #[derive(Args, Debug, Clone)]
 pub struct DemoArgs {
-    /// Output folder: scene/, depth/ (PFM + PNG pictures), model.safetensors.
+    /// Output folder: model.safetensors (the model used), scene/ (the synthetic
+    /// scene), infer/ (lamvs infer and fuse outputs per scene, clouds *.ply),
+    /// {synthetic,temple}_{panel,render}.png, summary.md, summary.json.
     #[arg(long, default_value = "lamvs-demo")]
     pub out: PathBuf,
-    /// Seed of the scene, the initial weights and the sample order.
-    #[arg(long, default_value_t = 0)]
+    /// Seed of the synthetic scene (cameras, objects, textures); 1000-1999 are
+    /// the shipped model's training and validation scenes and are refused.
+    #[arg(long, default_value_t = 7)]
     pub seed: u64,
-    /// Image size HxW (multiples of 32).
-    #[arg(long, default_value = "64x96", value_parser = parse_size)]
+    /// Synthetic image size HxW, pixels (multiples of 32; the network runs at
+    /// this size; the shipped model was trained at 128x160).
+    #[arg(long, default_value = "128x160", value_parser = parse_size)]
     pub size: (usize, usize),
-    /// Cameras in the synthetic scene (>= 11 gives 10 ranked sources per view).
+    /// Cameras of the synthetic scene (>= 11 gives 10 ranked sources per view).
     #[arg(long, default_value_t = 12)]
     pub views: usize,
-    /// Training steps (batch 1, 5 views).
-    #[arg(long, default_value_t = 60)]
-    pub steps: usize,
-    /// Held-out test-layout reference views to evaluate on.
-    #[arg(long, default_value_t = 3)]
-    pub eval_views: usize,
+    /// The real scene (MVSNet test layout with masks/{id:08}.png silhouettes)
+    /// [default: the repository's tests/fixtures/middlebury_temple].
+    #[arg(long)]
+    pub temple: Option<PathBuf>,
+    /// Network input limit HxW for the real scene, pixels (floored to multiples
+    /// of 32 inside it; the temple's 480x640 photographs become 288x384).
+    #[arg(long, default_value = "288x384", value_parser = parse_size)]
+    pub temple_size: (usize, usize),
+    /// Skip the real scene.
+    #[arg(long)]
+    pub no_temple: bool,
+    /// Weights to use instead of the embedded models/lamvsnet_synth.safetensors
+    /// (safetensors, official names, N_t = 5, D = 48,32,8).
+    #[arg(long)]
+    pub model: Option<PathBuf>,
     /// No progress bars.
     #[arg(long)]
     pub quiet: bool,
 }
 
+/// A progress bar with `template` (hidden when `quiet`).
 pub(crate) fn progress(len: u64, quiet: bool, template: &str) -> ProgressBar {
     let bar = if quiet {
         ProgressBar::hidden()
@@ -70,82 +106,74 @@ pub(crate) fn progress(len: u64, quiet: bool, template: &str) -> ProgressBar {
     bar
 }
 
-/// Final-stage metrics averaged over the evaluation samples.
-#[derive(Debug, Clone, Copy, Default)]
-struct EvalSummary {
-    abs_error: f64,
-    thres2: f64,
-    thres8: f64,
+const BAR: &str = "{msg} [{bar:30}] {pos}/{len} {elapsed} elapsed, eta {eta}";
+
+/// The repository's Middlebury temple (resolved at build time, so the
+/// default works from any folder while the repository is there).
+fn default_temple() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../tests/fixtures/middlebury_temple")
 }
 
-fn evaluate(net: &mut LamvsNet, samples: &[Sample]) -> Result<EvalSummary> {
-    let mut sum = EvalSummary::default();
-    for sample in samples {
-        let out = net.forward(&Inputs::from_sample(sample)?, Mode::Eval)?;
-        let targets = Targets::from_sample(sample)?;
-        let m = depth_metrics(&out.last().depth, &targets.depth[2], &targets.mask[2])?;
-        sum.abs_error += m.abs_error;
-        sum.thres2 += m.thres2;
-        sum.thres8 += m.thres8;
-    }
-    let n = samples.len() as f64;
-    Ok(EvalSummary {
-        abs_error: sum.abs_error / n,
-        thres2: sum.thres2 / n,
-        thres8: sum.thres8 / n,
-    })
+/// What one scene's run produced.
+struct SceneRun {
+    label: &'static str,
+    dir: PathBuf,
+    name: String,
+    views: usize,
+    size: (usize, usize),
+    infer_seconds: f64,
+    fusion: FusionReport,
+    fuse_seconds: f64,
+    depth: Option<DepthScores>,
+    cloud: Option<CloudScores>,
+    silhouette: Option<SilhouetteScores>,
+    panel: PathBuf,
+    render: PathBuf,
+    panel_view: usize,
 }
 
-/// Writes depth, confidence and |error| of one sample as PFM + PNG.
-fn write_pictures(net: &mut LamvsNet, sample: &Sample, dir: &Path) -> Result<Vec<PathBuf>> {
-    std::fs::create_dir_all(dir).map_err(|e| MvsError::io(dir, "creating the folder", e))?;
-    let out = net.forward(&Inputs::from_sample(sample)?, Mode::Eval)?;
-    let gt = sample
-        .gt
-        .as_ref()
-        .ok_or_else(|| MvsError::invalid("sample", "the demo scene has ground truth"))?;
-    let (h, w) = sample.size();
-    let depth = out.last().depth.clone().reshape(&[h, w])?; // [H, W]
-    let confidence = out.last().confidence.clone().reshape(&[h, w])?; // [H, W]
-    let gt_depth = &gt.depth[2]; // [H, W]
-    let mask = &gt.mask[2]; // [H, W]
-    let error = Tensor::from_fn(&[h, w], |i| (depth.data()[i] - gt_depth.data()[i]).abs());
-    let (lo, hi) = masked_range(gt_depth, mask);
-    let id = sample.view_ids[0];
-    let files = vec![
-        dir.join(format!("{id:08}_panel.png")),
-        dir.join(format!("{id:08}.pfm")),
-        dir.join(format!("{id:08}_depth.png")),
-        dir.join(format!("{id:08}_gt.png")),
-        dir.join(format!("{id:08}_confidence.png")),
-        dir.join(format!("{id:08}_error.png")),
-    ];
-    // Error pictures saturate at 8 depth units (the coarsest threshold of §6.2).
-    let reference = Tensor::from_vec(&[3, h, w], sample.images.data()[..3 * h * w].to_vec())?; // [3, H, W]
-    let panel = Picture::side_by_side(
-        &[
-            Picture::from_image(&reference)?,
-            colour_map(gt_depth, lo, hi, Some(mask))?,
-            colour_map(&depth, lo, hi, None)?,
-            colour_map(&error, 0.0, 8.0, Some(mask))?,
-            colour_map(&confidence, 0.0, 1.0, None)?,
-        ],
-        4,
-    )?;
-    panel.write_png(&files[0])?;
-    write_pfm(&files[1], &depth)?;
-    write_map_png(&files[2], &depth, lo, hi, None)?;
-    write_map_png(&files[3], gt_depth, lo, hi, Some(mask))?;
-    write_map_png(&files[4], &confidence, 0.0, 1.0, None)?;
-    write_map_png(&files[5], &error, 0.0, 8.0, Some(mask))?;
-    Ok(files)
+/// `lamvs infer` on one scene with the demo's settings; returns (views,
+/// seconds).
+fn infer(
+    settings: &InferSettings,
+    dir: &Path,
+    max: (usize, usize),
+    quiet: bool,
+    label: &str,
+) -> Result<(usize, f64)> {
+    let name = crate::infer::plan::scene_name(dir)?;
+    let mut scene = Preset::Dtu.scene(&name);
+    (scene.max_h, scene.max_w) = max;
+    let views = crate::io::pair::read_pair(&dir.join("pair.txt"))?
+        .entries
+        .iter()
+        .filter(|e| !e.sources.is_empty())
+        .count();
+    let bar = progress(views as u64, quiet, BAR);
+    bar.set_message(format!("infer {label}"));
+    let summary = infer_scene(settings, dir, &scene, &mut |_| bar.inc(1))?;
+    bar.finish_and_clear();
+    Ok((summary.inferred, summary.seconds))
 }
 
-/// Smallest and largest value where `mask > 0.5` (a unit range if empty).
-fn masked_range(map: &Tensor, mask: &Tensor) -> (f32, f32) {
+/// Fusion with dypcd_dtu's defaults (thresholds scaled per view by the
+/// interval, SPEC §9.2) and its seconds.
+fn fuse(out: &Path, dir: &Path, quiet: bool, label: &str) -> Result<(FusionReport, f64)> {
+    let paths = FusionPaths::new(out, dir);
+    let refs = crate::io::pair::read_pair(&paths.pair)?.entries.len();
+    let bar = progress(refs as u64, quiet, BAR);
+    bar.set_message(format!("fuse {label}"));
+    let start = Instant::now();
+    let report = fuse_scene(&paths, &FusionConfig::new(Method::DypcdDtu), &|| bar.inc(1))?;
+    bar.finish_and_clear();
+    Ok((report, start.elapsed().as_secs_f64()))
+}
+
+/// Smallest and largest value where `valid` (a unit range if none).
+fn range_where(map: &[f32], valid: impl Iterator<Item = bool>) -> (f32, f32) {
     let (mut lo, mut hi) = (f32::INFINITY, f32::NEG_INFINITY);
-    for (&v, &m) in map.data().iter().zip(mask.data()) {
-        if m > 0.5 {
+    for (&v, ok) in map.iter().zip(valid) {
+        if ok && v.is_finite() {
             lo = lo.min(v);
             hi = hi.max(v);
         }
@@ -157,164 +185,396 @@ fn masked_range(map: &Tensor, mask: &Tensor) -> (f32, f32) {
     }
 }
 
+/// A gray 8-bit image as a picture.
+fn gray_picture(path: &Path) -> Result<Picture> {
+    let g = read_gray(path)?;
+    Ok(Picture {
+        height: g.height,
+        width: g.width,
+        rgb: g.data.iter().flat_map(|&v| [v, v, v]).collect(),
+    })
+}
+
+/// The reference image `lamvs infer` wrote for view `id`.
+fn reference_picture(view_dir: &Path, id: usize) -> Result<Picture> {
+    let (height, width, rgb) = read_rgb8(&crate::fusion::ViewFiles::new(view_dir, id).image)?;
+    Ok(Picture { height, width, rgb })
+}
+
+/// The panel of view `id`: reference | GT depth | depth | |error| (0–8
+/// intervals) | confidence with GT; reference | depth | confidence | the
+/// pixels fusion kept without. Depth colours span the GT's range, or
+/// without GT the range of the pixels fusion kept.
+fn write_panel(
+    view_dir: &Path,
+    scene: &Path,
+    id: usize,
+    gt: bool,
+    settings: &InferSettings,
+    path: &Path,
+) -> Result<(usize, usize)> {
+    let files = crate::fusion::ViewFiles::new(view_dir, id);
+    let depth = read_pfm(&files.depth)?; // [h, w]
+    let confidence = read_pfm(&files.conf[2])?; // [h, w]
+    let reference = reference_picture(view_dir, id)?;
+    let size = (reference.height, reference.width);
+    let kept = mask_paths(view_dir, id)[2].clone();
+    let pictures = if gt {
+        let gt_dir = scene.join("depth_gt");
+        let view = depth_view(
+            view_dir,
+            scene,
+            &gt_dir,
+            id,
+            settings.num_depth,
+            settings.interval_scale,
+        )?
+        .ok_or_else(|| {
+            MvsError::dataset(&files.depth, "the demo's own inference output is missing")
+        })?;
+        let (gt_path, mask_path) = crate::eval::depth::gt_files(&gt_dir, id)
+            .ok_or_else(|| MvsError::dataset(&gt_dir, format!("no GT depth for view {id}")))?;
+        let gt_map = crate::eval::depth::read_gt(&gt_path, mask_path.as_deref())?;
+        if (gt_map.height, gt_map.width) != (reference.height, reference.width) {
+            return Err(MvsError::dataset(
+                &gt_path,
+                format!(
+                    "expected the GT at the network size {} x {}, got {} x {}",
+                    reference.height, reference.width, gt_map.height, gt_map.width
+                ),
+            ));
+        }
+        let (lo, hi) = range_where(&gt_map.depth, gt_map.valid.iter().copied());
+        let gt_depth = Tensor::from_vec(&[gt_map.height, gt_map.width], gt_map.depth.clone())?; // [H, W]
+        let valid = Tensor::from_fn(&[gt_map.height, gt_map.width], |i| {
+            f32::from(u8::from(gt_map.valid[i]))
+        }); // [H, W]
+        vec![
+            reference,
+            colour_map(&gt_depth, lo, hi, Some(&valid))?,
+            colour_map(&depth, lo, hi, None)?,
+            error_picture(&view)?,
+            colour_map(&confidence, 0.0, 1.0, None)?,
+        ]
+    } else {
+        let mask = read_gray(&kept)?;
+        let (lo, hi) = range_where(depth.data(), mask.data.iter().map(|&m| m > 127));
+        vec![
+            reference,
+            colour_map(&depth, lo, hi, None)?,
+            colour_map(&confidence, 0.0, 1.0, None)?,
+            gray_picture(&kept)?,
+        ]
+    };
+    Picture::side_by_side(&pictures, 4)?.write_png(path)?;
+    Ok(size)
+}
+
+/// reference | the fused cloud | (the GT cloud), seen from view `id`'s camera.
+fn write_render(
+    view_dir: &Path,
+    fusion: &FusionReport,
+    gt_cloud: Option<&crate::io::ply::PointCloud>,
+    id: usize,
+    path: &Path,
+) -> Result<()> {
+    let mut pictures = vec![
+        reference_picture(view_dir, id)?,
+        render_from_view(&fusion.cloud, view_dir, id, 0)?.0,
+    ];
+    if let Some(gt) = gt_cloud {
+        pictures.push(render_from_view(gt, view_dir, id, 0)?.0);
+    }
+    Picture::side_by_side(&pictures, 4)?.write_png(path)
+}
+
+fn fmt(v: Option<f64>, digits: usize) -> String {
+    match v {
+        Some(v) if v.is_finite() => format!("{v:.digits$}"),
+        _ => "–".into(),
+    }
+}
+
+fn pct(v: Option<f64>) -> String {
+    fmt(v.map(|v| 100.0 * v), 1)
+}
+
+/// The summary table (markdown; printed and written as summary.md).
+fn table(runs: &[SceneRun]) -> String {
+    let mut s = String::new();
+    s.push_str(
+        "| scene | views | input | infer s (s/view) | points | depth abs (intervals) | >2 iv % | >8 iv % | accuracy | completeness | F@1 % | silhouette precision % | silhouette completeness % |\n",
+    );
+    s.push_str("|---|---|---|---|---|---|---|---|---|---|---|---|---|\n");
+    for r in runs {
+        let d = r.depth.as_ref();
+        let c = r.cloud.as_ref();
+        let si = r.silhouette.as_ref();
+        s.push_str(&format!(
+            "| {} | {} | {}x{} | {:.1} ({:.2}) | {} | {} | {} | {} | {} | {} | {} | {} | {} |\n",
+            r.label,
+            r.views,
+            r.size.0,
+            r.size.1,
+            r.infer_seconds,
+            r.infer_seconds / r.views.max(1) as f64,
+            r.fusion.cloud.points.len(),
+            match d {
+                Some(d) => format!("{:.2} ({:.2})", d.units.abs_error, d.intervals.abs_error),
+                None => "–".into(),
+            },
+            pct(d.map(|d| d.intervals.thres2)),
+            pct(d.map(|d| d.intervals.thres8)),
+            fmt(c.map(|c| c.accuracy.mean), 2),
+            fmt(c.map(|c| c.completeness.mean), 2),
+            pct(c.map(|c| c.fscore)),
+            pct(si.map(|s| s.precision)),
+            pct(si.map(|s| s.completeness)),
+        ));
+    }
+    s
+}
+
+fn scene_json(r: &SceneRun) -> Value {
+    json!({
+        "scene": r.label,
+        "dir": r.dir,
+        "name": r.name,
+        "views": r.views,
+        "input_size": [r.size.0, r.size.1],
+        "infer_seconds": r.infer_seconds,
+        "fuse_seconds": r.fuse_seconds,
+        "points": r.fusion.cloud.points.len(),
+        "ply": r.fusion.ply,
+        "depth": r.depth.as_ref().map(|d| d.json()),
+        "cloud": r.cloud.as_ref().map(|c| c.json()),
+        "silhouette": r.silhouette.as_ref().map(|s| {
+            json!({"points": s.points, "precision": s.precision,
+                   "completeness": s.completeness, "radius_px": s.radius})
+        }),
+        "panel_view": r.panel_view,
+        "panel": r.panel,
+        "render": r.render,
+    })
+}
+
 /// Runs the demo.
 pub fn run(args: &DemoArgs) -> Result<()> {
-    let (height, width) = args.size;
-    if args.eval_views == 0 || args.eval_views >= args.views {
+    let start = Instant::now();
+    if TRAINING_SEEDS.contains(&args.seed) {
         return Err(MvsError::invalid(
-            "eval_views",
+            "seed",
             format!(
-                "need 1 ..= views - 1 = {}, got {}",
-                args.views - 1,
-                args.eval_views
+                "seeds {}..={} are the shipped model's training and validation scenes; got {} \
+                 (use another seed, e.g. 7)",
+                TRAINING_SEEDS.start(),
+                TRAINING_SEEDS.end(),
+                args.seed
             ),
         ));
     }
-    let start = Instant::now();
+    let (height, width) = args.size;
+    if height % 32 != 0 || width % 32 != 0 || height == 0 || width == 0 {
+        return Err(MvsError::invalid(
+            "size",
+            format!("expected multiples of 32 (the network's input), got {height}x{width}"),
+        ));
+    }
+    let temple = args.temple.clone().unwrap_or_else(default_temple);
+    if !args.no_temple && !temple.join("masks").is_dir() {
+        return Err(MvsError::dataset(
+            &temple,
+            "expected the Middlebury temple (pair.txt, cams/, images/, masks/); pass --temple DIR \
+             or --no-temple",
+        ));
+    }
 
-    // 1. The scene.
-    let scene_dir = args.out.join("scene");
+    // 0. The model.
+    let model = match &args.model {
+        Some(path) => path.clone(),
+        None => {
+            let path = args.out.join("model.safetensors");
+            write_atomic(&path, SHIPPED_MODEL)?;
+            path
+        }
+    };
+    let settings = InferSettings {
+        model: model.clone(),
+        preset: Preset::Dtu,
+        network: Preset::Dtu.network(),
+        num_depth: 192,
+        interval_scale: 1.06,
+        out: args.out.join("infer"),
+        batch: 1,
+        shard: Shard { index: 0, count: 1 },
+        ref_ids: None,
+        // Every run computes its own numbers.
+        force: true,
+        pictures: false,
+    };
+    let loaded = crate::infer::load_model(&model, &settings.network)?;
+    let n = &settings.network;
+    println!(
+        "model {}{}: {} parameters, N_t = {}, D = {:?}, ratios {:?}, fnv1a64 {}",
+        if args.model.is_some() {
+            model.display().to_string()
+        } else {
+            SHIPPED_MODEL_PATH.into()
+        },
+        if args.model.is_some() {
+            ""
+        } else {
+            " (embedded)"
+        },
+        loaded.net.num_parameters(),
+        n.train_views,
+        n.ndepths,
+        n.interval_ratios,
+        loaded.digest
+    );
+    drop(loaded);
+
+    // 1. The synthetic scene.
+    let t0 = Instant::now();
     let mut synth = SynthConfig::new(args.seed, args.views, height, width);
     synth.layouts = Layouts {
-        dtu: true,
+        dtu: false,
         test: true,
         blended: false,
     };
     synth.validate()?;
-    let bar = progress(
-        crate::synth::total_steps(&synth),
-        args.quiet,
-        "scene  [{bar:30}] {pos}/{len} views {elapsed}",
-    );
-    generate(&synth, &scene_dir, &|| bar.inc(1))?;
+    let bar = progress(crate::synth::total_steps(&synth), args.quiet, BAR);
+    bar.set_message("synthetic scene");
+    let names = generate(&synth, &args.out.join("scene"), &|| bar.inc(1))?;
     bar.finish_and_clear();
+    let synth_dir = args.out.join("scene").join("test").join(&names[0]);
     println!(
-        "1. scene: {} views at {height}x{width}, exact depth {:.0}..{:.0}, written to {}",
+        "1. synthetic scene, seed {} (not a training seed): {} views at {height}x{width}, exact depth {:.0}..{:.0}, in {:.1} s -> {}",
+        args.seed,
         args.views,
         synth.depth_min,
         synth.depth_max(),
-        scene_dir.display()
+        t0.elapsed().as_secs_f64(),
+        synth_dir.display()
     );
 
-    // Held-out evaluation: the last `eval_views` reference views of the test
-    // layout; training uses the others' DTU-layout samples.
-    let mut test = TestConfig::new(scene_dir.join("test").join("scan1"));
-    test.max_h = height;
-    test.max_w = width;
-    let test = TestDataset::open(test)?;
-    let eval_ids: Vec<usize> = (args.views - args.eval_views..args.views).collect();
-    let eval_samples: Vec<Sample> = (0..test.len())
-        .filter(|&i| eval_ids.contains(&test.views()[i].0))
-        .map(|i| test.get(i, 0))
-        .collect::<Result<_>>()?;
-    let mut train_config = DtuTrainConfig::new(scene_dir.join("dtu"), vec!["scan1".into()]);
-    train_config.lights = vec![3];
-    let train = DtuTrainDataset::open(train_config)?;
-    let train_indices: Vec<usize> = (0..train.len())
-        .filter(|&i| {
-            train
-                .get(i, 0)
-                .map(|s| !eval_ids.contains(&s.view_ids[0]))
-                .unwrap_or(false)
+    // 2.–4. Per scene: infer, fuse, eval, pictures.
+    let mut scenes: Vec<(&'static str, PathBuf, (usize, usize))> =
+        vec![("synthetic", synth_dir.clone(), (height, width))];
+    if !args.no_temple {
+        scenes.push(("temple", temple.clone(), args.temple_size));
+    }
+    let mut runs = Vec::new();
+    for (label, dir, max) in scenes {
+        let (views, infer_seconds) = infer(&settings, &dir, max, args.quiet, label)?;
+        let name = crate::infer::plan::scene_name(&dir)?;
+        let view_dir = settings.out.join(&name);
+        let (fusion, fuse_seconds) = fuse(&settings.out, &dir, args.quiet, label)?;
+        let synthetic = label == "synthetic";
+        let bar = progress(if synthetic { 2 } else { 1 }, args.quiet, BAR);
+        bar.set_message(format!("eval {label}"));
+        let (mut depth, mut cloud, mut silhouette, mut gt_cloud) = (None, None, None, None);
+        if synthetic {
+            let (_, mean) = depth_scene(
+                &settings.out,
+                &dir,
+                &dir.join("depth_gt"),
+                settings.num_depth,
+                settings.interval_scale,
+            )?;
+            depth = Some(mean);
+            bar.inc(1);
+            let gt = read_ply(&dir.join("gt_points.ply"))?;
+            // An empty cloud has no scores (the table shows –).
+            if !fusion.cloud.points.is_empty() {
+                cloud = Some(evaluate_cloud(
+                    &fusion.cloud.points,
+                    &gt.points,
+                    CloudEvalConfig::default(),
+                )?);
+            }
+            gt_cloud = Some(gt);
+        } else if !fusion.cloud.points.is_empty() {
+            let views = silhouette_views(&dir, &dir.join("masks"))?;
+            silhouette = Some(silhouette_scores(&fusion.cloud.points, &views, 1)?);
+        }
+        bar.inc(1);
+        bar.finish_and_clear();
+        // The panel shows the middle reference view.
+        let panel_view = fusion.refs[fusion.refs.len() / 2];
+        let panel = args.out.join(format!("{label}_panel.png"));
+        let size = write_panel(&view_dir, &dir, panel_view, synthetic, &settings, &panel)?;
+        let render = args.out.join(format!("{label}_render.png"));
+        write_render(&view_dir, &fusion, gt_cloud.as_ref(), panel_view, &render)?;
+        let run = SceneRun {
+            label,
+            dir,
+            name,
+            views,
+            size,
+            infer_seconds,
+            fusion,
+            fuse_seconds,
+            depth,
+            cloud,
+            silhouette,
+            panel,
+            render,
+            panel_view,
+        };
+        println!(
+            "{}. {label}: inferred {} views at {}x{} in {:.1} s, fused {} points in {:.1} s -> {}",
+            runs.len() + 2,
+            run.views,
+            size.0,
+            size.1,
+            infer_seconds,
+            run.fusion.cloud.points.len(),
+            fuse_seconds,
+            run.fusion.ply.display()
+        );
+        runs.push(run);
+    }
+
+    // 5. Summary.
+    let md = table(&runs);
+    println!("\n{md}");
+    println!(
+        "depth: mean |error| in scene units (in hypothesis intervals, 2.65 on the synthetic scene), \
+         >k iv: share of GT pixels off by more than k intervals; accuracy / completeness: mean \
+         distances fused cloud -> GT cloud / GT -> fused (DTU rule, outliers >= 20 dropped), F@1: \
+         F-score at 1 unit; silhouette: share of points inside every view's mask / of mask pixels \
+         covered (radius 1 px)."
+    );
+    let seconds = start.elapsed().as_secs_f64();
+    let summary = json!({
+        "model": model,
+        "embedded_model": args.model.is_none(),
+        "seed": args.seed,
+        "scenes": runs.iter().map(scene_json).collect::<Vec<_>>(),
+        "seconds": seconds,
+    });
+    let text = serde_json::to_string_pretty(&summary)
+        .map_err(|e| MvsError::invalid("summary", e.to_string()))?;
+    write_atomic(
+        &args.out.join("summary.json"),
+        format!("{text}\n").as_bytes(),
+    )?;
+    write_atomic(&args.out.join("summary.md"), md.as_bytes())?;
+    let pictures: Vec<String> = runs
+        .iter()
+        .flat_map(|r| {
+            [
+                r.panel.display().to_string(),
+                r.render.display().to_string(),
+            ]
         })
         .collect();
-
-    // 2. The network.
-    let mut net = LamvsNet::<f32>::new(LamvsConfig::default(), args.seed)?;
     println!(
-        "2. LAMVSNet: {} trainable parameters, PyTorch default init (seed {})",
-        net.num_parameters(),
-        args.seed
-    );
-
-    // 3. Untrained.
-    let before = evaluate(&mut net, &eval_samples)?;
-    println!(
-        "3. untrained, {} held-out views: abs depth error {:.2}, >2 {:.1} %, >8 {:.1} %",
-        eval_samples.len(),
-        before.abs_error,
-        100.0 * before.thres2,
-        100.0 * before.thres8
-    );
-
-    // 4. Train.
-    let mut adam = Adam::new(AdamConfig::default())?;
-    let schedule = LrSchedule::dtu();
-    let mut rng = ChaCha8Rng::seed_from_u64(args.seed);
-    let bar = progress(
-        args.steps as u64,
-        args.quiet,
-        "train  [{bar:30}] {pos}/{len} steps, loss {msg} {elapsed}",
-    );
-    let steps_per_epoch = train_indices.len().max(1);
-    let mut losses = Vec::with_capacity(args.steps);
-    let mut stage1_losses = Vec::with_capacity(args.steps);
-    for step in 0..args.steps {
-        let index = train_indices[rng.gen_range(0..train_indices.len())];
-        let sample = train.get(index, args.seed.wrapping_add(step as u64))?;
-        adam.set_lr(schedule.lr_for_step(step as u64, steps_per_epoch as u64)?)?;
-        let out = net.forward(&Inputs::from_sample(&sample)?, Mode::Train)?;
-        let targets = Targets::from_sample(&sample)?;
-        let loss = lamvs_loss(&out, &targets, net.config().stage_loss_weights)?;
-        let value = loss.value().item()?;
-        // Stage 1 searches the whole depth range, so its loss always sees the
-        // GT bin; later stages only once stage 1 lands near it (their loss
-        // rises while the network learns), so stage 1 is the one to watch.
-        let coarse = &out.stages[0];
-        let stage1 = autograd::no_grad(|| {
-            classification_loss(
-                &coarse.prob_volume,
-                &coarse.hypotheses,
-                coarse.interval,
-                &targets.depth[0],
-                &targets.mask[0],
-            )
-        })?
-        .value()
-        .item()?;
-        loss.backward()?;
-        let grads = out.grads();
-        drop(out);
-        adam.step(net.params_mut(), &grads)?;
-        losses.push(value);
-        stage1_losses.push(stage1);
-        bar.set_message(format!("{value:.3} (stage 1 {stage1:.3})"));
-        bar.inc(1);
-    }
-    bar.finish_and_clear();
-    let window = (args.steps / 5).max(1);
-    let mean = |xs: &[f32]| xs.iter().map(|&x| x as f64).sum::<f64>() / xs.len().max(1) as f64;
-    if !losses.is_empty() {
-        let first = |xs: &[f32]| mean(&xs[..window.min(xs.len())]);
-        let last = |xs: &[f32]| mean(&xs[xs.len().saturating_sub(window)..]);
-        println!(
-            "4. trained {} steps (Adam, lr 1e-3 with warm-up), mean of the first -> last {window} steps:\n   \
-             stage-1 loss {:.3} -> {:.3}; total loss {:.3} -> {:.3} (stages 2-3 count once stage 1 finds the GT)",
-            args.steps,
-            first(&stage1_losses),
-            last(&stage1_losses),
-            first(&losses),
-            last(&losses),
-        );
-    }
-
-    // 5. Trained.
-    let after = evaluate(&mut net, &eval_samples)?;
-    println!(
-        "5. trained, same views: abs depth error {:.2}, >2 {:.1} %, >8 {:.1} %",
-        after.abs_error,
-        100.0 * after.thres2,
-        100.0 * after.thres8
-    );
-    let pictures = write_pictures(&mut net, &eval_samples[0], &args.out.join("depth"))?;
-    let weights = args.out.join("model.safetensors");
-    net.save_safetensors(&weights)?;
-    println!(
-        "   wrote {} (reference | GT | depth | error | confidence), the depth PFM and maps beside it,\n   \
-         and {} in {:.1} s",
-        pictures[0].display(),
-        weights.display(),
-        start.elapsed().as_secs_f64()
+        "wrote {}, {}/summary.{{md,json}}; total {:.1} s",
+        pictures.join(", "),
+        args.out.display(),
+        seconds
     );
     Ok(())
 }

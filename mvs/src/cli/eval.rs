@@ -145,6 +145,93 @@ fn depth_row(name: &str, s: &DepthScores) -> String {
     )
 }
 
+/// One view of [`depth_view`]: its scores and the `|error|` map (scene
+/// units, NaN where the GT is not valid) at the estimate's resolution.
+pub struct ViewDepthEval {
+    pub id: usize,
+    pub scores: DepthScores,
+    /// `[h, w]`.
+    pub error: Tensor,
+}
+
+/// Scores `view_dir/depth_est/{id:08}.pfm` (the output of `lamvs infer` for
+/// scene folder `scene`) against the GT in `gt_dir`, with the view's
+/// hypothesis interval `interval'` (SPEC §8.2) from `scene/cams/`.
+/// `Ok(None)` if the view has no estimate.
+pub fn depth_view(
+    view_dir: &Path,
+    scene: &Path,
+    gt_dir: &Path,
+    id: usize,
+    num_depth: usize,
+    interval_scale: f64,
+) -> Result<Option<ViewDepthEval>> {
+    let est_path = view_dir.join("depth_est").join(format!("{id:08}.pfm"));
+    if !est_path.is_file() {
+        return Ok(None);
+    }
+    let (gt_path, mask_path) = gt_files(gt_dir, id).ok_or_else(|| {
+        MvsError::dataset(
+            gt_dir,
+            format!("no GT depth for view {id} (expected {id:08}.pfm or depth_map_{id:04}.pfm)"),
+        )
+    })?;
+    let gt = read_gt(&gt_path, mask_path.as_deref())?;
+    let est = read_pfm(&est_path)?;
+    let &[h, w] = est.shape() else {
+        return Err(MvsError::dataset(
+            &est_path,
+            "expected a 1-channel depth map",
+        ));
+    };
+    let cam_path = scene.join("cams").join(format!("{id:08}_cam.txt"));
+    let line = read_cam(&cam_path)?.depth_line(&cam_path)?;
+    let interval = line.step(DepthStepRule::Rescaled, num_depth, interval_scale);
+    let (scores, error) = score_depth(est.data(), h, w, &gt, interval)?;
+    Ok(Some(ViewDepthEval {
+        id,
+        scores,
+        error: Tensor::from_vec(&[h, w], error)?, // [h, w]
+    }))
+}
+
+/// The colour picture of an `|error|` map: 0 to 8 hypothesis intervals
+/// (the coarsest threshold of SPEC §6.2), black where there is no GT.
+pub fn error_picture(view: &ViewDepthEval) -> Result<crate::viz::Picture> {
+    colour_map(&view.error, 0.0, (8.0 * view.scores.interval) as f32, None)
+}
+
+/// [`depth_view`] over every view of `scene`'s `pair.txt` that has an
+/// estimate under `out/<scene>/`; writes each view's
+/// `out/<scene>/eval/{id}_error.png` ([`error_picture`]). Returns the
+/// per-view scores (error maps dropped) and their mean.
+pub fn depth_scene(
+    out: &Path,
+    scene: &Path,
+    gt_dir: &Path,
+    num_depth: usize,
+    interval_scale: f64,
+) -> Result<(Vec<(usize, DepthScores, PathBuf)>, DepthScores)> {
+    let view_dir = out.join(scene_name(scene));
+    let mut views = Vec::new();
+    for id in scene_views(scene)? {
+        let Some(v) = depth_view(&view_dir, scene, gt_dir, id, num_depth, interval_scale)? else {
+            continue;
+        };
+        let png = view_dir.join("eval").join(format!("{id:08}_error.png"));
+        error_picture(&v)?.write_png(&png)?;
+        views.push((id, v.scores, png));
+    }
+    let rows: Vec<DepthScores> = views.iter().map(|v| v.1).collect();
+    let mean = mean_scores(&rows).ok_or_else(|| {
+        MvsError::dataset(
+            &view_dir,
+            "no view with both an estimate and valid GT pixels",
+        )
+    })?;
+    Ok((views, mean))
+}
+
 fn run_depth(args: &EvalDepthArgs) -> Result<()> {
     let scene = scene_name(&args.scene);
     let view_dir = args.out.join(&scene);
@@ -152,50 +239,22 @@ fn run_depth(args: &EvalDepthArgs) -> Result<()> {
         .gt
         .clone()
         .unwrap_or_else(|| args.scene.join("depth_gt"));
-    let mut rows = Vec::new();
-    let mut json_views = Vec::new();
+    let (views, mean) = depth_scene(
+        &args.out,
+        &args.scene,
+        &gt_dir,
+        args.num_depth,
+        args.interval_scale,
+    )?;
     println!(
         "{:>10} {:>9} {:>10} {:>7} {:>7} {:>7} {:>9} {:>7} {:>7} {:>7}",
         "view", "pixels", "abs", ">2 %", ">4 %", ">8 %", "abs/int", ">2i %", ">4i %", ">8i %"
     );
-    for id in scene_views(&args.scene)? {
-        let est_path = view_dir.join("depth_est").join(format!("{id:08}.pfm"));
-        if !est_path.is_file() {
-            continue;
-        }
-        let (gt_path, mask_path) = gt_files(&gt_dir, id).ok_or_else(|| {
-            MvsError::dataset(
-                &gt_dir,
-                format!(
-                    "no GT depth for view {id} (expected {id:08}.pfm or depth_map_{id:04}.pfm)"
-                ),
-            )
-        })?;
-        let gt = read_gt(&gt_path, mask_path.as_deref())?;
-        let est = read_pfm(&est_path)?;
-        let &[h, w] = est.shape() else {
-            return Err(MvsError::dataset(
-                &est_path,
-                "expected a 1-channel depth map",
-            ));
-        };
-        let cam_path = args.scene.join("cams").join(format!("{id:08}_cam.txt"));
-        let line = read_cam(&cam_path)?.depth_line(&cam_path)?;
-        let interval = line.step(DepthStepRule::Rescaled, args.num_depth, args.interval_scale);
-        let (scores, error) = score_depth(est.data(), h, w, &gt, interval)?;
-        let err_map = Tensor::from_vec(&[h, w], error)?;
-        let png = view_dir.join("eval").join(format!("{id:08}_error.png"));
-        colour_map(&err_map, 0.0, (8.0 * interval) as f32, None)?.write_png(&png)?;
-        println!("{}", depth_row(&format!("{id}"), &scores));
+    let mut json_views = Vec::new();
+    for (id, scores, png) in &views {
+        println!("{}", depth_row(&format!("{id}"), scores));
         json_views.push(json!({"id": id, "scores": scores.json(), "error_png": png}));
-        rows.push(scores);
     }
-    let mean = mean_scores(&rows).ok_or_else(|| {
-        MvsError::dataset(
-            &view_dir,
-            "no view with both an estimate and valid GT pixels",
-        )
-    })?;
     println!("{}", depth_row("scene", &mean));
     println!("(abs in scene units, abs/int in hypothesis intervals; >k: share of valid pixels with error > k)");
     let path = args
@@ -249,17 +308,14 @@ fn run_cloud(args: &EvalCloudArgs) -> Result<()> {
     write_json(&path, &value)
 }
 
-fn run_silhouette(args: &EvalSilhouetteArgs) -> Result<()> {
-    let cloud = read_ply(&args.ply)?;
-    let mask_dir = args
-        .masks
-        .clone()
-        .unwrap_or_else(|| args.scene.join("masks"));
+/// The views of `scene`'s `pair.txt` with their silhouettes
+/// `mask_dir/{id:08}.png` (> 127 = object) and cameras `scene/cams/` (K at
+/// the mask's resolution), for [`silhouette_scores`].
+pub fn silhouette_views(scene: &Path, mask_dir: &Path) -> Result<Vec<SilhouetteView>> {
     let mut views = Vec::new();
-    for id in scene_views(&args.scene)? {
-        let mask_path = mask_dir.join(format!("{id:08}.png"));
-        let mask = read_gray(&mask_path)?;
-        let cam = read_cam(&args.scene.join("cams").join(format!("{id:08}_cam.txt")))?;
+    for id in scene_views(scene)? {
+        let mask = read_gray(&mask_dir.join(format!("{id:08}.png")))?;
+        let cam = read_cam(&scene.join("cams").join(format!("{id:08}_cam.txt")))?;
         views.push(SilhouetteView {
             id,
             k: cam.intrinsic,
@@ -269,6 +325,16 @@ fn run_silhouette(args: &EvalSilhouetteArgs) -> Result<()> {
             inside: mask.data.iter().map(|&v| v > 127).collect(),
         });
     }
+    Ok(views)
+}
+
+fn run_silhouette(args: &EvalSilhouetteArgs) -> Result<()> {
+    let cloud = read_ply(&args.ply)?;
+    let mask_dir = args
+        .masks
+        .clone()
+        .unwrap_or_else(|| args.scene.join("masks"));
+    let views = silhouette_views(&args.scene, &mask_dir)?;
     let s = silhouette_scores(&cloud.points, &views, args.radius)?;
     println!("{:>6} {:>10} {:>10}", "view", "inside %", "covered %");
     for v in &s.views {

@@ -8,10 +8,12 @@ use crate::fusion::{
     abs_scales, describe_thresholds, fuse_scene, AbsScale, FusionConfig, FusionPaths, Method,
 };
 use crate::io::cam::read_cam;
+use crate::io::ply::PointCloud;
 use crate::render::{render_cloud, RenderConfig};
+use crate::viz::Picture;
 use clap::{Args, ValueEnum};
 use serde_json::json;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
@@ -140,6 +142,32 @@ impl FuseArgs {
     }
 }
 
+/// `cloud` seen from reference view `id`'s camera as `lamvs infer` wrote it
+/// under `view_dir` (`cams/{id}_cam.txt`, K at the network size; the picture
+/// has the size of `images/{id}.jpg`), black background, splat radius
+/// `splat` px; and how many points landed in the picture.
+pub fn render_from_view(
+    cloud: &PointCloud,
+    view_dir: &Path,
+    id: usize,
+    splat: usize,
+) -> Result<(Picture, usize)> {
+    let cam_path = crate::fusion::ViewFiles::new(view_dir, id).cam;
+    let cam = read_cam(&cam_path)?;
+    let (height, width) = crate::cli::render::image_size_beside(&cam_path)?;
+    render_cloud(
+        cloud,
+        &cam.intrinsic,
+        &cam.extrinsic,
+        RenderConfig {
+            height,
+            width,
+            splat,
+            background: [0, 0, 0],
+        },
+    )
+}
+
 /// Runs `lamvs fuse`.
 pub fn run(args: &FuseArgs) -> Result<()> {
     let config = args.config()?;
@@ -202,20 +230,7 @@ pub fn run(args: &FuseArgs) -> Result<()> {
     let mut render_path = None;
     if !args.no_render {
         let id = args.render_view.unwrap_or(report.refs[0]);
-        let cam_path = crate::fusion::ViewFiles::new(&paths.view_dir(), id).cam;
-        let cam = read_cam(&cam_path)?;
-        let (h, w) = crate::cli::render::image_size_beside(&cam_path)?;
-        let (picture, landed) = render_cloud(
-            &report.cloud,
-            &cam.intrinsic,
-            &cam.extrinsic,
-            RenderConfig {
-                height: h,
-                width: w,
-                splat: args.splat,
-                background: [0, 0, 0],
-            },
-        )?;
+        let (picture, landed) = render_from_view(&report.cloud, &paths.view_dir(), id, args.splat)?;
         let path = paths.view_dir().join("render").join(format!("{id:08}.png"));
         picture.write_png(&path)?;
         println!(
