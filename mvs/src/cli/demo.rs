@@ -475,13 +475,14 @@ pub fn run(args: &DemoArgs) -> Result<()> {
         bar.set_message(format!("eval {label}"));
         let (mut depth, mut cloud, mut silhouette, mut gt_cloud) = (None, None, None, None);
         if synthetic {
-            let (_, mean) = depth_scene(
+            let mean = depth_scene(
                 &settings.out,
                 &dir,
                 &dir.join("depth_gt"),
                 settings.num_depth,
                 settings.interval_scale,
-            )?;
+            )?
+            .mean;
             depth = Some(mean);
             bar.inc(1);
             let gt = read_ply(&dir.join("gt_points.ply"))?;

@@ -201,6 +201,14 @@ pub fn error_picture(view: &ViewDepthEval) -> Result<crate::viz::Picture> {
     colour_map(&view.error, 0.0, (8.0 * view.scores.interval) as f32, None)
 }
 
+/// What [`depth_scene`] returns.
+pub struct DepthSceneEval {
+    /// Per view: id, scores, the error picture written.
+    pub views: Vec<(usize, DepthScores, PathBuf)>,
+    /// The mean over views ([`mean_scores`]).
+    pub mean: DepthScores,
+}
+
 /// [`depth_view`] over every view of `scene`'s `pair.txt` that has an
 /// estimate under `out/<scene>/`; writes each view's
 /// `out/<scene>/eval/{id}_error.png` ([`error_picture`]). Returns the
@@ -211,7 +219,7 @@ pub fn depth_scene(
     gt_dir: &Path,
     num_depth: usize,
     interval_scale: f64,
-) -> Result<(Vec<(usize, DepthScores, PathBuf)>, DepthScores)> {
+) -> Result<DepthSceneEval> {
     let view_dir = out.join(scene_name(scene));
     let mut views = Vec::new();
     for id in scene_views(scene)? {
@@ -229,7 +237,7 @@ pub fn depth_scene(
             "no view with both an estimate and valid GT pixels",
         )
     })?;
-    Ok((views, mean))
+    Ok(DepthSceneEval { views, mean })
 }
 
 fn run_depth(args: &EvalDepthArgs) -> Result<()> {
@@ -239,7 +247,7 @@ fn run_depth(args: &EvalDepthArgs) -> Result<()> {
         .gt
         .clone()
         .unwrap_or_else(|| args.scene.join("depth_gt"));
-    let (views, mean) = depth_scene(
+    let DepthSceneEval { views, mean } = depth_scene(
         &args.out,
         &args.scene,
         &gt_dir,
