@@ -44,13 +44,15 @@ enum Command {
     /// from the reference outputs the case holds. Exit status 0: all within
     /// tolerance; 1: a tolerance is exceeded; 2: the case is unreadable.
     Forward(mvs::cli::forward::ForwardArgs),
-    /// The whole pipeline on a synthetic scene lamvs makes itself.
+    /// The shipped model reconstructs a synthetic scene and the Middlebury temple.
     ///
-    /// Ray-casts a scene with exact ground truth, builds LAMVSNet with
-    /// PyTorch's default initialisation, measures depth error on held-out
-    /// views, trains briefly with the paper's recipe (Adam, warm-up,
-    /// classification loss, view shuffle), measures again, and writes depth,
-    /// confidence and error pictures plus the trained weights.
+    /// Uses the embedded models/lamvsnet_synth.safetensors (or --model): ray-casts
+    /// a synthetic scene with exact depth and GT cloud (a seed the model was not
+    /// trained on), takes the temple photographs of tests/fixtures, runs infer,
+    /// fuse (dypcd_dtu) and eval on both (depth errors and cloud accuracy /
+    /// completeness against the exact GT; silhouette precision / completeness
+    /// on the temple), and writes a depth / confidence / error panel and a
+    /// picture of each fused cloud plus a summary table (summary.md, .json).
     Demo(mvs::cli::demo::DemoArgs),
     /// Time the network (train step, inference) or its kernels (micro) on
     /// synthetic inputs; one JSON line per case, with the field names of the
