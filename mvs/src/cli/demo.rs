@@ -204,7 +204,7 @@ fn reference_picture(view_dir: &Path, id: usize) -> Result<Picture> {
 /// The panel of view `id`: reference | GT depth | depth | |error| (0–8
 /// intervals) | confidence with GT; reference | depth | confidence | the
 /// pixels fusion kept without. Depth colours span the GT's range, or
-/// without GT the range of the pixels fusion kept.
+/// without GT the range of the pixels fusion kept (of all if none).
 fn write_panel(
     view_dir: &Path,
     scene: &Path,
@@ -258,7 +258,9 @@ fn write_panel(
         ]
     } else {
         let mask = read_gray(&kept)?;
-        let (lo, hi) = range_where(depth.data(), mask.data.iter().map(|&m| m > 127));
+        // Fusion may keep nothing (an untrained model): then the whole map.
+        let any = mask.data.iter().any(|&m| m > 127);
+        let (lo, hi) = range_where(depth.data(), mask.data.iter().map(|&m| !any || m > 127));
         vec![
             reference,
             colour_map(&depth, lo, hi, None)?,
