@@ -2,10 +2,11 @@
 //! node's vector-Jacobian product, accumulate into its inputs, and free the
 //! node (with its saved tensors) right after.
 
-use crate::error::{AutogradError, Result};
+use crate::check::{self, is_checking_finite, Phase, Site};
+use crate::error::{AutogradError, Operand, Result};
 use crate::op::Op;
 use crate::ops::{cost_volume, elementwise, index, layout, matmul, nn, reduce, softmax};
-use crate::tape::NodeId;
+use crate::tape::{format_node, NodeId};
 use crate::var::{Origin, Var};
 use std::cell::RefCell;
 use tensor::{Element, Tensor, TensorError};
@@ -84,7 +85,30 @@ impl<T: Element> Var<T> {
                         node: Some(node_id),
                         source: Box::new(source),
                     };
+                    // Under check_finite: what the report needs, before the
+                    // VJP consumes the op.
+                    let site = is_checking_finite().then(|| {
+                        let inputs: Vec<Operand> = node
+                            .op
+                            .inputs()
+                            .iter()
+                            .map(|id| Operand {
+                                node: *id,
+                                shape: id.map_or_else(Vec::new, |id| nodes[id.0].shape.clone()),
+                            })
+                            .collect();
+                        (inputs, format_node(node_id, &node))
+                    });
                     for (input, d_input) in vjp(node.op, d_out).map_err(wrap)? {
+                        if let Some((inputs, line)) = &site {
+                            check::observe(Phase::Backward, &d_input, || Site {
+                                op: op_name,
+                                node: Some(node_id),
+                                inputs: inputs.clone(),
+                                grad_of: Some(input),
+                                line: line.clone(),
+                            });
+                        }
                         accumulate(&mut grads[input.0], d_input).map_err(wrap)?;
                     }
                     // `node` (and the tensors it saved) is dropped here.

@@ -31,9 +31,12 @@
 //! - **Audit**: [`dump`] / [`Var::dump_graph`] print `#12 conv3d(#9,#11)
 //!   [1,8,8,32,40]`; [`AutogradError`] names the op, the shapes and the same ids.
 //! - **Threads**: tapes are per thread (see [`tape`]); `Var` is `!Send`.
-//! - **Checking**: [`gradcheck`] compares `backward` with finite differences.
+//! - **Checking**: [`gradcheck`] compares `backward` with finite differences;
+//!   [`check_finite`] finds the op and node that first produced a NaN or an
+//!   infinity, forward or backward (off by default, for re-running a bad step).
 
 mod backward;
+pub mod check;
 pub mod error;
 pub mod gradcheck;
 mod op;
@@ -41,6 +44,7 @@ pub mod ops;
 pub mod tape;
 mod var;
 
+pub use check::{check_finite, is_checking_finite, FiniteReport, NonFinite, Phase};
 pub use error::{AutogradError, OpFailure, Operand, Result};
 pub use tape::{dump, is_recording, no_grad, NoGradGuard, NodeId};
 pub use var::Var;

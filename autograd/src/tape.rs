@@ -55,6 +55,11 @@ impl<T: Element> Tape<T> {
         id
     }
 
+    /// The dump line of node `id`.
+    pub(crate) fn line(&self, id: NodeId) -> String {
+        format_node(id, &self.nodes[id.0])
+    }
+
     /// One line per node: `#12 conv3d(#9,#11) [1,8,8,32,40]`.
     pub(crate) fn dump(&self) -> String {
         let mut out = String::new();
@@ -69,7 +74,7 @@ impl<T: Element> Tape<T> {
     }
 }
 
-fn format_node<T: Element>(id: NodeId, node: &Node<T>) -> String {
+pub(crate) fn format_node<T: Element>(id: NodeId, node: &Node<T>) -> String {
     let inputs: Vec<String> = node
         .op
         .inputs()

@@ -1,6 +1,7 @@
 //! [`Var`]: a tensor value plus where it came from (constant, leaf, or a node
 //! on a tape), and the recording context every op wrapper goes through.
 
+use crate::check::{self, Phase, Site};
 use crate::error::{AutogradError, OpFailure, Operand, Result};
 use crate::op::Op;
 use crate::tape::{current_tape, is_recording, live_tape, NodeId, TapeRef};
@@ -287,15 +288,7 @@ impl<T: Element> OpCtx<T> {
     pub(crate) fn fail(&self, source: TensorError) -> AutogradError {
         AutogradError::Op(Box::new(OpFailure {
             op: self.op,
-            inputs: self
-                .ids
-                .iter()
-                .zip(&self.shapes)
-                .map(|(node, shape)| Operand {
-                    node: *node,
-                    shape: shape.clone(),
-                })
-                .collect(),
+            inputs: operands(&self.ids, &self.shapes),
             source,
         }))
     }
@@ -307,15 +300,57 @@ impl<T: Element> OpCtx<T> {
 
     /// The result `Var`: recorded with the op built by `make_op` (called only
     /// when recording, so nothing is saved otherwise), or a constant.
+    /// Under [`check_finite`](crate::check_finite) the value is scanned for
+    /// NaN and infinities here, where every op's result passes.
     pub(crate) fn finish(self, value: Rc<Tensor<T>>, make_op: impl FnOnce() -> Op<T>) -> Var<T> {
         match self.tape {
-            None => Var::from_parts(value, Origin::Constant),
+            None => {
+                check::observe(Phase::Forward, &value, || {
+                    let operands = operands(&self.ids, &self.shapes);
+                    let line = format!(
+                        "(unrecorded) {}({}) {:?}",
+                        self.op,
+                        operands
+                            .iter()
+                            .map(|o| o.node.map_or_else(|| "const".into(), |id| id.to_string()))
+                            .collect::<Vec<String>>()
+                            .join(","),
+                        value.shape()
+                    );
+                    Site {
+                        op: self.op,
+                        node: None,
+                        inputs: operands,
+                        grad_of: None,
+                        line,
+                    }
+                });
+                Var::from_parts(value, Origin::Constant)
+            }
             Some(tape) => {
                 let id = tape.borrow_mut().push(make_op(), value.shape().to_vec());
+                check::observe(Phase::Forward, &value, || Site {
+                    op: self.op,
+                    node: Some(id),
+                    inputs: operands(&self.ids, &self.shapes),
+                    grad_of: None,
+                    line: tape.borrow().line(id),
+                });
                 Var::from_parts(value, Origin::Recorded { tape, id })
             }
         }
     }
+}
+
+/// The operands of an op as the errors and reports show them.
+fn operands(ids: &[Option<NodeId>], shapes: &[Vec<usize>]) -> Vec<Operand> {
+    ids.iter()
+        .zip(shapes)
+        .map(|(node, shape)| Operand {
+            node: *node,
+            shape: shape.clone(),
+        })
+        .collect()
 }
 
 fn register_leaf<T: Element>(
