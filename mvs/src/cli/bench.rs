@@ -243,7 +243,7 @@ fn proc_stat() -> (f64, f64, f64) {
 }
 
 /// This process's CPU time (user + system, all threads) in seconds.
-fn process_cpu_s() -> f64 {
+pub fn process_cpu_s() -> f64 {
     let text = std::fs::read_to_string("/proc/self/stat").unwrap_or_default();
     // Fields after the parenthesised command name start at field 3 (state);
     // utime and stime are fields 14 and 15.

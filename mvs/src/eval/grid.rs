@@ -37,8 +37,8 @@ pub fn voxel_mean(points: &[[f32; 3]], size: f64) -> Vec<[f32; 3]> {
             sums.push(([0.0; 3], 0));
         }
         let s = &mut sums[i];
-        for a in 0..3 {
-            s.0[a] += p[a] as f64;
+        for (sum, v) in s.0.iter_mut().zip(p) {
+            *sum += *v as f64;
         }
         s.1 += 1;
     }
@@ -223,8 +223,8 @@ impl KdTree {
 
 fn box_dist2(node: &Node, q: [f32; 3]) -> f64 {
     let mut s = 0.0;
-    for a in 0..3 {
-        let v = q[a] as f64;
+    for (a, &v) in q.iter().enumerate() {
+        let v = v as f64;
         let d = if v < node.lo[a] as f64 {
             node.lo[a] as f64 - v
         } else if v > node.hi[a] as f64 {

@@ -71,7 +71,7 @@ pub fn project_pixel(
     p: [f32; 3],
 ) -> Option<(usize, usize, f64)> {
     let c = e * Vector4::new(p[0] as f64, p[1] as f64, p[2] as f64, 1.0);
-    if !(c.z > 0.0) {
+    if c.z.is_nan() || c.z <= 0.0 {
         return None;
     }
     let q = k * c.xyz();

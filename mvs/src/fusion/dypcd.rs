@@ -103,13 +103,10 @@ pub fn filter_view(
             let mut counts = [0u32; LEVELS];
             let mut sums = [0.0f32; LEVELS];
             for (maps, geometry) in sources {
-                let conf = tests.src_conf.map(|_| maps.conf);
-                let r = geometry.reproject(x, y, d, maps.depth, conf);
-                if let Some(bound) = tests.src_conf {
-                    if !(r.src_conf > bound) {
-                        continue;
-                    }
-                }
+                let conf = tests.src_conf.map(|bound| (maps.conf, bound));
+                let Some(r) = geometry.reproject(x, y, d, maps.depth, conf) else {
+                    continue; // û > 0.15 failed: no level accepts this source
+                };
                 let diff = (r.depth - d).abs();
                 let value = if tests.relative { diff / d } else { diff };
                 let Some(first) =
@@ -123,7 +120,8 @@ pub fn filter_view(
                 }
             }
             let passed = (0..geo_levels).find(|&k| counts[k] >= k as u32 + 2);
-            let never = counts[LEVELS - 1] >= s_count as u32 + 1;
+            // The official `n_10 >= S + 1` (never true: at most S sources count).
+            let never = counts[LEVELS - 1] > s_count as u32;
             let geo = passed.is_some() || (!tests.strictest_average && never);
             let level = if tests.strictest_average {
                 passed.unwrap_or(geo_levels.max(1) - 1)

@@ -37,6 +37,73 @@ pub struct MapRef<'a> {
     pub data: &'a [f32],
 }
 
+/// The bilinear footprint of position `(u, v)`: top-left neighbour and the
+/// weights, or `None` when the position is not finite or farther than one
+/// pixel outside the image (every neighbour outside: the sample is 0).
+#[derive(Debug, Clone, Copy)]
+pub struct Footprint {
+    x0: isize,
+    y0: isize,
+    wx: f64,
+    wy: f64,
+    /// All four neighbours inside the image (no bounds checks needed).
+    interior: bool,
+}
+
+impl Footprint {
+    #[inline(always)]
+    pub fn new(width: usize, height: usize, u: f32, v: f32) -> Option<Footprint> {
+        if !(u > -1.0 && v > -1.0 && u < width as f32 && v < height as f32) {
+            return None;
+        }
+        let (uf, vf) = (u as f64, v as f64);
+        // floor(u) for u > −1 without a libm call: u + 1 > 0 truncates to
+        // ⌊u⌋ + 1, and the sum is exact (u is an f32 below 2^29 in magnitude).
+        let x0 = (uf + 1.0) as isize - 1;
+        let y0 = (vf + 1.0) as isize - 1;
+        Some(Footprint {
+            x0,
+            y0,
+            wx: uf - x0 as f64,
+            wy: vf - y0 as f64,
+            interior: x0 >= 0 && y0 >= 0 && x0 + 1 < width as isize && y0 + 1 < height as isize,
+        })
+    }
+
+    /// The blend `(1−wy)·((1−wx)·a + wx·b) + wy·((1−wx)·c + wx·d)` in f64,
+    /// neighbours outside the image contributing 0, rounded to f32.
+    #[inline(always)]
+    pub fn sample(&self, map: MapRef<'_>) -> f32 {
+        let w = map.width;
+        let (a, b, c, d) = if self.interior {
+            let i = self.y0 as usize * w + self.x0 as usize;
+            (
+                map.data[i] as f64,
+                map.data[i + 1] as f64,
+                map.data[i + w] as f64,
+                map.data[i + w + 1] as f64,
+            )
+        } else {
+            let at = |yy: isize, xx: isize| -> f64 {
+                if xx >= 0 && yy >= 0 && (xx as usize) < w && (yy as usize) < map.height {
+                    map.data[yy as usize * w + xx as usize] as f64
+                } else {
+                    0.0
+                }
+            };
+            (
+                at(self.y0, self.x0),
+                at(self.y0, self.x0 + 1),
+                at(self.y0 + 1, self.x0),
+                at(self.y0 + 1, self.x0 + 1),
+            )
+        };
+        let top = (1.0 - self.wx) * a + self.wx * b;
+        let bottom = (1.0 - self.wx) * c + self.wx * d;
+        ((1.0 - self.wy) * top + self.wy * bottom) as f32
+    }
+}
+
 /// Bilinear sample of `map` at `(u, v)` (pixel centres at integer
 /// coordinates), each out-of-image neighbour contributing 0 (SPEC §9.1 step 2,
 /// the zero padding of §4.5). Positions that are not finite, or farther than
@@ -44,24 +111,7 @@ pub struct MapRef<'a> {
 /// the f32 position; the result is rounded to f32.
 #[inline]
 pub fn bilinear_zero(map: MapRef<'_>, u: f32, v: f32) -> f32 {
-    let (w, h) = (map.width as f32, map.height as f32);
-    if !(u > -1.0 && v > -1.0 && u < w && v < h) {
-        return 0.0;
-    }
-    let (uf, vf) = (u as f64, v as f64);
-    let (x0f, y0f) = (uf.floor(), vf.floor());
-    let (wx, wy) = (uf - x0f, vf - y0f);
-    let (x0, y0) = (x0f as isize, y0f as isize);
-    let at = |yy: isize, xx: isize| -> f64 {
-        if xx >= 0 && yy >= 0 && (xx as usize) < map.width && (yy as usize) < map.height {
-            map.data[yy as usize * map.width + xx as usize] as f64
-        } else {
-            0.0
-        }
-    };
-    let top = (1.0 - wx) * at(y0, x0) + wx * at(y0, x0 + 1);
-    let bottom = (1.0 - wx) * at(y0 + 1, x0) + wx * at(y0 + 1, x0 + 1);
-    ((1.0 - wy) * top + wy * bottom) as f32
+    Footprint::new(map.width, map.height, u, v).map_or(0.0, |f| f.sample(map))
 }
 
 /// A camera as the filter reads it: `K` and the world → camera `E`, both
@@ -143,22 +193,35 @@ impl PairGeometry {
 
     /// The test at reference pixel `(x, y)` with depth `depth`, against the
     /// source depth map `src_depth` and (if given) its confidence `src_conf`.
-    #[inline]
+    /// With `min_conf`, returns `None` as soon as `û > min_conf` fails (the
+    /// back-projection is then not needed).
+    #[inline(always)]
     pub fn reproject(
         &self,
         x: usize,
         y: usize,
         depth: f32,
         src_depth: MapRef<'_>,
-        src_conf: Option<MapRef<'_>>,
-    ) -> Reprojection {
+        src_conf: Option<(MapRef<'_>, f32)>,
+    ) -> Option<Reprojection> {
         let (xf, yf, d) = (x as f64, y as f64, depth as f64);
         let ap = apply(&self.a, xf, yf);
         let q = [0, 1, 2].map(|i| d * ap[i] + self.b[i]);
         let (u, v) = (q[0] / q[2], q[1] / q[2]);
         let (uf, vf) = (u as f32, v as f32);
-        let d_src = bilinear_zero(src_depth, uf, vf) as f64;
-        let conf = src_conf.map_or(0.0, |m| bilinear_zero(m, uf, vf));
+        // Depth and confidence share the footprint (same size, same position).
+        let foot = Footprint::new(src_depth.width, src_depth.height, uf, vf);
+        let conf = match (foot, src_conf) {
+            (Some(f), Some((m, _))) => f.sample(m),
+            _ => 0.0,
+        };
+        if let Some((_, bound)) = src_conf {
+            // Not `û > bound` (NaN fails too).
+            if conf.is_nan() || conf <= bound {
+                return None;
+            }
+        }
+        let d_src = foot.map_or(0.0, |f| f.sample(src_depth)) as f64;
         let bp = apply(&self.bb, u, v);
         let depth_re = d_src * bp[2] + self.c[2];
         let cp = apply(&self.cc, u, v);
@@ -167,11 +230,11 @@ impl PairGeometry {
         let xr = (qr[0] / z) as f32 as f64;
         let yr = (qr[1] / z) as f32 as f64;
         let (dx, dy) = (xr - xf, yr - yf);
-        Reprojection {
+        Some(Reprojection {
             dist: (dx * dx + dy * dy).sqrt(),
             depth: depth_re as f32,
             src_conf: conf,
-        }
+        })
     }
 }
 
@@ -231,7 +294,7 @@ mod tests {
             (39, 29, 650.0),
             (20, 15, 0.0),
         ] {
-            let fast = g.reproject(x, y, d, src, None);
+            let fast = g.reproject(x, y, d, src, None).unwrap();
             let (dist, dre) = literal(&r, &s, x as f64, y as f64, d as f64, src);
             assert!((fast.dist - dist).abs() < 1e-6, "{fast:?} vs {dist}");
             assert!((fast.depth - dre).abs() <= 1e-4 * dre.abs().max(1.0));
