@@ -5,10 +5,11 @@
 //! transcription on the same files.
 //!
 //! ```text
-//! cargo run --release -p mvs --example fuse_bench -- SCENE_DIR OUT [--sigma 0.5] [--method dypcd_dtu|dypcd] [--reuse]
+//! cargo run --release -p mvs --example fuse_bench -- SCENE_DIR OUT [--sigma 0.5] [--method dypcd_dtu|dypcd] [--reuse] [--refs N]
 //! ```
 //!
-//! `--reuse` keeps an existing OUT/<scene> (no re-preparation). Reported:
+//! `--reuse` keeps an existing OUT/<scene> (no re-preparation); `--refs N`
+//! fuses only the first N reference views of pair.txt (with all their sources). Reported:
 //! wall seconds and process CPU seconds (all threads) of `fuse_scene`; on a
 //! busy machine the CPU time is the measure (an idle 2-core machine needs
 //! at least CPU / 2 of wall time).
@@ -26,6 +27,7 @@ use std::time::Instant;
 fn main() -> ExitCode {
     let args: Vec<String> = std::env::args().skip(1).collect();
     let (mut sigma, mut method, mut pos, mut reuse) = (0.5, Method::DypcdDtu, Vec::new(), false);
+    let mut refs: Option<usize> = None;
     let mut i = 0;
     while i < args.len() {
         match args[i].as_str() {
@@ -41,6 +43,10 @@ fn main() -> ExitCode {
                 };
             }
             "--reuse" => reuse = true,
+            "--refs" => {
+                i += 1;
+                refs = args.get(i).and_then(|s| s.parse().ok());
+            }
             other => pos.push(PathBuf::from(other)),
         }
         i += 1;
@@ -50,7 +56,14 @@ fn main() -> ExitCode {
         return ExitCode::from(2);
     };
     let run = || -> mvs::Result<()> {
-        let paths = FusionPaths::new(out, scene);
+        let mut paths = FusionPaths::new(out, scene);
+        if let Some(n) = refs {
+            // The first n reference views of pair.txt (all their sources stay).
+            let mut pair = mvs::io::pair::read_pair(&paths.pair)?;
+            pair.entries.truncate(n);
+            paths.pair = out.join(format!("pair_first_{n}.txt"));
+            mvs::io::pair::write_pair(&paths.pair, &pair)?;
+        }
         let prep = Instant::now();
         if !(reuse && paths.view_dir().join("depth_est").is_dir()) {
             write_gt_as_inference(
@@ -72,7 +85,7 @@ fn main() -> ExitCode {
             "{}",
             serde_json::json!({
                 "impl": "lamvs", "method": method.name(), "views": report.views.len(),
-                "threads": rayon::current_num_threads(), "sigma": sigma,
+                "threads": rayon::current_num_threads(), "refs": refs, "sigma": sigma,
                 "points": report.cloud.points.len(), "prepare_seconds": prep, "seconds": seconds, "cpu_seconds": cpu,
             })
         );

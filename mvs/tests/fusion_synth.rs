@@ -228,3 +228,36 @@ fn bad_inputs_are_errors_naming_the_file() {
     let e = fuse_error(&tmp.path().join("nothing"), &scene_dir);
     assert!(e.contains("nothing") && e.contains("lamvs infer"), "{e}");
 }
+
+#[test]
+fn middlebury_metres_scale_the_absolute_thresholds_by_the_interval() {
+    // The temple is in metres: s = interval' / 2.65 per view, ~2.4e-4 .. 3.5e-4.
+    let scene = Path::new(env!("CARGO_MANIFEST_DIR")).join("../tests/fixtures/middlebury_temple");
+    let config = FusionConfig::new(Method::DypcdDtu);
+    let refs: Vec<usize> = (0..16).collect();
+    let scales = mvs::fusion::abs_scales(&config, &scene, &refs).unwrap();
+    for (&id, &s) in &scales.per_view {
+        let cam = mvs::io::cam::read_cam(&scene.join(format!("cams/{id:08}_cam.txt"))).unwrap();
+        let d = cam.depth.unwrap();
+        let expected = (d.num.unwrap().floor() * d.interval / 192.0 * 1.06) / 2.65;
+        assert!(
+            (s - expected).abs() <= 1e-12 * expected && s > 2e-4 && s < 4e-4,
+            "view {id}: {s}"
+        );
+    }
+    let lines = mvs::fusion::describe_thresholds(&config, &scales);
+    assert!(
+        lines.iter().any(|l| l.contains("interval' / 2.65")),
+        "{lines:?}"
+    );
+    assert!(
+        lines.iter().any(|l| l.contains("over 16 views")),
+        "{lines:?}"
+    );
+    let fixed = FusionConfig {
+        abs_scale: Some(0.001),
+        ..config
+    };
+    let scales = mvs::fusion::abs_scales(&fixed, &scene, &refs).unwrap();
+    assert!(scales.overridden && scales.per_view.values().all(|&s| s == 0.001));
+}

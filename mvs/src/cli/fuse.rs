@@ -81,7 +81,7 @@ pub struct FuseArgs {
     pub abs_diff_base: f64,
     /// dypcd_dtu: the scale s of the absolute bounds [default: per reference view
     /// interval' / 2.65, interval' from the scene's cams depth line (SPEC §8.2), so 1 on
-    /// DTU; e.g. ~2.6e-4 on the Middlebury temple, which is in metres].
+    /// DTU; 2.4e-4 .. 3.5e-4 on the Middlebury temple, which is in metres].
     #[arg(long, value_parser = parse_fraction)]
     pub abs_scale: Option<f64>,
     /// dypcd_dtu: source-confidence bound (strict >).
