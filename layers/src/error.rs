@@ -146,7 +146,7 @@ impl LayersError {
     }
 
     /// Re-labels a `<memory>` error with the file it came from.
-    pub(crate) fn at_path(self, path: &Path) -> Self {
+    pub fn at_path(self, path: &Path) -> Self {
         match self {
             LayersError::Format {
                 path: p,

@@ -8,6 +8,7 @@ pub mod cli;
 pub mod data;
 pub mod error;
 pub mod golden;
+pub mod import;
 pub mod io;
 pub mod model;
 pub mod synth;

@@ -1,0 +1,9 @@
+//! Real inputs from other tools: COLMAP sparse models ([`colmap`]),
+//! Middlebury `*_par.txt` camera files ([`middlebury`]) — both written out as
+//! the MVSNet test layout by [`scene`] — and PyTorch checkpoints of the
+//! official model ([`torch`], through a stored-zip reader [`zip`] and an
+//! allowlist unpickler [`pickle`]).
+
+pub mod pickle;
+pub mod torch;
+pub mod zip;
