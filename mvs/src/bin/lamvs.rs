@@ -56,6 +56,10 @@ enum Command {
     /// synthetic inputs; one JSON line per case, with the field names of the
     /// PyTorch reference script ref/bench_torch.py.
     Bench(mvs::cli::bench::BenchArgs),
+    /// Import real inputs: a COLMAP sparse model or Middlebury `*_par.txt`
+    /// cameras (to the MVSNet test layout), or an official PyTorch checkpoint
+    /// (to safetensors).
+    Import(mvs::cli::import::ImportArgs),
 }
 
 #[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
@@ -191,6 +195,7 @@ fn main() -> ExitCode {
         Command::Forward(args) => return mvs::cli::forward::run(&args),
         Command::Demo(args) => mvs::cli::demo::run(&args),
         Command::Bench(args) => return mvs::cli::bench::run(&args),
+        Command::Import(args) => mvs::cli::import::run(&args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -56,7 +56,7 @@ pub struct DemoArgs {
     pub quiet: bool,
 }
 
-fn progress(len: u64, quiet: bool, template: &str) -> ProgressBar {
+pub(crate) fn progress(len: u64, quiet: bool, template: &str) -> ProgressBar {
     let bar = if quiet {
         ProgressBar::hidden()
     } else {

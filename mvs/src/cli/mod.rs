@@ -4,6 +4,7 @@
 pub mod bench;
 pub mod demo;
 pub mod forward;
+pub mod import;
 
 /// Parses an image size `HxW` (e.g. `128x160`) for `--size` options.
 pub fn parse_size(text: &str) -> Result<(usize, usize), String> {

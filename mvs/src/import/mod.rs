@@ -4,6 +4,9 @@
 //! official model ([`torch`], through a stored-zip reader [`zip`] and an
 //! allowlist unpickler [`pickle`]).
 
+pub mod colmap;
+pub mod middlebury;
 pub mod pickle;
+pub mod scene;
 pub mod torch;
 pub mod zip;
