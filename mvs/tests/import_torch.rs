@@ -132,3 +132,38 @@ fn truncated_and_corrupted_checkpoints_are_errors() {
     }
     std::fs::remove_dir_all(&dir).ok();
 }
+
+/// `lamvs import torch` writes the same tensors as the golden safetensors.
+#[test]
+fn cli_converts_a_checkpoint_to_safetensors() {
+    let dir = std::env::temp_dir().join(format!("lamvs_torch_cli_{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let out = dir.join("w.safetensors");
+    let run = std::process::Command::new(env!("CARGO_BIN_EXE_lamvs"))
+        .args(["import", "torch"])
+        .arg(fixture("lamvsnet_official.ckpt"))
+        .arg("--out")
+        .arg(&out)
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&run.stdout);
+    assert!(run.status.success(), "{stdout}{}", String::from_utf8_lossy(&run.stderr));
+    assert!(stdout.contains("loaded strictly: 241 tensors, 926312 trainable parameters"), "{stdout}");
+    let ours = safetensors::read(&out).unwrap();
+    let theirs = safetensors::read(golden().join("weights.safetensors")).unwrap();
+    assert_eq!(ours.tensors.len(), theirs.tensors.len());
+    for (name, array) in &ours.tensors {
+        assert_eq!(theirs.get(name), Some(array), "{name}");
+    }
+    let bad = std::process::Command::new(env!("CARGO_BIN_EXE_lamvs"))
+        .args(["import", "torch"])
+        .arg(fixture("malicious.ckpt"))
+        .arg("--out")
+        .arg(dir.join("evil.safetensors"))
+        .output()
+        .unwrap();
+    assert!(!bad.status.success());
+    assert!(String::from_utf8_lossy(&bad.stderr).contains("posix.system"));
+    assert!(!dir.join("evil.safetensors").exists());
+    std::fs::remove_dir_all(&dir).ok();
+}
