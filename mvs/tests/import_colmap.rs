@@ -27,9 +27,13 @@ fn temple() -> PathBuf {
 }
 
 fn import(sparse: &Path) -> ImportedScene {
-    colmap_scene(sparse, &temple().join("images"), &ColmapImportConfig::default())
-        .unwrap()
-        .0
+    colmap_scene(
+        sparse,
+        &temple().join("images"),
+        &ColmapImportConfig::default(),
+    )
+    .unwrap()
+    .0
 }
 
 fn tmp(name: &str) -> PathBuf {
@@ -59,12 +63,19 @@ fn similarity_residuals(x: &[Vector3<f64>], y: &[Vector3<f64>]) -> Vec<f64> {
         d[(2, 2)] = -1.0;
     }
     let r = u * d * vt;
-    let s = (svd.singular_values.as_slice().iter().zip([d[(0, 0)], d[(1, 1)], d[(2, 2)]]))
-        .map(|(sv, di)| sv * di)
-        .sum::<f64>()
+    let s = (svd
+        .singular_values
+        .as_slice()
+        .iter()
+        .zip([d[(0, 0)], d[(1, 1)], d[(2, 2)]]))
+    .map(|(sv, di)| sv * di)
+    .sum::<f64>()
         / var_x;
     let t = my - s * r * mx;
-    x.iter().zip(y).map(|(a, b)| (s * r * a + t - b).norm()).collect()
+    x.iter()
+        .zip(y)
+        .map(|(a, b)| (s * r * a + t - b).norm())
+        .collect()
 }
 
 /// Centre errors after the similarity fit equal the ones sfm_report.json
@@ -121,7 +132,8 @@ fn imported_cameras_reproject_onto_keypoints_minus_half_a_pixel() {
         for &(image_id, idx) in &p.track {
             let im = &model.images[&image_id];
             let v = by_name[&im.name];
-            let xc = v.extrinsic.fixed_view::<3, 3>(0, 0) * x + v.extrinsic.fixed_view::<3, 1>(0, 3);
+            let xc =
+                v.extrinsic.fixed_view::<3, 3>(0, 0) * x + v.extrinsic.fixed_view::<3, 1>(0, 3);
             let q = v.intrinsic * xc;
             let kp = im.points2d[idx as usize];
             let d = Vector3::new(q[0] / q[2] - (kp.x - 0.5), q[1] / q[2] - (kp.y - 0.5), 0.0);
@@ -131,9 +143,15 @@ fn imported_cameras_reproject_onto_keypoints_minus_half_a_pixel() {
         }
     }
     let (bias, mean) = (sum / n, sum_abs / n);
-    println!("reprojection: mean {mean:.3} px, bias ({:.3}, {:.3}) px over {n} observations", bias[0], bias[1]);
+    println!(
+        "reprojection: mean {mean:.3} px, bias ({:.3}, {:.3}) px over {n} observations",
+        bias[0], bias[1]
+    );
     assert!(mean < 0.3, "mean reprojection error {mean}");
-    assert!(bias.norm() < 0.05, "bias {bias} (a 0.5 px convention error shows here)");
+    assert!(
+        bias.norm() < 0.05,
+        "bias {bias} (a 0.5 px convention error shows here)"
+    );
 }
 
 #[test]
@@ -177,14 +195,28 @@ fn temple_depth_ranges_cover_the_object() {
             .unwrap()
             .depth
             .unwrap();
-        let (lo, hi) = (v.depth.depth_min * scale, v.depth.depth_max.unwrap() * scale);
+        let (lo, hi) = (
+            v.depth.depth_min * scale,
+            v.depth.depth_max.unwrap() * scale,
+        );
         let (glo, ghi) = (g.depth_min, g.depth_max.unwrap());
         let covered = (hi.min(ghi) - lo.max(glo)) / (ghi - glo);
-        assert!(covered > 0.7, "view {id}: [{lo:.4}, {hi:.4}] covers {covered:.2} of GT [{glo:.4}, {ghi:.4}]");
+        assert!(
+            covered > 0.7,
+            "view {id}: [{lo:.4}, {hi:.4}] covers {covered:.2} of GT [{glo:.4}, {ghi:.4}]"
+        );
         let width = (hi - lo) / (ghi - glo);
-        assert!((0.8..1.5).contains(&width), "view {id}: range {} vs GT {}", hi - lo, ghi - glo);
+        assert!(
+            (0.8..1.5).contains(&width),
+            "view {id}: range {} vs GT {}",
+            hi - lo,
+            ghi - glo
+        );
         assert_eq!(v.depth.num, Some(192.0));
-        assert!((v.depth.depth_min + 192.0 * v.depth.interval - v.depth.depth_max.unwrap()).abs() < 1e-9);
+        assert!(
+            (v.depth.depth_min + 192.0 * v.depth.interval - v.depth.depth_max.unwrap()).abs()
+                < 1e-9
+        );
     }
 }
 
@@ -200,11 +232,21 @@ fn bin_and_text_twins_import_identically() {
     write_scene(&da, &a, &|| ()).unwrap();
     write_scene(&db, &b, &|| ()).unwrap();
     for id in 0..16 {
-        for f in [format!("cams/{id:08}_cam.txt"), format!("images/{id:08}.png")] {
-            assert_eq!(std::fs::read(da.join(&f)).unwrap(), std::fs::read(db.join(&f)).unwrap(), "{f}");
+        for f in [
+            format!("cams/{id:08}_cam.txt"),
+            format!("images/{id:08}.png"),
+        ] {
+            assert_eq!(
+                std::fs::read(da.join(&f)).unwrap(),
+                std::fs::read(db.join(&f)).unwrap(),
+                "{f}"
+            );
         }
     }
-    assert_eq!(std::fs::read(da.join("pair.txt")).unwrap(), std::fs::read(db.join("pair.txt")).unwrap());
+    assert_eq!(
+        std::fs::read(da.join("pair.txt")).unwrap(),
+        std::fs::read(db.join("pair.txt")).unwrap()
+    );
     // Pinhole images are copied bit for bit; the written scene reads back.
     assert_eq!(
         std::fs::read(da.join("images/00000003.png")).unwrap(),
@@ -256,13 +298,19 @@ fn edited_model(name: &str, edit: impl Fn(&str, String) -> String) -> PathBuf {
 fn unknown_camera_models_are_named() {
     let dir = edited_model("fisheye", |f, t| {
         if f == "cameras.txt" {
-            t.replace("PINHOLE 640 480 1520.4000000000001 1525.9000000000001", "OPENCV_FISHEYE 640 480 1520.4 1525.9")
+            t.replace(
+                "PINHOLE 640 480 1520.4000000000001 1525.9000000000001",
+                "OPENCV_FISHEYE 640 480 1520.4 1525.9",
+            )
         } else {
             t
         }
     });
     let e = ColmapModel::read(&dir).unwrap_err().to_string();
-    assert!(e.contains("cameras.txt line 4") && e.contains("OPENCV_FISHEYE is not supported"), "{e}");
+    assert!(
+        e.contains("cameras.txt line 4") && e.contains("OPENCV_FISHEYE is not supported"),
+        "{e}"
+    );
     // BIN: model id 5 (OPENCV_FISHEYE).
     let bdir = tmp("fisheye_bin");
     for f in ["cameras.bin", "images.bin", "points3D.bin"] {
@@ -298,7 +346,10 @@ fn images_missing_from_the_folder_are_listed() {
     let e = colmap_scene(&text_model(), &images, &ColmapImportConfig::default())
         .unwrap_err()
         .to_string();
-    assert!(e.contains("12 of the model's 16 images are not in this folder: 00000003.png"), "{e}");
+    assert!(
+        e.contains("12 of the model's 16 images are not in this folder: 00000003.png"),
+        "{e}"
+    );
     std::fs::remove_dir_all(&images).ok();
 }
 
@@ -326,19 +377,35 @@ fn images_without_points_are_skipped_and_weak_points_ignored() {
                 keep.join(" ")
             })
             // A point seen by one image, and one listed twice by the same image.
-            .chain(["99001 0 0 3 1 2 3 0.5 1 0".to_string(), "99002 0 0 3 1 2 3 0.5 2 0 2 0".to_string()])
+            .chain([
+                "99001 0 0 3 1 2 3 0.5 1 0".to_string(),
+                "99002 0 0 3 1 2 3 0.5 2 0 2 0".to_string(),
+            ])
             .collect::<Vec<_>>()
             .join("\n")
     });
-    let (scene, report) = colmap_scene(&dir, &temple().join("images"), &ColmapImportConfig::default()).unwrap();
+    let (scene, report) = colmap_scene(
+        &dir,
+        &temple().join("images"),
+        &ColmapImportConfig::default(),
+    )
+    .unwrap();
     assert_eq!(scene.views.len(), 15);
     assert_eq!(scene.skipped.len(), 1);
     assert_eq!(scene.skipped[0].0, "00000010.png");
-    assert!(scene.skipped[0].1.contains("no depth range"), "{}", scene.skipped[0].1);
+    assert!(
+        scene.skipped[0].1.contains("no depth range"),
+        "{}",
+        scene.skipped[0].1
+    );
     assert_eq!(report.points_ignored, 2);
     assert_eq!(scene.views[10].name, "00000011.png");
     assert_eq!(scene.pair.entries.len(), 15);
-    assert!(scene.pair.entries.iter().all(|e| e.sources.iter().all(|&(s, _)| s < 15)));
+    assert!(scene
+        .pair
+        .entries
+        .iter()
+        .all(|e| e.sources.iter().all(|&(s, _)| s < 15)));
     // A track naming an image the model lacks is an error naming the point.
     let dir2 = edited_model("bad_track", |f, t| {
         if f != "points3D.txt" {
@@ -351,7 +418,9 @@ fn images_without_points_are_skipped_and_weak_points_ignored() {
         lines[first] = tok.join(" ");
         lines.join("\n")
     });
-    let e = ColmapModel::read(&dir2).err().expect("a track naming image 99 must fail").to_string();
+    let e = ColmapModel::read(&dir2)
+        .expect_err("a track naming image 99 must fail")
+        .to_string();
     assert!(e.contains("point 1 is observed by image 99"), "{e}");
     std::fs::remove_dir_all(&dir).ok();
     std::fs::remove_dir_all(&dir2).ok();
@@ -374,7 +443,10 @@ fn undistortion_moves_features_to_the_pinhole_projection() {
     for cam in [
         camera(CameraModel::SimpleRadial, vec![80.0, 48.3, 31.6, -0.25]),
         camera(CameraModel::Radial, vec![80.0, 48.3, 31.6, -0.2, 0.05]),
-        camera(CameraModel::Opencv, vec![80.0, 84.0, 47.1, 32.4, -0.2, 0.04, 0.003, -0.002]),
+        camera(
+            CameraModel::Opencv,
+            vec![80.0, 84.0, 47.1, 32.4, -0.2, 0.04, 0.003, -0.002],
+        ),
     ] {
         assert!(!cam.is_pinhole());
         let (fx, fy, cx, cy) = cam.focal_center();

@@ -59,13 +59,23 @@ fn temple_par_file_gives_the_committed_cameras() {
     write_scene(&out, &scene, &|| ()).unwrap();
     for k in 0..16 {
         let ours = read_cam(&out.join(format!("cams/{k:08}_cam.txt"))).unwrap();
-        let gt = read_cam(&fixtures().join(format!("middlebury_temple/cams/{k:08}_cam.txt"))).unwrap();
-        assert!((ours.extrinsic - gt.extrinsic).abs().max() < 1e-11, "view {k} extrinsic");
+        let gt =
+            read_cam(&fixtures().join(format!("middlebury_temple/cams/{k:08}_cam.txt"))).unwrap();
+        assert!(
+            (ours.extrinsic - gt.extrinsic).abs().max() < 1e-11,
+            "view {k} extrinsic"
+        );
         assert_eq!(ours.intrinsic, gt.intrinsic, "view {k} K");
         let (a, b) = (ours.depth.unwrap(), gt.depth.unwrap());
         // The committed cams print 9 significant digits.
-        assert!((a.depth_min - b.depth_min).abs() < 1e-8, "view {k}: {a:?} vs {b:?}");
-        assert!((a.depth_max.unwrap() - b.depth_max.unwrap()).abs() < 1e-8, "view {k}");
+        assert!(
+            (a.depth_min - b.depth_min).abs() < 1e-8,
+            "view {k}: {a:?} vs {b:?}"
+        );
+        assert!(
+            (a.depth_max.unwrap() - b.depth_max.unwrap()).abs() < 1e-8,
+            "view {k}"
+        );
         assert!((a.interval - b.interval).abs() < 1e-11, "view {k}");
         assert_eq!(a.num, Some(192.0));
         assert_eq!(
@@ -112,6 +122,9 @@ fn depth_range_option_and_bad_files() {
     let e = middlebury_scene(&par, &imgs, &config(MiddleburyDepth::Range(0.45, 0.7)))
         .unwrap_err()
         .to_string();
-    assert!(e.contains("1 of the 16 images") && e.contains("templeSR0004.png"), "{e}");
+    assert!(
+        e.contains("1 of the 16 images") && e.contains("templeSR0004.png"),
+        "{e}"
+    );
     std::fs::remove_dir_all(&imgs).ok();
 }

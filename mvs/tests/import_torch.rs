@@ -43,14 +43,20 @@ fn official_checkpoint_matches_safetensors_forward() {
 
     let mut from_ckpt = LamvsNet::<f32>::new(LamvsConfig::default(), 1).unwrap();
     load_into(from_ckpt.params_mut(), &ckpt, &path).unwrap();
-    let mut from_st =
-        LamvsNet::<f32>::from_safetensors(golden().join("weights.safetensors"), LamvsConfig::default())
-            .unwrap();
+    let mut from_st = LamvsNet::<f32>::from_safetensors(
+        golden().join("weights.safetensors"),
+        LamvsConfig::default(),
+    )
+    .unwrap();
     let inputs = GoldenCase::open(golden()).unwrap().inputs().unwrap();
     let a = from_ckpt.forward(&inputs, Mode::Eval).unwrap();
     let b = from_st.forward(&inputs, Mode::Eval).unwrap();
     for s in 0..3 {
-        assert_eq!(a.stages[s].depth.data(), b.stages[s].depth.data(), "stage {s} depth");
+        assert_eq!(
+            a.stages[s].depth.data(),
+            b.stages[s].depth.data(),
+            "stage {s} depth"
+        );
         assert_eq!(
             a.stages[s].confidence.data(),
             b.stages[s].confidence.data(),
@@ -87,13 +93,18 @@ fn data_parallel_checkpoint_with_optimizer_state() {
         get("transposed").data,
         ArrayData::F32(vec![0.0, 3.0, 1.0, 4.0, 2.0, 5.0])
     );
-    assert_eq!(get("halves").data, ArrayData::F32(vec![1.5, -2.25, 65504.0]));
+    assert_eq!(
+        get("halves").data,
+        ArrayData::F32(vec![1.5, -2.25, 65504.0])
+    );
     assert!(matches!(get("bn.num_batches_tracked").data, ArrayData::I64(ref v) if v == &[1]));
 }
 
 #[test]
 fn foreign_globals_are_refused_by_name() {
-    let e = read_checkpoint(&fixture("malicious.ckpt")).unwrap_err().to_string();
+    let e = read_checkpoint(&fixture("malicious.ckpt"))
+        .unwrap_err()
+        .to_string();
     assert!(e.contains("global `posix.system` is not allowed"), "{e}");
     assert!(e.contains("nothing in it was executed"), "{e}");
     assert!(!std::path::Path::new("LAMVS_PWNED").exists());
@@ -101,13 +112,17 @@ fn foreign_globals_are_refused_by_name() {
 
 #[test]
 fn legacy_format_and_wrong_models_are_clear_errors() {
-    let e = read_checkpoint(&fixture("legacy.ckpt")).unwrap_err().to_string();
+    let e = read_checkpoint(&fixture("legacy.ckpt"))
+        .unwrap_err()
+        .to_string();
     assert!(e.contains("legacy"), "{e}");
     // A checkpoint of another model fails the strict load, naming tensors.
     let path = fixture("small_ddp.ckpt");
     let ckpt = read_checkpoint(&path).unwrap();
     let mut net = LamvsNet::<f32>::new(LamvsConfig::default(), 0).unwrap();
-    let e = load_into(net.params_mut(), &ckpt, &path).unwrap_err().to_string();
+    let e = load_into(net.params_mut(), &ckpt, &path)
+        .unwrap_err()
+        .to_string();
     assert!(e.contains("small_ddp.ckpt"), "{e}");
     assert!(e.contains("feature.conv0.0.conv.weight"), "{e}");
 }
@@ -147,8 +162,15 @@ fn cli_converts_a_checkpoint_to_safetensors() {
         .output()
         .unwrap();
     let stdout = String::from_utf8_lossy(&run.stdout);
-    assert!(run.status.success(), "{stdout}{}", String::from_utf8_lossy(&run.stderr));
-    assert!(stdout.contains("loaded strictly: 241 tensors, 926312 trainable parameters"), "{stdout}");
+    assert!(
+        run.status.success(),
+        "{stdout}{}",
+        String::from_utf8_lossy(&run.stderr)
+    );
+    assert!(
+        stdout.contains("loaded strictly: 241 tensors, 926312 trainable parameters"),
+        "{stdout}"
+    );
     let ours = safetensors::read(&out).unwrap();
     let theirs = safetensors::read(golden().join("weights.safetensors")).unwrap();
     assert_eq!(ours.tensors.len(), theirs.tensors.len());

@@ -137,10 +137,16 @@ fn parse_list(text: &str, n: usize) -> std::result::Result<Vec<f64>, String> {
     let v: Vec<f64> = text
         .split([',', ' '])
         .filter(|s| !s.is_empty())
-        .map(|s| s.trim().parse::<f64>().map_err(|_| format!("`{s}` is not a number")))
+        .map(|s| {
+            s.trim()
+                .parse::<f64>()
+                .map_err(|_| format!("`{s}` is not a number"))
+        })
         .collect::<std::result::Result<_, _>>()?;
     if v.len() != n || v.iter().any(|x| !x.is_finite()) {
-        return Err(format!("expected {n} comma-separated finite numbers, got `{text}`"));
+        return Err(format!(
+            "expected {n} comma-separated finite numbers, got `{text}`"
+        ));
     }
     Ok(v)
 }
@@ -170,7 +176,11 @@ fn print_scene(scene: &ImportedScene) {
         println!("skipped {name}: {why}");
     }
     if let (Some(first), Some(last)) = (
-        scene.views.iter().map(|v| v.depth.depth_min).reduce(f64::min),
+        scene
+            .views
+            .iter()
+            .map(|v| v.depth.depth_min)
+            .reduce(f64::min),
         scene
             .views
             .iter()
@@ -268,7 +278,10 @@ fn torch(a: &TorchArgs) -> Result<()> {
         .iter()
         .find(|(n, _)| n == "cost_regularization.0.conv0.conv.weight")
         .map(|(_, t)| t.shape.clone());
-    let has_late = ckpt.tensors.iter().any(|(n, _)| n.starts_with("cost_aggregation."));
+    let has_late = ckpt
+        .tensors
+        .iter()
+        .any(|(n, _)| n.starts_with("cost_aggregation."));
     let mut config = LamvsConfig::default();
     if !has_late {
         config.aggregation = Aggregation::Variance;
@@ -294,7 +307,9 @@ fn torch(a: &TorchArgs) -> Result<()> {
         } else {
             String::new()
         },
-        ckpt.epoch.map(|e| e.to_string()).unwrap_or_else(|| "-".into())
+        ckpt.epoch
+            .map(|e| e.to_string())
+            .unwrap_or_else(|| "-".into())
     );
     println!(
         "loaded strictly: {} tensors, {} trainable parameters ({:?} aggregation, N_t = {}); wrote {}",

@@ -272,8 +272,11 @@ impl Image {
         let r = UnitQuaternion::from_quaternion(Quaternion::new(w, x, y, z)).to_rotation_matrix();
         let mut e = Matrix4::identity();
         e.fixed_view_mut::<3, 3>(0, 0).copy_from(r.matrix());
-        e.fixed_view_mut::<3, 1>(0, 3)
-            .copy_from(&Vector3::new(self.tvec[0], self.tvec[1], self.tvec[2]));
+        e.fixed_view_mut::<3, 1>(0, 3).copy_from(&Vector3::new(
+            self.tvec[0],
+            self.tvec[1],
+            self.tvec[2],
+        ));
         e
     }
 }
@@ -413,14 +416,22 @@ fn token<T: std::str::FromStr>(
         MvsError::parse(
             path,
             format!("line {line}"),
-            format!("expected {what} as value {}, the line has {}", k + 1, tokens.len()),
+            format!(
+                "expected {what} as value {}, the line has {}",
+                k + 1,
+                tokens.len()
+            ),
         )
     })?;
     t.parse::<T>().map_err(|_| {
         MvsError::parse(
             path,
             format!("line {line}"),
-            format!("expected {what} as value {}, got `{}`", k + 1, crate::io::cam::shorten(t)),
+            format!(
+                "expected {what} as value {}, got `{}`",
+                k + 1,
+                crate::io::cam::shorten(t)
+            ),
         )
     })
 }
@@ -451,7 +462,9 @@ fn camera_from_parts(
         return Err(MvsError::parse(
             path,
             location,
-            format!("camera {id}: image size {width} x {height} (expected 1 to 2^20 pixels a side)"),
+            format!(
+                "camera {id}: image size {width} x {height} (expected 1 to 2^20 pixels a side)"
+            ),
         ));
     }
     let camera = Camera {
@@ -484,9 +497,8 @@ fn read_cameras_text(path: &Path) -> Result<BTreeMap<u32, Camera>> {
         let t: Vec<&str> = line.split_whitespace().collect();
         let id: u32 = token(path, n, &t, 0, "CAMERA_ID")?;
         let name = t.get(1).copied().unwrap_or("");
-        let model = CameraModel::from_name(name).ok_or_else(|| {
-            MvsError::parse(path, format!("line {n}"), unsupported_model(name))
-        })?;
+        let model = CameraModel::from_name(name)
+            .ok_or_else(|| MvsError::parse(path, format!("line {n}"), unsupported_model(name)))?;
         let width: u64 = token(path, n, &t, 2, "WIDTH")?;
         let height: u64 = token(path, n, &t, 3, "HEIGHT")?;
         if t.len() != 4 + model.num_params() {
@@ -506,7 +518,11 @@ fn read_cameras_text(path: &Path) -> Result<BTreeMap<u32, Camera>> {
             .collect::<Result<Vec<_>>>()?;
         let cam = camera_from_parts(path, format!("line {n}"), id, model, width, height, params)?;
         if cameras.insert(id, cam).is_some() {
-            return Err(MvsError::parse(path, format!("line {n}"), format!("camera {id} appears twice")));
+            return Err(MvsError::parse(
+                path,
+                format!("line {n}"),
+                format!("camera {id} appears twice"),
+            ));
         }
     }
     Ok(cameras)
@@ -534,7 +550,11 @@ fn read_images_text(path: &Path) -> Result<BTreeMap<u32, Image>> {
         }
         let camera_id: u32 = token(path, *n, &t, 8, "CAMERA_ID")?;
         if t.len() < 10 {
-            return Err(MvsError::parse(path, format!("line {n}"), "expected NAME as value 10"));
+            return Err(MvsError::parse(
+                path,
+                format!("line {n}"),
+                "expected NAME as value 10",
+            ));
         }
         // Names may contain spaces: everything after CAMERA_ID.
         let name = line
@@ -544,7 +564,11 @@ fn read_images_text(path: &Path) -> Result<BTreeMap<u32, Image>> {
             .trim()
             .to_string();
         if q.iter().map(|v| v * v).sum::<f64>() < 1e-12 {
-            return Err(MvsError::parse(path, format!("line {n}"), format!("image {id}: zero quaternion")));
+            return Err(MvsError::parse(
+                path,
+                format!("line {n}"),
+                format!("image {id}: zero quaternion"),
+            ));
         }
         // The keypoint line follows (it may be empty).
         let (pn, pline) = match lines.get(k) {
@@ -559,11 +583,14 @@ fn read_images_text(path: &Path) -> Result<BTreeMap<u32, Image>> {
         };
         k += 1;
         let p: Vec<&str> = pline.split_whitespace().collect();
-        if p.len() % 3 != 0 {
+        if !p.len().is_multiple_of(3) {
             return Err(MvsError::parse(
                 path,
                 format!("line {pn}"),
-                format!("POINTS2D needs triples `X Y POINT3D_ID`; the line has {} values", p.len()),
+                format!(
+                    "POINTS2D needs triples `X Y POINT3D_ID`; the line has {} values",
+                    p.len()
+                ),
             ));
         }
         let mut points2d = Vec::with_capacity(p.len() / 3);
@@ -593,7 +620,11 @@ fn read_images_text(path: &Path) -> Result<BTreeMap<u32, Image>> {
             points2d,
         };
         if images.insert(id, image).is_some() {
-            return Err(MvsError::parse(path, format!("line {n}"), format!("image {id} appears twice")));
+            return Err(MvsError::parse(
+                path,
+                format!("line {n}"),
+                format!("image {id} appears twice"),
+            ));
         }
     }
     Ok(images)
@@ -616,7 +647,7 @@ fn read_points_text(path: &Path) -> Result<BTreeMap<u64, Point3D>> {
             *v = token(path, n, &t, 4 + i, "a colour 0..255")?;
         }
         let error: f64 = token(path, n, &t, 7, "ERROR")?;
-        if t.len() % 2 != 0 {
+        if !t.len().is_multiple_of(2) {
             return Err(MvsError::parse(
                 path,
                 format!("line {n}"),
@@ -638,7 +669,11 @@ fn read_points_text(path: &Path) -> Result<BTreeMap<u64, Point3D>> {
             track,
         };
         if points.insert(id, point).is_some() {
-            return Err(MvsError::parse(path, format!("line {n}"), format!("point {id} appears twice")));
+            return Err(MvsError::parse(
+                path,
+                format!("line {n}"),
+                format!("point {id} appears twice"),
+            ));
         }
     }
     Ok(points)
@@ -716,7 +751,10 @@ impl<'a> Bin<'a> {
             return Err(MvsError::parse(
                 self.path,
                 format!("byte {}", self.pos),
-                format!("{} bytes after the last record", self.bytes.len() - self.pos),
+                format!(
+                    "{} bytes after the last record",
+                    self.bytes.len() - self.pos
+                ),
             ));
         }
         Ok(())
@@ -743,7 +781,11 @@ fn read_cameras_binary(path: &Path) -> Result<BTreeMap<u32, Camera>> {
                 .and_then(|i| MODEL_NAMES.get(i).copied())
                 .map(str::to_string)
                 .unwrap_or_else(|| format!("id {model_id}"));
-            MvsError::parse(path, format!("byte {at}"), format!("camera {id}: {}", unsupported_model(&name)))
+            MvsError::parse(
+                path,
+                format!("byte {at}"),
+                format!("camera {id}: {}", unsupported_model(&name)),
+            )
         })?;
         let width = b.u64(&what)?;
         let height = b.u64(&what)?;
@@ -752,7 +794,11 @@ fn read_cameras_binary(path: &Path) -> Result<BTreeMap<u32, Camera>> {
             .collect::<Result<Vec<_>>>()?;
         let cam = camera_from_parts(path, format!("byte {at}"), id, model, width, height, params)?;
         if cameras.insert(id, cam).is_some() {
-            return Err(MvsError::parse(path, format!("byte {at}"), format!("camera {id} appears twice")));
+            return Err(MvsError::parse(
+                path,
+                format!("byte {at}"),
+                format!("camera {id} appears twice"),
+            ));
         }
     }
     b.end()?;
@@ -784,14 +830,26 @@ fn read_images_binary(path: &Path) -> Result<BTreeMap<u32, Image>> {
         let camera_id = b.u32(&what)?;
         let rest = &bytes[b.pos..];
         let len = rest.iter().position(|&c| c == 0).ok_or_else(|| {
-            MvsError::parse(path, format!("byte {}", b.pos), format!("image {id}: name without its terminating NUL (truncated file)"))
+            MvsError::parse(
+                path,
+                format!("byte {}", b.pos),
+                format!("image {id}: name without its terminating NUL (truncated file)"),
+            )
         })?;
         let name = String::from_utf8(rest[..len].to_vec()).map_err(|_| {
-            MvsError::parse(path, format!("byte {}", b.pos), format!("image {id}: the name is not UTF-8"))
+            MvsError::parse(
+                path,
+                format!("byte {}", b.pos),
+                format!("image {id}: the name is not UTF-8"),
+            )
         })?;
         b.pos += len + 1;
         if qvec.iter().map(|v| v * v).sum::<f64>() < 1e-12 {
-            return Err(MvsError::parse(path, format!("byte {at}"), format!("image {id}: zero quaternion")));
+            return Err(MvsError::parse(
+                path,
+                format!("byte {at}"),
+                format!("image {id}: zero quaternion"),
+            ));
         }
         let m = b.count(24, &|| format!("the keypoint count of image {id}"))?;
         let mut points2d = Vec::with_capacity(m);
@@ -814,7 +872,11 @@ fn read_images_binary(path: &Path) -> Result<BTreeMap<u32, Image>> {
             points2d,
         };
         if images.insert(id, image).is_some() {
-            return Err(MvsError::parse(path, format!("byte {at}"), format!("image {id} appears twice")));
+            return Err(MvsError::parse(
+                path,
+                format!("byte {at}"),
+                format!("image {id} appears twice"),
+            ));
         }
     }
     b.end()?;
@@ -854,7 +916,11 @@ fn read_points_binary(path: &Path) -> Result<BTreeMap<u64, Point3D>> {
             track,
         };
         if points.insert(id, point).is_some() {
-            return Err(MvsError::parse(path, format!("byte {at}"), format!("point {id} appears twice")));
+            return Err(MvsError::parse(
+                path,
+                format!("byte {at}"),
+                format!("point {id} appears twice"),
+            ));
         }
     }
     b.end()?;
@@ -907,12 +973,16 @@ pub fn colmap_scene(
     use super::scene::{image_size, image_source, rank_views, ImportedScene, SceneView};
     config.depth.validate()?;
     if config.max_sources == 0 {
-        return Err(MvsError::invalid("max_sources", "need at least 1 source per view"));
+        return Err(MvsError::invalid(
+            "max_sources",
+            "need at least 1 source per view",
+        ));
     }
     let (model, format) = ColmapModel::read(sparse)?;
     let mut order: Vec<&Image> = model.images.values().collect();
     order.sort_by(|a, b| a.name.cmp(&b.name).then(a.id.cmp(&b.id)));
-    let position: BTreeMap<u32, usize> = order.iter().enumerate().map(|(k, im)| (im.id, k)).collect();
+    let position: BTreeMap<u32, usize> =
+        order.iter().enumerate().map(|(k, im)| (im.id, k)).collect();
 
     // Image files: all present, sizes as their cameras say.
     let mut missing = Vec::new();
@@ -981,7 +1051,8 @@ pub fn colmap_scene(
             skipped.push((
                 im.name.clone(),
                 if n == 0 {
-                    "it observes no 3-D point seen by 2 or more images, so it has no depth range".to_string()
+                    "it observes no 3-D point seen by 2 or more images, so it has no depth range"
+                        .to_string()
                 } else {
                     format!("none of the {n} points it observes is in front of the camera")
                 },
@@ -1002,7 +1073,15 @@ pub fn colmap_scene(
     }
     let shared: Vec<(Vector3<f64>, Vec<usize>)> = observed
         .into_iter()
-        .map(|(x, vs)| (x, vs.into_iter().filter(|&v| new_id[v] != usize::MAX).map(|v| new_id[v]).collect()))
+        .map(|(x, vs)| {
+            (
+                x,
+                vs.into_iter()
+                    .filter(|&v| new_id[v] != usize::MAX)
+                    .map(|v| new_id[v])
+                    .collect(),
+            )
+        })
         .collect();
     let centers: Vec<Vector3<f64>> = views.iter().map(|v| v.center()).collect();
     let pair = rank_views(&centers, &shared, config.max_sources);

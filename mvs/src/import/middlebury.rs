@@ -60,13 +60,20 @@ pub fn read_par(path: &Path) -> Result<Vec<ParCamera>> {
         .filter(|(_, l)| !l.is_empty())
         .collect();
     let Some(&(n0, first)) = lines.first() else {
-        return Err(MvsError::parse(path, "line 1", "expected the number of cameras, the file is empty"));
+        return Err(MvsError::parse(
+            path,
+            "line 1",
+            "expected the number of cameras, the file is empty",
+        ));
     };
     let count: usize = first.parse().map_err(|_| {
         MvsError::parse(
             path,
             format!("line {n0}"),
-            format!("expected the number of cameras, got `{}`", crate::io::cam::shorten(first)),
+            format!(
+                "expected the number of cameras, got `{}`",
+                crate::io::cam::shorten(first)
+            ),
         )
     })?;
     // The count is bounded by the lines present before anything is allocated.
@@ -74,7 +81,10 @@ pub fn read_par(path: &Path) -> Result<Vec<ParCamera>> {
         return Err(MvsError::parse(
             path,
             format!("line {n0}"),
-            format!("the file says {count} cameras but has {} camera lines", lines.len() - 1),
+            format!(
+                "the file says {count} cameras but has {} camera lines",
+                lines.len() - 1
+            ),
         ));
     }
     let mut cameras = Vec::with_capacity(count);
@@ -146,16 +156,23 @@ pub struct MiddleburyConfig {
 }
 
 /// The scene of the cameras in `par` with images from `images`.
-pub fn middlebury_scene(par: &Path, images: &Path, config: &MiddleburyConfig) -> Result<ImportedScene> {
+pub fn middlebury_scene(
+    par: &Path,
+    images: &Path,
+    config: &MiddleburyConfig,
+) -> Result<ImportedScene> {
     if config.num_depth < 2 {
         return Err(MvsError::invalid("num_depth", "need at least 2 intervals"));
     }
     if config.max_sources == 0 {
-        return Err(MvsError::invalid("max_sources", "need at least 1 source per view"));
+        return Err(MvsError::invalid(
+            "max_sources",
+            "need at least 1 source per view",
+        ));
     }
     match config.depth {
         MiddleburyDepth::BBox { min, max, margin } => {
-            if !(0..3).all(|a| min[a] < max[a]) || !(margin >= 0.0 && margin.is_finite()) {
+            if !((0..3).all(|a| min[a] < max[a]) && margin >= 0.0 && margin.is_finite()) {
                 return Err(MvsError::invalid(
                     "bbox",
                     format!("need min < max on every axis and a margin >= 0, got {min:?} {max:?} margin {margin}"),
@@ -239,7 +256,8 @@ pub fn middlebury_scene(par: &Path, images: &Path, config: &MiddleburyConfig) ->
     const GRID: usize = 16;
     match config.depth {
         MiddleburyDepth::BBox { min, max, .. } => {
-            let at = |a: usize, i: usize| min[a] + (max[a] - min[a]) * (i as f64 + 0.5) / GRID as f64;
+            let at =
+                |a: usize, i: usize| min[a] + (max[a] - min[a]) * (i as f64 + 0.5) / GRID as f64;
             for i in 0..GRID {
                 for j in 0..GRID {
                     for k in 0..GRID {

@@ -340,7 +340,7 @@ impl Machine<'_> {
     }
 
     fn set_items(&mut self, target: Value, items: Vec<Value>) -> Result<()> {
-        if items.len() % 2 != 0 {
+        if !items.len().is_multiple_of(2) {
             return Err(self.err("SETITEMS with an odd number of items"));
         }
         // Python semantics: a repeated key replaces the value in place. Only
@@ -461,7 +461,8 @@ impl Machine<'_> {
             Some(Object::Tuple(t)) => t.clone(),
             _ => return Err(self.err("persistent id is not a tuple")),
         };
-        let bad = || "expected the persistent id ('storage', torch.<dtype>Storage, key, location, numel)";
+        let bad =
+            || "expected the persistent id ('storage', torch.<dtype>Storage, key, location, numel)";
         if items.len() != 5 || self.str_of(items[0]) != Some("storage") {
             return Err(self.err(bad()));
         }
@@ -517,7 +518,9 @@ impl Machine<'_> {
                 0x8a => {
                     let n = self.length(1, "LONG1")?;
                     if n > 8 {
-                        return Err(self.err(format!("LONG1 integer of {n} bytes (more than 64 bits)")));
+                        return Err(
+                            self.err(format!("LONG1 integer of {n} bytes (more than 64 bits)"))
+                        );
                     }
                     let b = self.take(n, "LONG1")?;
                     let mut v: i64 = 0;
@@ -548,7 +551,11 @@ impl Machine<'_> {
                 b'T' | b'U' => {
                     // Python 2 `str`: bytes, read as Latin-1 text.
                     let len = self.length(if op == b'T' { 4 } else { 1 }, "a string length")?;
-                    let s: String = self.take(len, "a string")?.iter().map(|&b| b as char).collect();
+                    let s: String = self
+                        .take(len, "a string")?
+                        .iter()
+                        .map(|&b| b as char)
+                        .collect();
                     let v = self.new_obj(Object::Str(s));
                     self.stack.push(v);
                 }
@@ -662,7 +669,9 @@ impl Machine<'_> {
                     let _state = self.pop()?;
                     let target = self.top()?;
                     if !matches!(self.obj_mut(target), Some(Object::Dict(_))) {
-                        return Err(self.err("BUILD (set attributes) on something that is not a dict"));
+                        return Err(
+                            self.err("BUILD (set attributes) on something that is not a dict")
+                        );
                     }
                 }
                 b'Q' => {

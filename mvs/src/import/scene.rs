@@ -103,7 +103,7 @@ impl DepthRule {
         let hi = percentile(&z, self.percentiles.1);
         let depth_min = lo * (1.0 - self.margin);
         let depth_max = hi * (1.0 + self.margin);
-        if !(depth_max > depth_min) {
+        if depth_max.partial_cmp(&depth_min) != Some(std::cmp::Ordering::Greater) {
             return None;
         }
         Some(range_line(depth_min, depth_max, self.num_depth))
@@ -321,9 +321,26 @@ mod tests {
         assert_eq!(rule.depth_line(&[-1.0, -2.0]), None);
         let one = rule.depth_line(&[3.0]).unwrap();
         assert!((one.depth_min - 2.7).abs() < 1e-12);
-        assert_eq!(DepthRule { margin: 0.0, ..rule }.depth_line(&[3.0]), None);
-        assert!(DepthRule { margin: 1.0, ..rule }.validate().is_err());
-        assert!(DepthRule { percentiles: (50.0, 5.0), ..rule }.validate().is_err());
+        assert_eq!(
+            DepthRule {
+                margin: 0.0,
+                ..rule
+            }
+            .depth_line(&[3.0]),
+            None
+        );
+        assert!(DepthRule {
+            margin: 1.0,
+            ..rule
+        }
+        .validate()
+        .is_err());
+        assert!(DepthRule {
+            percentiles: (50.0, 5.0),
+            ..rule
+        }
+        .validate()
+        .is_err());
     }
 
     #[test]
@@ -333,7 +350,13 @@ mod tests {
             let a = deg.to_radians();
             Vector3::new(10.0 * a.sin(), 0.0, -10.0 * a.cos())
         };
-        let centers = vec![at(0.0), at(5.0), at(20.0), at(0.5), Vector3::new(0.0, 50.0, 0.0)];
+        let centers = vec![
+            at(0.0),
+            at(5.0),
+            at(20.0),
+            at(0.5),
+            Vector3::new(0.0, 50.0, 0.0),
+        ];
         let points = vec![(Vector3::zeros(), vec![0, 1, 2, 3, 3])];
         let pair = rank_views(&centers, &points, 10);
         assert_eq!(pair.entries[0].source_ids(), vec![1, 2, 3]);

@@ -80,7 +80,11 @@ pub fn read_checkpoint(path: &Path) -> Result<TorchCheckpoint> {
             return Err(MvsError::parse(
                 path,
                 "zip directory",
-                format!("{} `data.pkl` entries ({}); expected one", more.len(), more.join(", ")),
+                format!(
+                    "{} `data.pkl` entries ({}); expected one",
+                    more.len(),
+                    more.join(", ")
+                ),
             ))
         }
     };
@@ -116,10 +120,13 @@ pub fn read_checkpoint(path: &Path) -> Result<TorchCheckpoint> {
         .filter_map(|(k, v)| pickle.str(*k).map(|s| (s.to_string(), *v)))
         .collect();
     let top_level_keys: Vec<String> = top.iter().map(|(k, _)| k.clone()).collect();
-    let epoch = top.iter().find(|(k, _)| k == "epoch").and_then(|(_, v)| match v {
-        Value::Int(e) => Some(*e),
-        _ => None,
-    });
+    let epoch = top
+        .iter()
+        .find(|(k, _)| k == "epoch")
+        .and_then(|(_, v)| match v {
+            Value::Int(e) => Some(*e),
+            _ => None,
+        });
     let (state_key, state) = match ["model", "state_dict"]
         .iter()
         .find_map(|k| top.iter().find(|(name, _)| name == k))
@@ -146,7 +153,10 @@ pub fn read_checkpoint(path: &Path) -> Result<TorchCheckpoint> {
             return Err(MvsError::parse(
                 path,
                 pkl,
-                format!("a state_dict key is a {}, expected a string", pickle.type_name(*k)),
+                format!(
+                    "a state_dict key is a {}, expected a string",
+                    pickle.type_name(*k)
+                ),
             ));
         };
         let t = match pickle.object(*v) {
@@ -267,10 +277,16 @@ fn tensor_data(
     }
     let data = match t.storage.dtype {
         StorageDtype::F32 => ArrayData::F32(
-            index.iter().map(|&i| f32::from_le_bytes(get(bytes, i))).collect(),
+            index
+                .iter()
+                .map(|&i| f32::from_le_bytes(get(bytes, i)))
+                .collect(),
         ),
         StorageDtype::F64 => ArrayData::F64(
-            index.iter().map(|&i| f64::from_le_bytes(get(bytes, i))).collect(),
+            index
+                .iter()
+                .map(|&i| f64::from_le_bytes(get(bytes, i)))
+                .collect(),
         ),
         StorageDtype::F16 => ArrayData::F32(
             index
@@ -285,10 +301,16 @@ fn tensor_data(
                 .collect(),
         ),
         StorageDtype::I64 => ArrayData::I64(
-            index.iter().map(|&i| i64::from_le_bytes(get(bytes, i))).collect(),
+            index
+                .iter()
+                .map(|&i| i64::from_le_bytes(get(bytes, i)))
+                .collect(),
         ),
         StorageDtype::I32 => ArrayData::I32(
-            index.iter().map(|&i| i32::from_le_bytes(get(bytes, i))).collect(),
+            index
+                .iter()
+                .map(|&i| i32::from_le_bytes(get(bytes, i)))
+                .collect(),
         ),
         StorageDtype::I16 => ArrayData::I32(
             index
