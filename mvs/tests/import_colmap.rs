@@ -3,6 +3,7 @@
 //! `shared/data/middlebury_temple/colmap_sparse`; images and GT cams from
 //! `tests/fixtures/middlebury_temple`), its BIN twin, and broken models.
 
+use mvs::data::{MvsDataset, TestConfig, TestDataset};
 use mvs::import::colmap::{colmap_scene, Camera, CameraModel, ColmapImportConfig, ColmapModel};
 use mvs::import::scene::{write_scene, ImportedScene};
 use mvs::io::cam::read_cam;
@@ -255,6 +256,12 @@ fn bin_and_text_twins_import_identically() {
     let cam = read_cam(&da.join("cams/00000003_cam.txt")).unwrap();
     assert_eq!(cam.intrinsic, a.views[3].intrinsic);
     assert_eq!(read_pair(&da.join("pair.txt")).unwrap(), a.pair);
+    // The test-layout loader reads the written scene.
+    let ds = TestDataset::open(TestConfig::new(&da)).unwrap();
+    assert_eq!(ds.len(), 16);
+    let sample = ds.get(3, 0).unwrap();
+    assert_eq!(sample.view_ids[0], 3);
+    assert_eq!(sample.depth_values.shape(), &[192]);
     std::fs::remove_dir_all(&da).ok();
     std::fs::remove_dir_all(&db).ok();
 }
