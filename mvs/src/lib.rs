@@ -11,6 +11,7 @@ pub mod eval;
 pub mod fusion;
 pub mod golden;
 pub mod infer;
+pub mod import;
 pub mod io;
 pub mod model;
 pub mod render;

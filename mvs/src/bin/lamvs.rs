@@ -76,6 +76,10 @@ enum Command {
     Eval(mvs::cli::eval::EvalArgs),
     /// Picture of a point cloud from a camera (z-buffered splats) as PNG.
     Render(mvs::cli::render::RenderArgs),
+    /// Import real inputs: a COLMAP sparse model or Middlebury `*_par.txt`
+    /// cameras (to the MVSNet test layout), or an official PyTorch checkpoint
+    /// (to safetensors).
+    Import(mvs::cli::import::ImportArgs),
 }
 
 #[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
@@ -215,6 +219,7 @@ fn main() -> ExitCode {
         Command::Fuse(args) => mvs::cli::fuse::run(&args),
         Command::Eval(args) => mvs::cli::eval::run(&args),
         Command::Render(args) => mvs::cli::render::run(&args),
+        Command::Import(args) => mvs::cli::import::run(&args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

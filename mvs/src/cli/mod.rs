@@ -6,6 +6,7 @@ pub mod demo;
 pub mod eval;
 pub mod forward;
 pub mod fuse;
+pub mod import;
 pub mod infer;
 pub mod render;
 
