@@ -9,7 +9,7 @@
 use clap::{Args, Parser, Subcommand, ValueEnum};
 use indicatif::{ProgressBar, ProgressStyle};
 use mvs::cli::parse_size;
-use mvs::synth::{generate, total_steps, ImageFormat, Layouts, SynthConfig};
+use mvs::synth::{generate, total_steps, ImageFormat, Layouts, Rig, ShapeSet, SynthConfig};
 use std::path::PathBuf;
 use std::process::ExitCode;
 
@@ -69,6 +69,46 @@ enum Layout {
 }
 
 #[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
+enum Preset {
+    /// The original scenes: a tilted plane, spheres and boxes on a DTU-like
+    /// arc, fixed depth range, no photometric variation.
+    Basic,
+    /// The rich training corpus: --rig mixed --shapes rich --photo-textures
+    /// 0.35 --specular 0.6 --photometric 1 --scale-range 3 --depth-range
+    /// auto --noise 1.
+    Rich,
+}
+
+#[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
+enum RigArg {
+    /// DTU-like arc of 1-3 rows of views in front of the objects.
+    Arc,
+    /// Turntable ring all around the object at a latitude of 15-55 degrees.
+    Ring,
+    /// Forward-moving path through a field of objects.
+    Forward,
+    /// One of the three per seed (arc 40 %, ring 35 %, forward 25 %).
+    Mixed,
+}
+
+#[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
+enum ShapesArg {
+    /// Spheres and boxes (the arc rig keeps the original plane + 2-3 of each).
+    Basic,
+    /// Spheres, boxes, capped cylinders and cones, tori, thin poles,
+    /// occluders, height-field terrain, dark and void backgrounds.
+    Rich,
+}
+
+#[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
+enum DepthRangeArg {
+    /// Every view: --depth-min and --depth-interval.
+    Fixed,
+    /// Per view, from the visible extent of the stage (background and object boxes).
+    Auto,
+}
+
+#[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
 enum Format {
     Png,
     Jpg,
@@ -109,9 +149,41 @@ struct SynthArgs {
     /// Sub-pixel rays per axis for the colours (s x s per pixel).
     #[arg(long, default_value_t = 2)]
     supersample: usize,
-    /// Gaussian image noise, standard deviation in 8-bit levels.
-    #[arg(long, default_value_t = 0.0)]
-    noise: f64,
+    /// Gaussian image noise, standard deviation in 8-bit levels [default: 0; rich preset: 1].
+    #[arg(long)]
+    noise: Option<f64>,
+    /// Option set the options below default to.
+    #[arg(long, value_enum, default_value = "basic")]
+    preset: Preset,
+    /// Camera rig [default: arc; rich preset: mixed].
+    #[arg(long, value_enum)]
+    rig: Option<RigArg>,
+    /// Shape set [default: basic; rich preset: rich].
+    #[arg(long, value_enum)]
+    shapes: Option<ShapesArg>,
+    /// Rich shapes: objects per scene are drawn from ceil(M/2)..=M.
+    #[arg(long, default_value_t = 12)]
+    objects: usize,
+    /// Share (0..1) of rich-scene surfaces textured with an embedded
+    /// public-domain / CC0 photograph [default: 0; rich preset: 0.35].
+    #[arg(long)]
+    photo_textures: Option<f64>,
+    /// Largest Blinn-Phong specular strength of rich-scene objects
+    /// (0 = matte) [default: 0; rich preset: 0.6].
+    #[arg(long)]
+    specular: Option<f64>,
+    /// Amplitude of per-view exposure (+-30 %), white balance (+-8 %), gamma
+    /// (+-12 %) and blur (sigma up to 0.9 px) differences, 0 = none
+    /// [default: 0; rich preset: 1].
+    #[arg(long)]
+    photometric: Option<f64>,
+    /// Camera distance varies per seed by a factor in [1/R, R] (rigs other than the
+    /// basic arc) [default: 1; rich preset: 3].
+    #[arg(long)]
+    scale_range: Option<f64>,
+    /// Depth range of the camera files [default: fixed; rich preset: auto].
+    #[arg(long, value_enum)]
+    depth_range: Option<DepthRangeArg>,
     /// Layouts to write (comma-separated).
     #[arg(
         long,
@@ -141,7 +213,41 @@ fn synth(args: SynthArgs) -> mvs::Result<()> {
     config.depth_interval = args.depth_interval.unwrap_or(2.5 * args.distance / 650.0);
     config.num_depth = args.num_depth;
     config.supersample = args.supersample;
-    config.noise = args.noise;
+    let rich = args.preset == Preset::Rich;
+    let or = |v: Option<f64>, basic: f64, rich_value: f64| {
+        v.unwrap_or(if rich { rich_value } else { basic })
+    };
+    config.noise = or(args.noise, 0.0, 1.0);
+    config.rig = match args.rig {
+        Some(RigArg::Arc) => Rig::Arc,
+        Some(RigArg::Ring) => Rig::Ring,
+        Some(RigArg::Forward) => Rig::Forward,
+        Some(RigArg::Mixed) => Rig::Mixed,
+        None if rich => Rig::Mixed,
+        None => Rig::Arc,
+    };
+    config.shapes = match args.shapes {
+        Some(ShapesArg::Rich) => ShapeSet::Rich,
+        Some(ShapesArg::Basic) => ShapeSet::Basic,
+        None if rich => ShapeSet::Rich,
+        None => ShapeSet::Basic,
+    };
+    config.max_objects = args.objects;
+    config.photo_textures = or(args.photo_textures, 0.0, 0.35);
+    config.specular = or(args.specular, 0.0, 0.6);
+    config.photometric = or(args.photometric, 0.0, 1.0);
+    config.scale_range = or(args.scale_range, 1.0, 3.0);
+    config.auto_depth = match args.depth_range {
+        Some(DepthRangeArg::Auto) => true,
+        Some(DepthRangeArg::Fixed) => false,
+        None => rich,
+    };
+    if config.auto_depth && (args.depth_min.is_some() || args.depth_interval.is_some()) {
+        return Err(mvs::MvsError::invalid(
+            "depth_range",
+            "--depth-min / --depth-interval need --depth-range fixed",
+        ));
+    }
     config.layouts = Layouts {
         dtu: args.layouts.contains(&Layout::Dtu),
         test: args.layouts.contains(&Layout::Test),
@@ -169,8 +275,13 @@ fn synth(args: SynthArgs) -> mvs::Result<()> {
     let start = std::time::Instant::now();
     let names = generate(&config, &args.out, &|| bar.inc(1))?;
     bar.finish_and_clear();
+    let range = if config.auto_depth {
+        "per view (depth lines of the camera files)".to_string()
+    } else {
+        format!("{} .. {:.4}", config.depth_min, config.depth_max())
+    };
     println!(
-        "wrote {} scene(s) ({}) of {} views at {}x{} to {} in {:.1} s; valid depth {} .. {:.4}",
+        "wrote {} scene(s) ({}) of {} views at {}x{} to {} in {:.1} s; valid depth {range}",
         names.len(),
         names.join(", "),
         config.views,
@@ -178,8 +289,6 @@ fn synth(args: SynthArgs) -> mvs::Result<()> {
         width,
         args.out.display(),
         start.elapsed().as_secs_f64(),
-        config.depth_min,
-        config.depth_max()
     );
     Ok(())
 }

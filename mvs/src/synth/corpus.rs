@@ -2,7 +2,8 @@
 //!
 //! Scene `s` (`0 ≤ s < scenes`) is [`SynthScene::build`] of the template
 //! [`SynthConfig`] with seed `first_seed + s` — the same scene `lamvs synth
-//! --seed first_seed+s` writes as `scan1`. Sample `index = s · V + r`
+//! --seed first_seed+s` writes as `scan1` with the template's options (for
+//! the default template: `--preset rich --supersample 1 --score-points 500`). Sample `index = s · V + r`
 //! (`V` cameras per scene) has reference view `r`; its sources are the
 //! SPEC §5.3 training rule applied to the scene's view-selection ranking
 //! (the `pair.txt` of that scene, computed once per scene on first use and
@@ -16,8 +17,8 @@
 //! scene (to float rounding of the text camera files).
 
 use super::score::view_selection;
-use super::write::{image_noise_seed, quantise};
-use super::{lights, SynthConfig, SynthScene};
+use super::write::image_noise_seed;
+use super::{SynthConfig, SynthScene};
 use crate::data::sample::{assemble, k_f32, GroundTruth, PreparedView};
 use crate::data::views::{mix, shuffle_sources, training_sources};
 use crate::data::{MvsDataset, Sample};
@@ -52,10 +53,36 @@ pub struct CorpusConfig {
 
 impl CorpusConfig {
     /// `scenes` scenes from seed `first_seed` with `height × width` images
-    /// and `views` views per sample; 16 cameras per scene, the generator's
-    /// defaults for everything else.
+    /// and `views` views per sample; 16 cameras per scene and the rich
+    /// preset ([`SynthConfig::rich`]: mixed rigs, rich shapes, photographs,
+    /// highlights, per-view photometry and depth ranges) rendered with one
+    /// ray per pixel (4× cheaper; the per-view blur softens the edges) and
+    /// 500 view-selection points per view.
+    /// [`CorpusConfig::basic`] is the original generator instead.
     pub fn new(first_seed: u64, scenes: usize, height: usize, width: usize, views: usize) -> Self {
+        let mut synth = SynthConfig::rich(first_seed, 16, height, width);
+        synth.supersample = 1;
+        // The ranking is computed once per scene; 500 points per view rank
+        // the neighbours as well as 2000 at a quarter of the cost.
+        synth.score_points = 500;
+        Self::with_template(first_seed, scenes, views, synth)
+    }
+
+    /// As [`CorpusConfig::new`] on the original generator's scenes (basic
+    /// shapes, DTU-like arc, fixed depth range 425 … 931, 2 × 2 rays per pixel).
+    pub fn basic(
+        first_seed: u64,
+        scenes: usize,
+        height: usize,
+        width: usize,
+        views: usize,
+    ) -> Self {
         let synth = SynthConfig::new(first_seed, 16, height, width);
+        Self::with_template(first_seed, scenes, views, synth)
+    }
+
+    /// A corpus on the scene template `synth` (its seed is replaced per scene).
+    pub fn with_template(first_seed: u64, scenes: usize, views: usize, synth: SynthConfig) -> Self {
         CorpusConfig {
             first_seed,
             scenes,
@@ -189,17 +216,14 @@ impl MvsDataset for SynthCorpus {
         view_ids.extend(sources);
 
         let light = self.light(config.seed, ref_id);
-        let light_params = [lights()[light]];
+        let light_params = [scene.lights[light]];
         let (h, w) = (scene.height, scene.width);
         let mut views = Vec::with_capacity(view_ids.len());
         for &vid in &view_ids {
             let cam = scene.camera(vid)?;
             let colour = scene.render_colour(vid, &light_params)?;
-            let rgb8 = quantise(
-                &colour[0],
-                config.noise,
-                image_noise_seed(config.seed, 0, vid, light),
-            );
+            let seed = image_noise_seed(config.seed, 0, vid, light);
+            let rgb8 = scene.responses[vid].apply(&colour[0], h, w, config.noise, seed);
             // Interleaved HWC bytes → planar CHW in [0, 1], as `read_rgb`.
             let mut data = vec![0f32; 3 * h * w];
             for (i, px) in rgb8.chunks_exact(3).enumerate() {
@@ -219,9 +243,10 @@ impl MvsDataset for SynthCorpus {
                 k_stage1: k_f32(&k1),
             });
         }
+        let (depth_min, interval) = scene.depth_lines[ref_id];
         let depth_values = DepthLine {
-            depth_min: config.depth_min,
-            interval: config.depth_interval,
+            depth_min,
+            interval,
             num: None,
             depth_max: None,
         }
@@ -238,7 +263,7 @@ impl MvsDataset for SynthCorpus {
         let mask: Vec<f32> = depth
             .iter()
             .map(|&d| {
-                if d > 0.0 && scene.in_range(d) {
+                if d > 0.0 && scene.in_view_range(ref_id, d) {
                     1.0
                 } else {
                     0.0

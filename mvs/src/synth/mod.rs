@@ -16,16 +16,20 @@
 
 pub mod corpus;
 pub mod geometry;
+pub mod photometric;
 pub mod score;
+pub mod stage;
 pub mod texture;
 pub mod write;
 
 use crate::error::{MvsError, Result};
 use geometry::{Ray, Shape};
 use nalgebra::{Matrix3, Matrix4, Vector3};
+use photometric::Response;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
+pub use stage::{Rig, ShapeSet};
 use texture::Texture;
 
 pub use corpus::{CorpusConfig, SynthCorpus};
@@ -90,6 +94,27 @@ pub struct SynthConfig {
     pub test_image_format: ImageFormat,
     /// 3-D points sampled per view for the pair.txt scores. Default 2000.
     pub score_points: usize,
+    /// Camera rig. Default [`Rig::Arc`].
+    pub rig: Rig,
+    /// Shape set. Default [`ShapeSet::Basic`] (the original scenes; with
+    /// the arc rig, fixed depth range and no variation below, the output
+    /// is exactly the original generator's).
+    pub shapes: ShapeSet,
+    /// Rich shape set: objects per scene are drawn from `⌈m/2⌉ ..= m`. Default 12.
+    pub max_objects: usize,
+    /// Share of rich-scene surfaces textured with a photograph. Default 0.
+    pub photo_textures: f64,
+    /// Largest Blinn–Phong specular strength of rich-scene objects. Default 0.
+    pub specular: f64,
+    /// Amplitude of per-view exposure / white balance / gamma / blur
+    /// differences ([`photometric`]). Default 0 (none).
+    pub photometric: f64,
+    /// Camera distance varies per master seed by a factor in
+    /// `[1/r, r]` (log-uniform) for rich stages. Default 1.
+    pub scale_range: f64,
+    /// Per-view depth ranges from the stage ([`stage::depth_ranges`])
+    /// instead of `depth_min` / `depth_interval`. Default false.
+    pub auto_depth: bool,
 }
 
 impl SynthConfig {
@@ -116,7 +141,37 @@ impl SynthConfig {
             },
             test_image_format: ImageFormat::Png,
             score_points: 2000,
+            rig: Rig::Arc,
+            shapes: ShapeSet::Basic,
+            max_objects: 12,
+            photo_textures: 0.0,
+            specular: 0.0,
+            photometric: 0.0,
+            scale_range: 1.0,
+            auto_depth: false,
         }
+    }
+
+    /// The rich corpus preset: mixed rigs, the rich shape set, 35 %
+    /// photographs, specular highlights up to 0.6, photometric amplitude 1,
+    /// scale range 3, per-view depth ranges, 1 level of sensor noise.
+    pub fn rich(seed: u64, views: usize, height: usize, width: usize) -> Self {
+        let mut c = SynthConfig::new(seed, views, height, width);
+        c.rig = Rig::Mixed;
+        c.shapes = ShapeSet::Rich;
+        c.photo_textures = 0.35;
+        c.specular = 0.6;
+        c.photometric = 1.0;
+        c.scale_range = 3.0;
+        c.auto_depth = true;
+        c.noise = 1.0;
+        c
+    }
+
+    /// `true` if this configuration is the original generator (basic
+    /// shapes on the arc rig, fixed depth range).
+    fn is_basic(&self) -> bool {
+        self.shapes == ShapeSet::Basic && self.rig == Rig::Arc && !self.auto_depth
     }
 
     /// The far end of the valid depth range.
@@ -198,6 +253,27 @@ impl SynthConfig {
         if !(self.layouts.dtu || self.layouts.test || self.layouts.blended) {
             return Err(MvsError::invalid("layouts", "no layout selected"));
         }
+        if self.max_objects == 0 || self.max_objects > 200 {
+            return Err(MvsError::invalid(
+                "max_objects",
+                format!("need 1..=200, got {}", self.max_objects),
+            ));
+        }
+        for (field, v, hi) in [
+            ("photo_textures", self.photo_textures, 1.0),
+            ("specular", self.specular, 4.0),
+            ("photometric", self.photometric, 4.0),
+        ] {
+            if !(0.0..=hi).contains(&v) {
+                return Err(MvsError::invalid(field, format!("need 0..={hi}, got {v}")));
+            }
+        }
+        if !(1.0..=100.0).contains(&self.scale_range) {
+            return Err(MvsError::invalid(
+                "scale_range",
+                format!("need 1..=100, got {}", self.scale_range),
+            ));
+        }
         if self.score_points == 0 {
             return Err(MvsError::invalid(
                 "score_points",
@@ -252,13 +328,39 @@ impl SynthCamera {
     }
 }
 
-/// One directional light plus ambient term.
+/// A lighting condition: a key and a fill directional light plus an
+/// ambient term. A point `p` with unit normal `n` (facing the viewer),
+/// albedo `ρ`, material `(k_s, s)` seen along unit `v` (towards the
+/// camera) gets, for each light `i` of strength `L_i` and direction `l_i`
+/// (half vector `h_i = (l_i + v)/|l_i + v|`, Blinn–Phong):
+/// `c = ρ (ambient + Σ L_i max(0, n·l_i)) + Σ_{n·l_i > 0} L_i k_s max(0, n·h_i)^s`.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Light {
-    /// Unit vector towards the light.
+    /// Unit vector towards the key light.
     pub direction: Vector3<f64>,
     pub ambient: f64,
+    /// Key light strength.
     pub diffuse: f64,
+    /// Unit vector towards the fill light.
+    pub fill_direction: Vector3<f64>,
+    /// Fill light strength (0 in the original lights).
+    pub fill: f64,
+}
+
+/// Surface reflectance beside the albedo: Blinn–Phong specular strength
+/// and exponent.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Material {
+    pub specular: f64,
+    pub shininess: f64,
+}
+
+impl Material {
+    /// Purely Lambertian.
+    pub const MATTE: Material = Material {
+        specular: 0.0,
+        shininess: 1.0,
+    };
 }
 
 /// The 7 lighting conditions of the DTU layout (index 0 … 6): the light
@@ -270,6 +372,8 @@ pub fn lights() -> [Light; 7] {
             direction: Vector3::new(a.sin(), -0.5, -a.cos()).normalize(),
             ambient: 0.45 - 0.03 * l as f64,
             diffuse: 0.75 - 0.06 * l as f64,
+            fill_direction: Vector3::new(0.0, -1.0, 0.0),
+            fill: 0.0,
         }
     })
 }
@@ -282,6 +386,7 @@ pub const TEST_LIGHT: usize = 3;
 pub struct Object {
     pub shape: Shape,
     pub texture: Texture,
+    pub material: Material,
 }
 
 /// A scene: cameras, objects, valid depth range and image size.
@@ -291,20 +396,35 @@ pub struct SynthScene {
     pub objects: Vec<Object>,
     pub height: usize,
     pub width: usize,
-    /// Depths outside `[depth_min, depth_max]` are masked out.
+    /// The union of the views' valid depth ranges.
     pub depth_min: f64,
     pub depth_max: f64,
+    /// Per view: `(depth_min, depth_interval)` of its camera file; depths
+    /// outside `[depth_min, depth_min + (L − 1) · interval · scale]` are masked out.
+    pub depth_lines: Vec<(f64, f64)>,
+    /// Per view: the far end of that range.
+    pub view_depth_max: Vec<f64>,
+    /// The seven lighting conditions (index 0 … 6).
+    pub lights: Vec<Light>,
+    /// Per view camera response ([`photometric`]).
+    pub responses: Vec<Response>,
+    /// Bounding spheres of `objects` (`None` = unbounded), for early-outs.
+    bounds: Vec<Option<(Vector3<f64>, f64)>>,
     supersample: usize,
 }
 
 /// Rotation from an axis-angle vector (Rodrigues).
-fn rodrigues(w: Vector3<f64>) -> Matrix3<f64> {
+pub(crate) fn rodrigues(w: Vector3<f64>) -> Matrix3<f64> {
     nalgebra::Rotation3::new(w).into_inner()
 }
 
 /// Rows = camera x, y, z axes of a camera at `center` looking at `target`
 /// with image y roughly along `down` (x right, y down, z forward).
-fn look_at(center: Vector3<f64>, target: Vector3<f64>, down: Vector3<f64>) -> Matrix3<f64> {
+pub(crate) fn look_at(
+    center: Vector3<f64>,
+    target: Vector3<f64>,
+    down: Vector3<f64>,
+) -> Matrix3<f64> {
     let z = (target - center).normalize();
     let x = down.cross(&z).normalize();
     let y = z.cross(&x);
@@ -315,6 +435,9 @@ impl SynthScene {
     /// Builds scene `index` (0-based) of `config`.
     pub fn build(config: &SynthConfig, index: usize) -> Result<SynthScene> {
         config.validate()?;
+        if !config.is_basic() {
+            return Self::build_staged(config, index);
+        }
         let d = config.distance;
         let unit = d / 650.0;
         let (h, w) = (config.height, config.width);
@@ -378,15 +501,17 @@ impl SynthScene {
         let mut rng =
             ChaCha8Rng::seed_from_u64(config.seed ^ (0xA5A5_5A5A_0000_0000 + index as u64));
         let pixel = d / (2.26 * w as f64); // scene units per pixel at the look-at depth
-        let texture = |rng: &mut ChaCha8Rng| Texture {
-            seed: rng.gen(),
-            finest: 3.0 * pixel,
-            octaves: 5,
-            tint: [
-                rng.gen_range(0.5..1.0),
-                rng.gen_range(0.5..1.0),
-                rng.gen_range(0.5..1.0),
-            ],
+        let texture = |rng: &mut ChaCha8Rng| {
+            Texture::procedural(
+                rng.gen(),
+                3.0 * pixel,
+                5,
+                [
+                    rng.gen_range(0.5..1.0),
+                    rng.gen_range(0.5..1.0),
+                    rng.gen_range(0.5..1.0),
+                ],
+            )
         };
         let mut objects = Vec::new();
         let normal =
@@ -397,6 +522,7 @@ impl SynthScene {
                 normal,
             },
             texture: texture(&mut rng),
+            material: Material::MATTE,
         });
         let centre = |rng: &mut ChaCha8Rng| {
             Vector3::new(
@@ -414,6 +540,7 @@ impl SynthScene {
             objects.push(Object {
                 shape,
                 texture: texture(&mut rng),
+                material: Material::MATTE,
             });
         }
         for _ in 0..rng.gen_range(2..=3) {
@@ -436,23 +563,108 @@ impl SynthScene {
                     half,
                 },
                 texture: texture(&mut rng),
+                material: Material::MATTE,
             });
         }
-        Ok(SynthScene {
+        let n = cameras.len();
+        Ok(SynthScene::assemble(
+            config,
             cameras,
             objects,
-            height: h,
-            width: w,
-            depth_min: config.depth_min,
-            depth_max: config.depth_max(),
+            vec![(config.depth_min, config.depth_interval); n],
+            lights().to_vec(),
+        ))
+    }
+
+    /// A scene on a [`stage`]: any rig, basic or rich shapes, fixed or
+    /// per-view depth ranges.
+    fn build_staged(config: &SynthConfig, index: usize) -> Result<SynthScene> {
+        let rig = stage::resolve_rig(config.rig, config.seed);
+        let st = stage::build_stage(config, rig);
+        let mut objects = st.background.clone();
+        let mut rich = config.clone();
+        if config.shapes == ShapeSet::Basic {
+            // Spheres and boxes only, as the basic set, on this stage.
+            rich.max_objects = 6;
+        }
+        let mut extra = stage::populate(&rich, &st, index);
+        if config.shapes == ShapeSet::Basic {
+            extra.retain(|o| matches!(o.shape, Shape::Sphere { .. } | Shape::Cuboid { .. }));
+        }
+        objects.extend(extra);
+        let lines = if config.auto_depth {
+            let steps = (config.num_depth as f64 - 1.0) * config.interval_scale;
+            stage::depth_ranges(&st, config.height, config.width)
+                .into_iter()
+                .map(|(near, far)| (near, (far - near) / steps))
+                .collect()
+        } else {
+            vec![(config.depth_min, config.depth_interval); st.cameras.len()]
+        };
+        Ok(SynthScene::assemble(
+            config, st.cameras, objects, lines, st.lights,
+        ))
+    }
+
+    fn assemble(
+        config: &SynthConfig,
+        cameras: Vec<SynthCamera>,
+        objects: Vec<Object>,
+        depth_lines: Vec<(f64, f64)>,
+        lights: Vec<Light>,
+    ) -> SynthScene {
+        // The same expression as `SynthConfig::depth_max`, bit for bit.
+        let view_depth_max: Vec<f64> = depth_lines
+            .iter()
+            .map(|&(m, i)| m + (config.num_depth as f64 - 1.0) * i * config.interval_scale)
+            .collect();
+        let responses = (0..cameras.len())
+            .map(|v| Response::draw(config.seed, v, config.photometric))
+            .collect();
+        let bounds = objects.iter().map(|o| o.shape.bounds()).collect();
+        SynthScene {
+            depth_min: depth_lines
+                .iter()
+                .map(|l| l.0)
+                .fold(f64::INFINITY, f64::min),
+            depth_max: view_depth_max.iter().copied().fold(0.0, f64::max),
+            cameras,
+            objects,
+            height: config.height,
+            width: config.width,
+            depth_lines,
+            view_depth_max,
+            lights,
+            responses,
+            bounds,
             supersample: config.supersample,
-        })
+        }
+    }
+
+    /// `true` if `depth` lies in view `view`'s valid range.
+    pub fn in_view_range(&self, view: usize, depth: f64) -> bool {
+        match (self.depth_lines.get(view), self.view_depth_max.get(view)) {
+            (Some(&(lo, _)), Some(&hi)) => depth >= lo && depth <= hi,
+            _ => false,
+        }
     }
 
     /// The nearest hit of `ray` over all objects: `(t, unit normal, object)`.
     pub fn cast(&self, ray: &Ray) -> Option<(f64, Vector3<f64>, usize)> {
         let mut best: Option<(f64, Vector3<f64>, usize)> = None;
         for (i, o) in self.objects.iter().enumerate() {
+            // Early-out: the ray misses the bounding sphere or enters it
+            // beyond the nearest hit so far.
+            if let Some(Some((c, r))) = self.bounds.get(i) {
+                match geometry::sphere_span(ray, c, *r) {
+                    None => continue,
+                    Some((t0, t1)) => {
+                        if t1 <= 0.0 || best.is_some_and(|(t, _, _)| t0 > t) {
+                            continue;
+                        }
+                    }
+                }
+            }
             if let Some(hit) = o.shape.intersect(ray) {
                 let nearer = match best {
                     Some((t, _, _)) => hit.t < t,
@@ -535,12 +747,32 @@ impl SynthScene {
                             let p = ray.origin + ray.dir * t;
                             // Shade the side facing the viewer.
                             let n = if n.dot(&ray.dir) > 0.0 { -n } else { n };
-                            let albedo = self.objects[obj].texture.albedo(&p);
+                            let object = &self.objects[obj];
+                            let albedo = object.texture.albedo_at(&p, &n);
+                            let m = object.material;
+                            let view_dir = -ray.dir.normalize();
                             for (l, light) in lights.iter().enumerate() {
-                                let shade = light.ambient
-                                    + light.diffuse * n.dot(&light.direction).max(0.0);
+                                let mut shade = light.ambient;
+                                let mut highlight = 0.0;
+                                for (dir, strength) in [
+                                    (light.direction, light.diffuse),
+                                    (light.fill_direction, light.fill),
+                                ] {
+                                    let lambert = n.dot(&dir);
+                                    if strength <= 0.0 || lambert <= 0.0 {
+                                        continue;
+                                    }
+                                    shade += strength * lambert;
+                                    if m.specular > 0.0 {
+                                        let half = (dir + view_dir).normalize();
+                                        highlight += strength
+                                            * m.specular
+                                            * n.dot(&half).max(0.0).powf(m.shininess);
+                                    }
+                                }
                                 for c in 0..3 {
-                                    row[l][3 * x + c] += albedo[c] * shade / (s * s) as f64;
+                                    row[l][3 * x + c] +=
+                                        (albedo[c] * shade + highlight) / (s * s) as f64;
                                 }
                             }
                         }

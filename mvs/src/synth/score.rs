@@ -39,12 +39,12 @@ pub fn sample_points(scene: &SynthScene, points_per_view: usize) -> Vec<Vector3<
         .ceil() as usize)
         .max(1);
     let mut points = Vec::new();
-    for cam in &scene.cameras {
+    for (view, cam) in scene.cameras.iter().enumerate() {
         for y in (stride / 2..h).step_by(stride) {
             for x in (stride / 2..w).step_by(stride) {
                 let ray = cam.ray_with(&cam.k, x as f64, y as f64);
                 if let Some((t, _, _)) = scene.cast(&ray) {
-                    if scene.in_range(t) {
+                    if scene.in_view_range(view, t) {
                         points.push(ray.origin + ray.dir * t);
                     }
                 }

@@ -29,7 +29,7 @@
 //! the span of the loaders' hypothesis list.
 
 use super::score::view_selection;
-use super::{lights, SynthConfig, SynthScene, TEST_LIGHT};
+use super::{SynthConfig, SynthScene, TEST_LIGHT};
 use crate::data::lists::write_list;
 use crate::error::Result;
 use crate::io::cam::{write_cam, CamFile, DepthLine};
@@ -78,13 +78,25 @@ fn depth_tensor(depth: &[f64], height: usize, width: usize) -> Result<Tensor> {
     )?)
 }
 
-fn mask_image(scene: &SynthScene, depth: &[f64], height: usize, width: usize) -> GrayImage {
+fn mask_image(
+    scene: &SynthScene,
+    view: usize,
+    depth: &[f64],
+    height: usize,
+    width: usize,
+) -> GrayImage {
     GrayImage {
         height,
         width,
         data: depth
             .iter()
-            .map(|&d| if d > 0.0 && scene.in_range(d) { 255 } else { 0 })
+            .map(|&d| {
+                if d > 0.0 && scene.in_view_range(view, d) {
+                    255
+                } else {
+                    0
+                }
+            })
             .collect(),
     }
 }
@@ -106,20 +118,7 @@ pub fn generate(
     on_step: &(dyn Fn() + Sync),
 ) -> Result<Vec<String>> {
     config.validate()?;
-    let all_lights = lights();
     let names: Vec<String> = (1..=config.scenes).map(|k| format!("scan{k}")).collect();
-    let long_line = DepthLine {
-        depth_min: config.depth_min,
-        interval: config.depth_interval,
-        num: Some(config.num_depth as f64),
-        depth_max: Some(config.depth_min + config.num_depth as f64 * config.depth_interval),
-    };
-    let short_line = DepthLine {
-        depth_min: config.depth_min,
-        interval: config.depth_interval,
-        num: None,
-        depth_max: None,
-    };
     let (dtu, test, blended) = (out.join("dtu"), out.join("test"), out.join("blended"));
 
     for (k, name) in names.iter().enumerate() {
@@ -140,21 +139,31 @@ pub fn generate(
         } else {
             vec![TEST_LIGHT]
         };
-        let light_params: Vec<_> = lights_used.iter().map(|&l| all_lights[l]).collect();
+        let light_params: Vec<_> = lights_used.iter().map(|&l| scene.lights[l]).collect();
         let (h, w) = (scene.height, scene.width);
         for v in 0..scene.cameras.len() {
             let cam = &scene.cameras[v];
+            let (depth_min, interval) = scene.depth_lines[v];
+            let long_line = DepthLine {
+                depth_min,
+                interval,
+                num: Some(config.num_depth as f64),
+                depth_max: Some(depth_min + config.num_depth as f64 * interval),
+            };
+            let short_line = DepthLine {
+                depth_min,
+                interval,
+                num: None,
+                depth_max: None,
+            };
             let colours = scene.render_colour(v, &light_params)?;
             let image = |l: usize| -> Vec<u8> {
                 let i = lights_used
                     .iter()
                     .position(|&x| x == l)
                     .expect("the light was rendered");
-                quantise(
-                    &colours[i],
-                    config.noise,
-                    image_noise_seed(config.seed, k, v, l),
-                )
+                let seed = image_noise_seed(config.seed, k, v, l);
+                scene.responses[v].apply(&colours[i], h, w, config.noise, seed)
             };
             let depth = scene.render_depth(v, &cam.k, h, w)?;
             if config.layouts.dtu {
@@ -187,7 +196,7 @@ pub fn generate(
                 )?;
                 write_gray(
                     &dir.join(format!("depth_visual_{v:04}.png")),
-                    &mask_image(&scene, &full, hf, wf),
+                    &mask_image(&scene, v, &full, hf, wf),
                 )?;
             }
             let cam_file = CamFile {
@@ -211,7 +220,7 @@ pub fn generate(
                 )?;
                 write_gray(
                     &dir.join("depth_gt").join(format!("{v:08}_mask.png")),
-                    &mask_image(&scene, &depth, h, w),
+                    &mask_image(&scene, v, &depth, h, w),
                 )?;
             }
             if config.layouts.blended {
@@ -225,7 +234,13 @@ pub fn generate(
                 write_cam(&dir.join("cams").join(format!("{v:08}_cam.txt")), &cam_file)?;
                 let valid: Vec<f64> = depth
                     .iter()
-                    .map(|&d| if d > 0.0 && scene.in_range(d) { d } else { 0.0 })
+                    .map(|&d| {
+                        if d > 0.0 && scene.in_view_range(v, d) {
+                            d
+                        } else {
+                            0.0
+                        }
+                    })
                     .collect();
                 write_pfm(
                     &dir.join("rendered_depth_maps").join(format!("{v:08}.pfm")),
