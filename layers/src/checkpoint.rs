@@ -6,8 +6,11 @@
 //! version, a model-configuration tag (e.g. `"lamvsnet-late-ntrain5"`), the
 //! epoch and global step, every [`Params`] entry (name, kind, requires_grad,
 //! shape, data in the model's precision) in state_dict order, and the Adam
-//! hyper-parameters and per-parameter moments. The learning-rate schedule is
+//! hyper-parameters and per-parameter moments, and (format 2) an optional
+//! opaque trainer-state text (the trainer's data order, RNG counters and
+//! settings, as JSON written by `mvs::train`). The learning-rate schedule is
 //! a pure function of the step ([`crate::schedule`]), so the step restores it.
+//! Format 1 files (no trainer state) still load.
 //!
 //! Saving and loading round-trip bit-exactly. Loading checks the magic, the
 //! version and the tag, and then loads strictly: missing, unexpected or
@@ -31,7 +34,7 @@ use crate::error::{LayersError, Result, MEMORY};
 use crate::params::{checked_numel, Array, Kind, Params};
 
 /// Written into every checkpoint; a file with another version is refused.
-pub const CHECKPOINT_FORMAT_VERSION: u32 = 1;
+pub const CHECKPOINT_FORMAT_VERSION: u32 = 2;
 
 const MAGIC: &[u8; 8] = b"LAMVSCKP";
 
@@ -69,6 +72,18 @@ struct Record {
     step: u64,
     entries: Vec<EntryRecord>,
     optimizer: Option<AdamRecord>,
+    trainer_state: Option<String>,
+}
+
+/// Format 1: [`Record`] without the trainer state.
+#[derive(Deserialize)]
+struct RecordV1 {
+    format_version: u32,
+    model_config: String,
+    epoch: u64,
+    step: u64,
+    entries: Vec<EntryRecord>,
+    optimizer: Option<AdamRecord>,
 }
 
 /// Everything needed to resume training or run inference.
@@ -85,6 +100,9 @@ pub struct Checkpoint<T: Element = f32> {
     pub params: Params<T>,
     /// Optimiser state (`None` for an inference-only checkpoint).
     pub optimizer: Option<Adam<T>>,
+    /// Opaque state of the training loop that wrote the file (`None` in
+    /// format-1 files and inference-only checkpoints).
+    pub trainer_state: Option<String>,
 }
 
 /// What [`Checkpoint::restore`] hands back besides the loaded parameters.
@@ -144,6 +162,7 @@ impl<T: Element> Checkpoint<T> {
             step: self.step,
             entries,
             optimizer,
+            trainer_state: self.trainer_state.clone(),
         };
         let mut out = MAGIC.to_vec();
         codec()
@@ -167,7 +186,7 @@ impl<T: Element> Checkpoint<T> {
             return Err(err("truncated: the format version is cut off"));
         }
         let version = u32::from_le_bytes(body[..4].try_into().expect("4 bytes"));
-        if version != CHECKPOINT_FORMAT_VERSION {
+        if version != CHECKPOINT_FORMAT_VERSION && version != 1 {
             return Err(LayersError::Incompatible {
                 path: MEMORY.into(),
                 what: "the checkpoint format version",
@@ -175,10 +194,28 @@ impl<T: Element> Checkpoint<T> {
                 found: version.to_string(),
             });
         }
-        let record: Record = codec()
-            .with_limit(body.len() as u64)
-            .deserialize(body)
-            .map_err(|e| err(format!("cannot decode (truncated or corrupt?): {e}")))?;
+        let decode_error =
+            |e: bincode::Error| err(format!("cannot decode (truncated or corrupt?): {e}"));
+        let record: Record = if version == 1 {
+            let r: RecordV1 = codec()
+                .with_limit(body.len() as u64)
+                .deserialize(body)
+                .map_err(decode_error)?;
+            Record {
+                format_version: r.format_version,
+                model_config: r.model_config,
+                epoch: r.epoch,
+                step: r.step,
+                entries: r.entries,
+                optimizer: r.optimizer,
+                trainer_state: None,
+            }
+        } else {
+            codec()
+                .with_limit(body.len() as u64)
+                .deserialize(body)
+                .map_err(decode_error)?
+        };
 
         let mut params = Params::new();
         for e in record.entries {
@@ -251,6 +288,7 @@ impl<T: Element> Checkpoint<T> {
             step: record.step,
             params,
             optimizer,
+            trainer_state: record.trainer_state,
         })
     }
 
@@ -403,7 +441,20 @@ mod tests {
             step: 77,
             params,
             optimizer: Some(adam),
+            trainer_state: Some("{\"epoch\": 3}".into()),
         }
+    }
+
+    #[test]
+    fn format_1_files_still_load() {
+        // A format-1 record is the format-2 record without its last field
+        // (an `Option`, encoded as one tag byte 0 when `None`).
+        let mut ckpt = trained();
+        ckpt.trainer_state = None;
+        let mut bytes = ckpt.to_bytes().unwrap();
+        assert_eq!(bytes.pop(), Some(0));
+        bytes[8..12].copy_from_slice(&1u32.to_le_bytes());
+        assert_eq!(Checkpoint::<f32>::from_bytes(&bytes).unwrap(), ckpt);
     }
 
     #[test]
@@ -460,6 +511,7 @@ mod tests {
             step: 0,
             params: ckpt.params.cast::<f64>(),
             optimizer: None,
+            trainer_state: None,
         };
         let back = Checkpoint::<f64>::from_bytes(&wide.to_bytes().unwrap()).unwrap();
         assert_eq!(back, wide);

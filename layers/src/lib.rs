@@ -15,4 +15,4 @@ pub use checkpoint::{write_atomic, Checkpoint, Resume, CHECKPOINT_FORMAT_VERSION
 pub use error::{LayersError, Result, StateMismatch, TensorMismatch};
 pub use init::Init;
 pub use params::{Array, ArrayData, Entry, Grads, IntTensor, Kind, Params, Value};
-pub use schedule::LrSchedule;
+pub use schedule::{Decay, LrSchedule};

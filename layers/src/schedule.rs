@@ -1,15 +1,20 @@
 //! The learning-rate schedule of SPEC §7.1 / §7.3: a linear warm-up from
 //! `lr/3` over the first 0.2 epochs, then a step decay ×0.5 at milestone
-//! epochs.
+//! epochs (or the implementation's unused cosine alternative, §7.1).
 //!
 //! At the fractional epoch `t = e + b/L_e` (epoch `e`, 0-based batch `b`,
 //! `L_e` batches per epoch):
 //!
 //! ```text
 //! f(t) = s·(1 − t/T_w) + t/T_w              if t < T_w   (s = 1/3, T_w = 0.2)
-//! f(t) = γ^|{m ∈ milestones : m ≤ t}|       otherwise   (γ = 0.5)
+//! f(t) = γ^|{m ∈ milestones : m ≤ t}|       otherwise   (Decay::Steps, γ = 0.5)
+//! f(t) = f_min + ½(1 − f_min)(1 + cos(π·min(1, (t − T_w)/(T − T_w))))
+//!                                           otherwise   (Decay::Cosine, f_min = 0.5³)
 //! lr(t) = base_lr · f(t)
 //! ```
+//!
+//! The time unit need not be an epoch: with `L_e` = the run's total step
+//! count the same formulas take `t` as the fraction of the run.
 //!
 //! The factor is re-evaluated after every optimiser step, and the value set
 //! after step `(e, b)` is used by the next step; the very first step uses
@@ -21,7 +26,16 @@
 
 use crate::error::{LayersError, Result};
 
-/// Warm-up then multi-step decay, every field in epochs or as a factor.
+/// What follows the warm-up.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Decay {
+    /// ×`gamma` at each milestone (epochs; a milestone `m` applies from `t = m` on).
+    Steps { milestones: Vec<f64>, gamma: f64 },
+    /// Cosine from 1 down to `min_factor` at `t = end` (epochs), constant after.
+    Cosine { end: f64, min_factor: f64 },
+}
+
+/// Warm-up then decay, every field in epochs or as a factor.
 #[derive(Debug, Clone, PartialEq)]
 pub struct LrSchedule {
     /// Learning rate after warm-up and before the first milestone.
@@ -30,11 +44,8 @@ pub struct LrSchedule {
     pub warmup_epochs: f64,
     /// Factor at `t = 0` (the warm-up starts at `base_lr · warmup_start`).
     pub warmup_start: f64,
-    /// Epochs at which the rate is multiplied by `gamma` (a milestone `m`
-    /// applies from `t = m` on).
-    pub milestones: Vec<f64>,
-    /// Decay factor per milestone.
-    pub gamma: f64,
+    /// The decay after the warm-up.
+    pub decay: Decay,
 }
 
 impl LrSchedule {
@@ -44,8 +55,10 @@ impl LrSchedule {
             base_lr: 1e-3,
             warmup_epochs: 0.2,
             warmup_start: 1.0 / 3.0,
-            milestones: vec![10.0, 12.0, 14.0],
-            gamma: 0.5,
+            decay: Decay::Steps {
+                milestones: vec![10.0, 12.0, 14.0],
+                gamma: 0.5,
+            },
         }
     }
 
@@ -53,7 +66,10 @@ impl LrSchedule {
     pub fn blended_mvs() -> Self {
         LrSchedule {
             base_lr: 1e-4,
-            milestones: vec![6.0, 8.0],
+            decay: Decay::Steps {
+                milestones: vec![6.0, 8.0],
+                gamma: 0.5,
+            },
             ..Self::dtu()
         }
     }
@@ -84,11 +100,28 @@ impl LrSchedule {
                 self.warmup_start
             ));
         }
-        if !(self.gamma.is_finite() && self.gamma > 0.0) {
-            return bad(format!("gamma = {} must be finite and > 0", self.gamma));
-        }
-        if let Some(m) = self.milestones.iter().find(|m| !m.is_finite()) {
-            return bad(format!("milestone {m} must be finite"));
+        match &self.decay {
+            Decay::Steps { milestones, gamma } => {
+                if !(gamma.is_finite() && *gamma > 0.0) {
+                    return bad(format!("gamma = {gamma} must be finite and > 0"));
+                }
+                if let Some(m) = milestones.iter().find(|m| !m.is_finite()) {
+                    return bad(format!("milestone {m} must be finite"));
+                }
+            }
+            Decay::Cosine { end, min_factor } => {
+                if !(end.is_finite() && *end > self.warmup_epochs) {
+                    return bad(format!(
+                        "cosine end = {end} must be finite and after the warm-up ({})",
+                        self.warmup_epochs
+                    ));
+                }
+                if !(min_factor.is_finite() && *min_factor >= 0.0) {
+                    return bad(format!(
+                        "cosine min_factor = {min_factor} must be finite and >= 0"
+                    ));
+                }
+            }
         }
         Ok(())
     }
@@ -99,8 +132,17 @@ impl LrSchedule {
             let alpha = t / self.warmup_epochs;
             self.warmup_start * (1.0 - alpha) + alpha
         } else {
-            let passed = self.milestones.iter().filter(|&&m| m <= t).count();
-            self.gamma.powi(passed as i32)
+            match &self.decay {
+                Decay::Steps { milestones, gamma } => {
+                    let passed = milestones.iter().filter(|&&m| m <= t).count();
+                    gamma.powi(passed as i32)
+                }
+                Decay::Cosine { end, min_factor } => {
+                    let progress = ((t - self.warmup_epochs) / (end - self.warmup_epochs)).min(1.0);
+                    min_factor
+                        + 0.5 * (1.0 - min_factor) * (1.0 + (std::f64::consts::PI * progress).cos())
+                }
+            }
         }
     }
 
@@ -184,9 +226,41 @@ mod tests {
         assert!(close(s.lr_at(6.0), 5e-5));
         assert!(close(s.lr_at(8.0), 2.5e-5));
         let bad = LrSchedule {
-            gamma: 0.0,
+            decay: Decay::Steps {
+                milestones: vec![],
+                gamma: 0.0,
+            },
             ..LrSchedule::dtu()
         };
         assert!(bad.validate().unwrap_err().to_string().contains("gamma"));
+    }
+
+    #[test]
+    fn cosine_runs_from_one_to_the_floor() {
+        let s = LrSchedule {
+            decay: Decay::Cosine {
+                end: 16.0,
+                min_factor: 0.125,
+            },
+            ..LrSchedule::dtu()
+        };
+        s.validate().unwrap();
+        assert!(close(s.factor(0.0), 1.0 / 3.0));
+        assert!(close(s.factor(0.2), 1.0));
+        assert!(close(s.factor(8.1), 0.5625)); // halfway: (1 + 0.125) / 2
+        assert!(close(s.factor(16.0), 0.125));
+        assert!(close(s.factor(20.0), 0.125));
+        let bad = LrSchedule {
+            decay: Decay::Cosine {
+                end: 0.1,
+                min_factor: 0.1,
+            },
+            ..LrSchedule::dtu()
+        };
+        assert!(bad
+            .validate()
+            .unwrap_err()
+            .to_string()
+            .contains("cosine end"));
     }
 }

@@ -53,6 +53,7 @@ fn trained_checkpoint(steps: usize) -> Checkpoint<f32> {
         step: steps as u64,
         params,
         optimizer: Some(adam),
+        trainer_state: None,
     }
 }
 

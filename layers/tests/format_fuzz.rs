@@ -52,6 +52,7 @@ fn valid_checkpoint() -> Vec<u8> {
         step: 2,
         params,
         optimizer: Some(adam),
+        trainer_state: None,
     }
     .to_bytes()
     .unwrap()

@@ -11,6 +11,7 @@ pub mod golden;
 pub mod io;
 pub mod model;
 pub mod synth;
+pub mod train;
 pub mod viz;
 
 pub use error::{MvsError, Result};

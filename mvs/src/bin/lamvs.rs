@@ -56,6 +56,11 @@ enum Command {
     /// synthetic inputs; one JSON line per case, with the field names of the
     /// PyTorch reference script ref/bench_torch.py.
     Bench(mvs::cli::bench::BenchArgs),
+    /// Train LAMVSNet on a DTU or BlendedMVS layout (SPEC §7): per-step and
+    /// validation logs, curves.png, checkpoints, bit-identical --resume.
+    Train(Box<mvs::cli::train::TrainArgs>),
+    /// Write a checkpoint's weights as safetensors with the official names.
+    Export(mvs::cli::export::ExportArgs),
 }
 
 #[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
@@ -191,6 +196,8 @@ fn main() -> ExitCode {
         Command::Forward(args) => return mvs::cli::forward::run(&args),
         Command::Demo(args) => mvs::cli::demo::run(&args),
         Command::Bench(args) => return mvs::cli::bench::run(&args),
+        Command::Train(args) => mvs::cli::train::run(&args),
+        Command::Export(args) => mvs::cli::export::run(&args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -3,7 +3,9 @@
 
 pub mod bench;
 pub mod demo;
+pub mod export;
 pub mod forward;
+pub mod train;
 
 /// Parses an image size `HxW` (e.g. `128x160`) for `--size` options.
 pub fn parse_size(text: &str) -> Result<(usize, usize), String> {

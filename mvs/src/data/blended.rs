@@ -116,6 +116,39 @@ impl BlendedDataset {
         }
         Ok(BlendedDataset { config, metas })
     }
+
+    /// Checks that every file some sample reads exists (images, cameras and
+    /// the reference depth maps), naming the first missing one.
+    pub fn check_files(&self) -> Result<()> {
+        let mut seen = std::collections::HashSet::new();
+        for (index, (s, ref_id, ranked)) in self.metas.iter().enumerate() {
+            let scene = &self.config.scenes[*s];
+            let dir = self.config.root.join(scene);
+            let mut views = vec![*ref_id];
+            views.extend(training_sources(ranked, self.config.n_views)?);
+            let mut paths = vec![dir
+                .join("rendered_depth_maps")
+                .join(format!("{ref_id:08}.pfm"))];
+            for &id in &views {
+                paths.push(dir.join("cams").join(format!("{id:08}_cam.txt")));
+                let jpg = dir.join("blended_images").join(format!("{id:08}.jpg"));
+                paths.push(if jpg.is_file() {
+                    jpg
+                } else {
+                    dir.join("blended_images").join(format!("{id:08}.png"))
+                });
+            }
+            for path in paths {
+                if seen.insert(path.clone()) && !path.is_file() {
+                    return Err(MvsError::dataset(
+                        &path,
+                        format!("missing file (needed by sample {index}: {scene}, view {ref_id})"),
+                    ));
+                }
+            }
+        }
+        Ok(())
+    }
 }
 
 impl MvsDataset for BlendedDataset {

@@ -148,6 +148,40 @@ impl DtuTrainDataset {
         &self.config
     }
 
+    /// Checks that every file some sample reads exists (images of the
+    /// selected views under every light, cameras, depth maps and masks), so
+    /// a gap in the data fails before training rather than hours into it.
+    /// The error names the first missing file and the sample that needs it.
+    pub fn check_files(&self) -> Result<()> {
+        let mut seen = std::collections::HashSet::new();
+        for (index, meta) in self.metas.iter().enumerate() {
+            let scan = &self.config.scans[meta.scan];
+            let mut views = vec![meta.ref_id];
+            views.extend(training_sources(&meta.ranked, self.config.n_views)?);
+            let depth_dir = self.config.root.join("Depths_raw").join(scan);
+            let mut paths = vec![
+                depth_dir.join(format!("depth_map_{:04}.pfm", meta.ref_id)),
+                depth_dir.join(format!("depth_visual_{:04}.png", meta.ref_id)),
+            ];
+            for &vid in &views {
+                paths.push(self.cam_path(vid));
+                paths.push(self.image_path(scan, vid, meta.light));
+            }
+            for path in paths {
+                if seen.insert(path.clone()) && !path.is_file() {
+                    return Err(MvsError::dataset(
+                        &path,
+                        format!(
+                            "missing file (needed by sample {index}: {scan}, view {}, light {})",
+                            meta.ref_id, meta.light
+                        ),
+                    ));
+                }
+            }
+        }
+        Ok(())
+    }
+
     fn image_path(&self, scan: &str, vid: usize, light: usize) -> PathBuf {
         self.config
             .root

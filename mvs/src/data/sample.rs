@@ -92,6 +92,89 @@ impl Sample {
         let k = Matrix3::from_fn(|r, c| p[16 + r * 4 + c] as f64);
         Ok((e, k))
     }
+
+    /// The `height × width` window at (`top`, `left`) of every view, with the
+    /// cameras and ground truth that go with it: stage `s` (scale
+    /// `f = 4, 2, 1`) keeps GT pixels `[top/f + i, left/f + j]` and its
+    /// intrinsic's principal point moves by `(−left/f, −top/f)`, so every
+    /// pixel keeps its ray. `top`, `left` must be multiples of 4 (the stage-1
+    /// GT grid), `height`, `width` positive multiples of 32.
+    pub fn crop(&self, top: usize, left: usize, height: usize, width: usize) -> Result<Sample> {
+        let &[n, c, h, w] = self.images.shape() else {
+            return Err(MvsError::invalid(
+                "images",
+                format!("expected [N, 3, H, W], got {:?}", self.images.shape()),
+            ));
+        };
+        if [top, left].iter().any(|&o| o % 4 != 0) {
+            return Err(MvsError::invalid(
+                "crop",
+                format!("offsets must be multiples of 4, got top {top}, left {left}"),
+            ));
+        }
+        if [height, width].iter().any(|&d| d == 0 || d % 32 != 0) {
+            return Err(MvsError::invalid(
+                "crop",
+                format!("size must be positive multiples of 32, got {height}x{width}"),
+            ));
+        }
+        if top + height > h || left + width > w {
+            return Err(MvsError::invalid(
+                "crop",
+                format!("a {height}x{width} window at ({top}, {left}) exceeds the {h}x{w} images"),
+            ));
+        }
+        let src = self.images.data();
+        let mut images = Vec::with_capacity(n * c * height * width);
+        for plane in 0..n * c {
+            for y in top..top + height {
+                let row = (plane * h + y) * w;
+                images.extend_from_slice(&src[row + left..row + left + width]);
+            }
+        }
+        let mut proj = self.proj.clone();
+        for (s, p) in proj.iter_mut().enumerate() {
+            let f = super::super::model::STAGE_SCALE[s] as f32;
+            let pn = p.shape()[0];
+            let data = p.data_mut();
+            for v in 0..pn {
+                // K sits at [v, 1, 0..3, 0..3]: c_x at (0, 2), c_y at (1, 2).
+                data[v * 32 + 16 + 2] -= left as f32 / f;
+                data[v * 32 + 16 + 4 + 2] -= top as f32 / f;
+            }
+        }
+        let gt = match &self.gt {
+            None => None,
+            Some(gt) => {
+                let sizes = stage_sizes(height, width);
+                let window = |m: &Tensor, s: usize| {
+                    let f = super::super::model::STAGE_SCALE[s];
+                    super::resize::crop(m, top / f, left / f, sizes[s].0, sizes[s].1)
+                };
+                Some(GroundTruth {
+                    depth: [
+                        window(&gt.depth[0], 0)?,
+                        window(&gt.depth[1], 1)?,
+                        window(&gt.depth[2], 2)?,
+                    ],
+                    mask: [
+                        window(&gt.mask[0], 0)?,
+                        window(&gt.mask[1], 1)?,
+                        window(&gt.mask[2], 2)?,
+                    ],
+                })
+            }
+        };
+        Ok(Sample {
+            images: Tensor::from_vec(&[n, c, height, width], images)?,
+            proj,
+            depth_values: self.depth_values.clone(),
+            gt,
+            view_ids: self.view_ids.clone(),
+            scene: self.scene.clone(),
+            light: self.light,
+        })
+    }
 }
 
 /// One view as a loader prepared it.

@@ -179,16 +179,33 @@ pub fn lamvs_loss<T: Element>(
     targets: &Targets<T>,
     stage_weights: [f32; 3],
 ) -> Result<Var<T>> {
+    let stages = stage_losses(outputs, targets)?;
+    weighted_loss(&stages, stage_weights)
+}
+
+/// The unweighted per-stage losses `L_s`, coarse → fine (each `[]`).
+pub fn stage_losses<T: Element>(outputs: &Outputs<T>, targets: &Targets<T>) -> Result<Vec<Var<T>>> {
+    outputs
+        .stages
+        .iter()
+        .enumerate()
+        .map(|(s, stage)| {
+            classification_loss(
+                &stage.prob_volume,
+                &stage.hypotheses,
+                stage.interval,
+                &targets.depth[s],
+                &targets.mask[s],
+            )
+        })
+        .collect()
+}
+
+/// `Σ_s w_s · L_s` of [`stage_losses`].
+pub fn weighted_loss<T: Element>(stages: &[Var<T>], stage_weights: [f32; 3]) -> Result<Var<T>> {
     let mut total: Option<Var<T>> = None;
-    for (s, stage) in outputs.stages.iter().enumerate() {
-        let l = classification_loss(
-            &stage.prob_volume,
-            &stage.hypotheses,
-            stage.interval,
-            &targets.depth[s],
-            &targets.mask[s],
-        )?
-        .mul_scalar(T::of(stage_weights[s] as f64))?; // []
+    for (s, l) in stages.iter().enumerate() {
+        let l = l.mul_scalar(T::of(stage_weights[s] as f64))?; // []
         total = Some(match total {
             None => l,
             Some(t) => t.add(&l)?,

@@ -32,5 +32,8 @@ pub mod weights;
 pub use config::{Aggregation, LamvsConfig, FEATURE_CHANNELS, STAGE_SCALE};
 pub use lamvsnet::{Inputs, Intermediates, LamvsNet, Outputs, StageOutput};
 pub use layers::modules::Mode;
-pub use loss::{classification_loss, lamvs_loss, one_hot_target, Targets, NEAR_ZERO};
-pub use metrics::{depth_metrics, DepthMetrics};
+pub use loss::{
+    classification_loss, lamvs_loss, one_hot_target, stage_losses, weighted_loss, Targets,
+    NEAR_ZERO,
+};
+pub use metrics::{coverage, depth_metrics, depth_metrics_in_units, DepthMetrics};

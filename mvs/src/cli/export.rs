@@ -1,0 +1,36 @@
+//! `lamvs export CKPT --out W.safetensors`: a checkpoint's weights as
+//! safetensors with the official state_dict names (loads in PyTorch with
+//! `model.load_state_dict(safetensors.torch.load_file(W), strict=True)`).
+
+use std::path::PathBuf;
+
+use clap::Args;
+use layers::Checkpoint;
+
+use crate::error::Result;
+use crate::model::weights::save_weights;
+
+/// Arguments of `lamvs export`.
+#[derive(Args, Debug, Clone)]
+pub struct ExportArgs {
+    /// A checkpoint written by `lamvs train` (e.g. RUN_DIR/checkpoints/last.ckpt).
+    pub checkpoint: PathBuf,
+    /// The safetensors file to write.
+    #[arg(long)]
+    pub out: PathBuf,
+}
+
+/// Runs `lamvs export`.
+pub fn run(args: &ExportArgs) -> Result<()> {
+    let ckpt = Checkpoint::<f32>::load(&args.checkpoint)?;
+    save_weights(&ckpt.params, &args.out)?;
+    println!(
+        "wrote {} tensors of {} ({}, step {}) to {}",
+        ckpt.params.len(),
+        args.checkpoint.display(),
+        ckpt.model_config,
+        ckpt.step,
+        args.out.display()
+    );
+    Ok(())
+}

@@ -1,0 +1,448 @@
+//! The training loop: preflight checks, validation, steps, logs, curves,
+//! checkpoints and resume.
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use indicatif::{ProgressBar, ProgressStyle};
+use layers::{Adam, LrSchedule};
+use serde_json::{json, Map, Value};
+
+use super::config::{InitWeights, ScheduleUnit, TrainConfig};
+use super::data::{open_dataset, validation_indices, validation_sample, Loader, SharedDataset};
+use super::log::{Table, TextLog};
+use super::state::{load_checkpoint, save_checkpoint, TrainState, TRAIN_STATE_VERSION};
+use super::step::{eval_figures, train_step, Figures, StepOutcome};
+use crate::error::{MvsError, Result};
+use crate::model::{Inputs, LamvsNet, Targets};
+
+/// Columns of `train.csv` (and keys of `train.jsonl`).
+pub const TRAIN_COLUMNS: &[&str] = &[
+    "epoch",
+    "step",
+    "lr",
+    "loss",
+    "loss1",
+    "loss2",
+    "loss3",
+    "abs",
+    "thres2",
+    "thres4",
+    "thres8",
+    "abs_iv1",
+    "abs_iv2",
+    "abs_iv3",
+    "thres2_iv",
+    "thres4_iv",
+    "thres8_iv",
+    "seconds",
+    "samples_per_s",
+    "load_wait_s",
+];
+
+/// Columns of `val.csv` (and keys of `val.jsonl`).
+pub const VAL_COLUMNS: &[&str] = &[
+    "epoch",
+    "step",
+    "when",
+    "samples",
+    "loss",
+    "loss1",
+    "loss2",
+    "loss3",
+    "abs1",
+    "abs2",
+    "abs3",
+    "abs_iv1",
+    "abs_iv2",
+    "abs_iv3",
+    "coverage1",
+    "coverage2",
+    "coverage3",
+    "thres2",
+    "thres4",
+    "thres8",
+    "thres2_iv",
+    "thres4_iv",
+    "thres8_iv",
+    "seconds",
+];
+
+/// What a finished (or stopped) run reports.
+#[derive(Debug, Clone)]
+pub struct TrainSummary {
+    pub steps: u64,
+    pub epoch: u64,
+    /// Validation before the first step of this invocation and at its end.
+    pub first_val: Option<Figures>,
+    pub last_val: Option<Figures>,
+    pub last_checkpoint: Option<PathBuf>,
+    /// Seconds per step: forward + backward + update, and everything else.
+    pub compute_seconds: f64,
+    pub other_seconds: f64,
+}
+
+/// The run folder's checkpoint names.
+pub fn checkpoint_path(out: &Path, step: u64) -> PathBuf {
+    out.join("checkpoints").join(format!("step-{step:06}.ckpt"))
+}
+
+/// `checkpoints/last.ckpt`: the newest checkpoint of the run.
+pub fn last_checkpoint(out: &Path) -> PathBuf {
+    out.join("checkpoints").join("last.ckpt")
+}
+
+fn figures_row(f: &Figures, row: &mut Map<String, Value>, val: bool) {
+    row.insert("loss".into(), json!(f.loss));
+    for s in 0..3 {
+        row.insert(format!("loss{}", s + 1), json!(f.stage_loss[s]));
+        row.insert(format!("abs_iv{}", s + 1), json!(f.stage_abs_iv[s]));
+        if val {
+            row.insert(format!("abs{}", s + 1), json!(f.stage_abs[s]));
+            row.insert(format!("coverage{}", s + 1), json!(f.stage_coverage[s]));
+        }
+    }
+    if !val {
+        row.insert("abs".into(), json!(f.stage_abs[2]));
+    }
+    for (i, x) in [2, 4, 8].into_iter().enumerate() {
+        row.insert(format!("thres{x}"), json!(f.thres[i]));
+        row.insert(format!("thres{x}_iv"), json!(f.thres_iv[i]));
+    }
+}
+
+/// Eval-mode figures averaged over the validation samples.
+fn validate(
+    net: &mut LamvsNet,
+    dataset: &SharedDataset,
+    indices: &[usize],
+    config: &TrainConfig,
+) -> Result<Figures> {
+    let mut all = Vec::with_capacity(indices.len());
+    for &i in indices {
+        let s = validation_sample(dataset.as_ref(), config, i)?;
+        let inputs = Inputs::from_sample(&s)?;
+        let targets = Targets::from_sample(&s)?;
+        all.push(eval_figures(net, &inputs, &targets)?);
+    }
+    Ok(Figures::mean(&all))
+}
+
+fn lr_for(config: &TrainConfig, schedule: &LrSchedule, step: u64, bpe: u64) -> Result<f64> {
+    let unit = match config.schedule_unit {
+        ScheduleUnit::Epochs => bpe,
+        ScheduleUnit::MaxSteps => config.max_steps.unwrap_or(bpe),
+    };
+    Ok(schedule.lr_for_step(step, unit)?)
+}
+
+/// Creates the run folder and proves it is writable.
+fn prepare_out(out: &Path) -> Result<()> {
+    std::fs::create_dir_all(out.join("checkpoints"))
+        .map_err(|e| MvsError::io(out, "creating the run folder", e))?;
+    let probe = out.join(".write-test");
+    crate::io::write_atomic(&probe, b"ok")?;
+    std::fs::remove_file(&probe).map_err(|e| MvsError::io(&probe, "removing", e))
+}
+
+/// Runs (or resumes) training as `config` says, inside a pool of
+/// `config.threads` compute threads.
+pub fn train(config: &TrainConfig) -> Result<TrainSummary> {
+    config.validate()?;
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(config.threads)
+        .build()
+        .map_err(|e| MvsError::invalid("threads", format!("cannot start the pool: {e}")))?;
+    pool.install(|| train_in_pool(config))
+}
+
+fn train_in_pool(config: &TrainConfig) -> Result<TrainSummary> {
+    // --- Preflight: every check that can fail does so before the first step.
+    prepare_out(&config.out)?;
+    let train_set = open_dataset(config, true)?;
+    let val_set = if config.val_list.is_empty() {
+        None
+    } else {
+        Some(open_dataset(config, false)?)
+    };
+    let n = train_set.len();
+    let bpe = (n / config.batch_size) as u64;
+    if bpe == 0 {
+        return Err(MvsError::invalid(
+            "batch_size",
+            format!(
+                "{n} training samples make no complete batch of {}",
+                config.batch_size
+            ),
+        ));
+    }
+    // One sample of each set, fully read and cropped: formats and sizes.
+    let probe = super::data::training_sample(
+        train_set.as_ref(),
+        config,
+        0,
+        &super::data::epoch_order(config.seed, 0, n),
+        0,
+    )?;
+    let val_indices = match &val_set {
+        Some(v) => {
+            let idx = validation_indices(v.len(), config.val_samples);
+            if idx.is_empty() {
+                return Err(MvsError::invalid("val_list", "no validation samples"));
+            }
+            validation_sample(v.as_ref(), config, idx[0])?;
+            idx
+        }
+        None => Vec::new(),
+    };
+
+    let mut net = LamvsNet::<f32>::new(config.model.clone(), config.seed)?;
+    if let InitWeights::Safetensors(path) = &config.init {
+        super::init::load_init(&mut net, path)?;
+    }
+    let tag = config.model_tag();
+    let (mut adam, mut state) = match &config.resume {
+        Some(path) => load_checkpoint(path, config, &mut net)?,
+        None => (
+            Adam::new(config.adam)?,
+            TrainState {
+                version: TRAIN_STATE_VERSION,
+                settings: config.settings(),
+                seed: config.seed,
+                epoch: 0,
+                batch: 0,
+                step: 0,
+                batches_per_epoch: bpe,
+                samples: 0,
+            },
+        ),
+    };
+    if state.batches_per_epoch != bpe {
+        return Err(MvsError::invalid(
+            "resume",
+            format!(
+                "the checkpoint's epochs have {} batches, this data gives {bpe}",
+                state.batches_per_epoch
+            ),
+        ));
+    }
+    let total = (config.epochs * bpe).min(config.max_steps.unwrap_or(u64::MAX));
+    let end = total.min(config.stop_after.unwrap_or(u64::MAX));
+    let resumed = config.resume.is_some();
+    let resume_step = resumed.then_some(state.step);
+    let mut train_log = Table::open(&config.out, "train", TRAIN_COLUMNS, resume_step)?;
+    let mut val_log = Table::open(&config.out, "val", VAL_COLUMNS, resume_step)?;
+    let mut text = TextLog::open(&config.out, !resumed)?;
+    let settings = serde_json::to_string_pretty(&config.settings()).unwrap_or_default();
+    crate::io::write_atomic(&config.out.join("settings.json"), settings.as_bytes())?;
+    let (h, w) = probe.size();
+    text.line(&format!(
+        "{} lamvs train: {n} training samples ({h}x{w} after crop, {} views), {bpe} batches of {} per epoch, {} validation samples",
+        if resumed { "resume" } else { "start" },
+        probe.images.shape()[0],
+        config.batch_size,
+        val_indices.len()
+    ))?;
+    text.line(&format!(
+        "steps: {total} in total ({} epochs x {bpe}{}); this invocation: steps {} .. {end}",
+        config.epochs,
+        config
+            .max_steps
+            .map_or(String::new(), |m| format!(", capped by --max-steps {m}")),
+        state.step
+    ))?;
+    text.line(&format!(
+        "schedule (time unit: {}): {:?}",
+        match config.schedule_unit {
+            ScheduleUnit::Epochs => format!("epochs of {bpe} steps"),
+            ScheduleUnit::MaxSteps => format!(
+                "the fraction of --max-steps {} (t = step / max_steps)",
+                config.max_steps.unwrap_or(0)
+            ),
+        },
+        config.schedule
+    ))?;
+    text.line(&format!("settings: {settings}"))?;
+    text.line(&format!(
+        "model {tag}: {} trainable parameters",
+        net.num_parameters()
+    ))?;
+
+    // --- Training.
+    let quiet = config.quiet;
+    let bar = if quiet {
+        ProgressBar::hidden()
+    } else {
+        ProgressBar::new(end)
+    };
+    bar.set_style(
+        ProgressStyle::with_template(
+            "train [{bar:30}] {pos}/{len} steps, {msg}, {elapsed} elapsed, eta {eta}",
+        )
+        .expect("the template is valid")
+        .progress_chars("=> "),
+    );
+    bar.set_position(state.step);
+    let mut summary = TrainSummary {
+        steps: state.step,
+        epoch: state.epoch,
+        first_val: None,
+        last_val: None,
+        last_checkpoint: None,
+        compute_seconds: 0.0,
+        other_seconds: 0.0,
+    };
+    let run_validation = |net: &mut LamvsNet,
+                          state: &TrainState,
+                          when: &str,
+                          val_log: &mut Table,
+                          text: &mut TextLog|
+     -> Result<Option<Figures>> {
+        let Some(v) = &val_set else {
+            return Ok(None);
+        };
+        let t0 = Instant::now();
+        let f = validate(net, v, &val_indices, config)?;
+        let mut row = Map::new();
+        row.insert("epoch".into(), json!(state.epoch));
+        row.insert("step".into(), json!(state.step));
+        row.insert("when".into(), json!(when));
+        row.insert("samples".into(), json!(val_indices.len()));
+        figures_row(&f, &mut row, true);
+        row.insert("seconds".into(), json!(t0.elapsed().as_secs_f64()));
+        val_log.write(&row)?;
+        text.line(&format!(
+            "val {when} epoch {} (step {}): loss {:.4} [{:.3} {:.3} {:.3}], abs {:.3} ({:.2} iv), >2iv {:.1} %, >8iv {:.1} %, coverage [{:.2} {:.2} {:.2}]",
+            state.epoch, state.step, f.loss, f.stage_loss[0], f.stage_loss[1], f.stage_loss[2],
+            f.stage_abs[2], f.stage_abs_iv[2], 100.0 * f.thres_iv[0], 100.0 * f.thres_iv[2],
+            f.stage_coverage[0], f.stage_coverage[1], f.stage_coverage[2]
+        ))?;
+        Ok(Some(f))
+    };
+    if state.step == 0 && state.step < end {
+        summary.first_val = run_validation(&mut net, &state, "before", &mut val_log, &mut text)?;
+    }
+    let checkpoint = |net: &LamvsNet, adam: &Adam, state: &TrainState| -> Result<PathBuf> {
+        let path = checkpoint_path(&config.out, state.step);
+        save_checkpoint(&path, net, adam, state, &tag)?;
+        save_checkpoint(&last_checkpoint(&config.out), net, adam, state, &tag)?;
+        Ok(path)
+    };
+
+    let count = end.saturating_sub(state.step);
+    let mut loader = Loader::start(
+        train_set.clone(),
+        config,
+        bpe,
+        (state.epoch, state.batch),
+        count,
+        2,
+    )?;
+    let schedule = config.schedule.clone();
+    let run_start = Instant::now();
+    let mut last_tick = Instant::now();
+    while state.step < end {
+        let wait0 = Instant::now();
+        let batch = match loader.recv() {
+            Some(b) => b?,
+            None => {
+                return Err(MvsError::invalid(
+                    "loader",
+                    "the loader thread stopped early",
+                ))
+            }
+        };
+        let load_wait = wait0.elapsed().as_secs_f64();
+        debug_assert_eq!((batch.epoch, batch.batch), (state.epoch, state.batch));
+        let lr = lr_for(config, &schedule, state.step, bpe)?;
+        let t0 = Instant::now();
+        let outcome = train_step(&mut net, &mut adam, lr, &batch.inputs, &batch.targets)?;
+        let compute = t0.elapsed().as_secs_f64();
+        let figs = match outcome {
+            StepOutcome::Done(f) => f,
+            StepOutcome::NonFinite(_, bad) => {
+                let path = config
+                    .out
+                    .join("checkpoints")
+                    .join(format!("nonfinite-step-{:06}.ckpt", state.step));
+                save_checkpoint(&path, &net, &adam, &state, &tag)?;
+                let message = format!(
+                    "step {} (epoch {}, batch {}): non-finite {}; state before the update saved to {}",
+                    state.step,
+                    state.epoch,
+                    state.batch,
+                    bad.what,
+                    path.display()
+                );
+                text.line(&format!("stopped: {message}"))?;
+                return Err(MvsError::invalid("training", message));
+            }
+        };
+        let t1 = Instant::now();
+        state.step += 1;
+        state.batch += 1;
+        state.samples += config.batch_size as u64;
+        let seconds = last_tick.elapsed().as_secs_f64();
+        last_tick = Instant::now();
+        let mut row = Map::new();
+        row.insert("epoch".into(), json!(state.epoch));
+        row.insert("step".into(), json!(state.step));
+        row.insert("lr".into(), json!(lr));
+        figures_row(&figs, &mut row, false);
+        row.insert("seconds".into(), json!(seconds));
+        row.insert(
+            "samples_per_s".into(),
+            json!(config.batch_size as f64 / seconds.max(1e-9)),
+        );
+        row.insert("load_wait_s".into(), json!(load_wait));
+        train_log.write(&row)?;
+        bar.set_message(format!(
+            "loss {:.3}, abs [{:.1} {:.1} {:.1}] iv",
+            figs.loss, figs.stage_abs_iv[0], figs.stage_abs_iv[1], figs.stage_abs_iv[2]
+        ));
+        bar.set_position(state.step);
+
+        let epoch_done = state.batch == bpe;
+        if epoch_done {
+            let finished = state.epoch;
+            state.epoch += 1;
+            state.batch = 0;
+            let mut shown = state.clone();
+            shown.epoch = finished;
+            summary.last_val = run_validation(&mut net, &shown, "after", &mut val_log, &mut text)?;
+            text.line(&format!(
+                "epoch {finished} done at step {} ({:.1} s since start)",
+                state.step,
+                run_start.elapsed().as_secs_f64()
+            ))?;
+        }
+        let periodic = config.save_every.is_some_and(|k| state.step % k == 0);
+        if epoch_done || periodic || state.step == end {
+            summary.last_checkpoint = Some(checkpoint(&net, &adam, &state)?);
+            super::curves::write_curves(&config.out)?;
+        }
+        summary.compute_seconds += compute;
+        summary.other_seconds += load_wait + t1.elapsed().as_secs_f64();
+    }
+    drop(loader);
+    bar.finish_and_clear();
+    if summary.last_val.is_none() && state.step == end && state.batch != 0 {
+        summary.last_val = run_validation(&mut net, &state, "end", &mut val_log, &mut text)?;
+        super::curves::write_curves(&config.out)?;
+    }
+    text.line(&format!(
+        "{} at step {} (epoch {}, batch {}); {:.1} s",
+        if state.step == total {
+            "finished"
+        } else {
+            "stopped"
+        },
+        state.step,
+        state.epoch,
+        state.batch,
+        run_start.elapsed().as_secs_f64()
+    ))?;
+    summary.steps = state.step;
+    summary.epoch = state.epoch;
+    Ok(summary)
+}

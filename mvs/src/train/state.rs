@@ -1,0 +1,137 @@
+//! The training loop's own state, stored in every checkpoint next to the
+//! weights and the Adam moments (`layers::Checkpoint::trainer_state`, JSON).
+//!
+//! Every random choice of the trainer is a pure function of the master
+//! seed and a position (epoch, sample slot): the epoch's sample order, each
+//! sample's view shuffle and crop offset. So the RNG and data-order state is
+//! exactly `(seed, epoch, batch)`; with the weights, BN statistics, Adam
+//! moments and the step (which fixes the learning rate) a resumed run
+//! continues bit-identically.
+
+use std::path::Path;
+
+use layers::{Adam, Checkpoint};
+use serde::{Deserialize, Serialize};
+use serde_json::Value;
+
+use super::config::{ScheduleUnit, TrainConfig};
+use crate::error::{MvsError, Result};
+use crate::model::LamvsNet;
+
+/// Bumped when [`TrainState`]'s meaning changes incompatibly.
+pub const TRAIN_STATE_VERSION: u32 = 1;
+
+/// Where the run stands.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct TrainState {
+    pub version: u32,
+    /// The run's settings ([`TrainConfig::settings`]).
+    pub settings: Value,
+    /// Master seed of every random choice.
+    pub seed: u64,
+    /// Epoch in progress (0-based); `batch == 0` means not started yet.
+    pub epoch: u64,
+    /// Batches of `epoch` already trained on.
+    pub batch: u64,
+    /// Optimiser steps taken in total.
+    pub step: u64,
+    /// Batches per epoch (fixed by the data and B).
+    pub batches_per_epoch: u64,
+    /// Samples trained on in total.
+    pub samples: u64,
+}
+
+/// Settings that may differ on resume: the thread count (results agree
+/// across thread counts only if the kernels do; the log says so), and
+/// `max_steps` while the schedule is in epochs (it only ends the run).
+fn may_change(key: &str, config: &TrainConfig) -> bool {
+    key == "threads" || (key == "max_steps" && config.schedule_unit == ScheduleUnit::Epochs)
+}
+
+/// The settings that differ between a checkpoint and this run and may not,
+/// as `key: checkpoint -> now` lines.
+pub fn settings_conflicts(stored: &Value, config: &TrainConfig) -> Vec<String> {
+    let now = config.settings();
+    let (Some(a), Some(b)) = (stored.as_object(), now.as_object()) else {
+        return vec!["settings: not a JSON object in the checkpoint".into()];
+    };
+    let mut keys: Vec<&String> = a.keys().chain(b.keys()).collect();
+    keys.sort();
+    keys.dedup();
+    keys.into_iter()
+        .filter(|k| !may_change(k, config) && a.get(*k) != b.get(*k))
+        .map(|k| {
+            let show = |v: Option<&Value>| v.map_or("(absent)".to_string(), |v| v.to_string());
+            format!("{k}: {} -> {}", show(a.get(k)), show(b.get(k)))
+        })
+        .collect()
+}
+
+/// Writes weights, Adam state and `state` to `path` atomically.
+pub fn save_checkpoint(
+    path: &Path,
+    net: &LamvsNet,
+    adam: &Adam,
+    state: &TrainState,
+    tag: &str,
+) -> Result<()> {
+    let text = serde_json::to_string(state)
+        .map_err(|e| MvsError::invalid("trainer_state", format!("cannot encode: {e}")))?;
+    let ckpt = Checkpoint {
+        model_config: tag.to_string(),
+        epoch: state.epoch,
+        step: state.step,
+        params: net.params().clone(),
+        optimizer: Some(adam.clone()),
+        trainer_state: Some(text),
+    };
+    ckpt.save(path)?;
+    Ok(())
+}
+
+/// Loads a checkpoint of this run into `net`: checks the model tag, the
+/// trainer state and the settings (every conflicting one is listed), then
+/// restores weights, buffers and Adam. On error `net` is unchanged.
+pub fn load_checkpoint(
+    path: &Path,
+    config: &TrainConfig,
+    net: &mut LamvsNet,
+) -> Result<(Adam, TrainState)> {
+    let ckpt = Checkpoint::<f32>::load(path)?;
+    let text = ckpt.trainer_state.clone().ok_or_else(|| {
+        MvsError::dataset(
+            path,
+            "holds no trainer state (not written by `lamvs train`); use it as --init weights instead",
+        )
+    })?;
+    let state: TrainState = serde_json::from_str(&text)
+        .map_err(|e| MvsError::dataset(path, format!("unreadable trainer state: {e}")))?;
+    if state.version != TRAIN_STATE_VERSION {
+        return Err(MvsError::dataset(
+            path,
+            format!(
+                "trainer state version {} (this lamvs reads {TRAIN_STATE_VERSION})",
+                state.version
+            ),
+        ));
+    }
+    let conflicts = settings_conflicts(&state.settings, config);
+    if !conflicts.is_empty() {
+        return Err(MvsError::dataset(
+            path,
+            format!(
+                "a checkpoint of another configuration; these settings differ (checkpoint -> now):\n  {}",
+                conflicts.join("\n  ")
+            ),
+        ));
+    }
+    let mut params = net.params().clone();
+    let resume = ckpt
+        .restore(&config.model_tag(), &mut params)
+        .map_err(|e| MvsError::dataset(path, e.to_string()))?;
+    let adam = resume
+        .optimizer
+        .ok_or_else(|| MvsError::dataset(path, "holds no optimiser state"))?;
+    *net.params_mut() = params;
+    Ok((adam, state))
+}

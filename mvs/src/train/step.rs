@@ -1,0 +1,183 @@
+//! One optimiser step and the per-stage figures of a forward pass.
+//!
+//! Training step (SPEC §6.1, §7.1): forward in train mode (BN batch
+//! statistics over the B samples), `L = Σ_s w_s L_s`, backward, one Adam
+//! update at the scheduled rate. Figures are in scene units and in depth
+//! intervals `Δ = (dv_{L−1} − dv_0)/L` of each sample's hypothesis list
+//! (the base interval of SPEC §5.6; 2.64 mm on DTU), which compare across
+//! scenes of any scale.
+
+use autograd::Var;
+use layers::Adam;
+
+use crate::error::{MvsError, Result};
+use crate::model::cascade::base_interval;
+use crate::model::{
+    coverage, depth_metrics, depth_metrics_in_units, stage_losses, weighted_loss, Inputs, LamvsNet,
+    Mode, Outputs, Targets,
+};
+use tensor::ops::layout::narrow;
+
+/// Figures of one forward pass (a training batch or a validation sample).
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct Figures {
+    /// `Σ_s w_s L_s`.
+    pub loss: f64,
+    /// `L_s`, coarse → fine.
+    pub stage_loss: [f64; 3],
+    /// Mean |depth − GT| of each stage, scene units.
+    pub stage_abs: [f64; 3],
+    /// … in intervals Δ.
+    pub stage_abs_iv: [f64; 3],
+    /// Share of valid pixels whose GT lies inside each stage's hypothesis range.
+    pub stage_coverage: [f64; 3],
+    /// Final stage: fraction of valid pixels with error > 2, 4, 8 scene units.
+    pub thres: [f64; 3],
+    /// … > 2, 4, 8 intervals Δ.
+    pub thres_iv: [f64; 3],
+}
+
+impl Figures {
+    /// Element-wise mean of `all` (NaN-free inputs give NaN-free output).
+    pub fn mean(all: &[Figures]) -> Figures {
+        let n = all.len().max(1) as f64;
+        let mut m = Figures::default();
+        for f in all {
+            m.loss += f.loss / n;
+            for s in 0..3 {
+                m.stage_loss[s] += f.stage_loss[s] / n;
+                m.stage_abs[s] += f.stage_abs[s] / n;
+                m.stage_abs_iv[s] += f.stage_abs_iv[s] / n;
+                m.stage_coverage[s] += f.stage_coverage[s] / n;
+                m.thres[s] += f.thres[s] / n;
+                m.thres_iv[s] += f.thres_iv[s] / n;
+            }
+        }
+        m
+    }
+}
+
+/// `Δ` of every batch element (`depth_values [B, L]`).
+pub fn intervals(inputs: &Inputs) -> Result<Vec<f64>> {
+    let &[b, _] = inputs.depth_values.shape() else {
+        return Err(MvsError::invalid("depth_values", "expected [B, L]"));
+    };
+    (0..b)
+        .map(|i| Ok(base_interval(&narrow(&inputs.depth_values, 0, i, 1)?)? as f64))
+        .collect()
+}
+
+/// The figures of `out` against `targets`, given the stage losses.
+pub fn figures(
+    out: &Outputs,
+    targets: &Targets,
+    stage_loss: [f64; 3],
+    weights: [f32; 3],
+    delta: &[f64],
+) -> Result<Figures> {
+    let mut f = Figures {
+        stage_loss,
+        loss: (0..3).map(|s| weights[s] as f64 * stage_loss[s]).sum(),
+        ..Figures::default()
+    };
+    for (s, stage) in out.stages.iter().enumerate() {
+        let (depth, gt, mask) = (&stage.depth, &targets.depth[s], &targets.mask[s]);
+        f.stage_abs[s] = depth_metrics(depth, gt, mask)?.abs_error;
+        f.stage_abs_iv[s] = depth_metrics_in_units(depth, gt, mask, delta)?.abs_error;
+        f.stage_coverage[s] = coverage(&stage.hypotheses, stage.interval, gt, mask)?;
+    }
+    let last = out.last();
+    let m = depth_metrics(&last.depth, &targets.depth[2], &targets.mask[2])?;
+    let iv = depth_metrics_in_units(&last.depth, &targets.depth[2], &targets.mask[2], delta)?;
+    f.thres = [m.thres2, m.thres4, m.thres8];
+    f.thres_iv = [iv.thres2, iv.thres4, iv.thres8];
+    Ok(f)
+}
+
+fn values(stages: &[Var]) -> Result<[f64; 3]> {
+    let mut v = [0.0; 3];
+    for (s, l) in stages.iter().enumerate().take(3) {
+        v[s] = l.value().item()? as f64;
+    }
+    Ok(v)
+}
+
+/// A non-finite value met during a step: what, and where it appeared first.
+#[derive(Debug, Clone, PartialEq)]
+pub struct NonFinite {
+    pub what: String,
+}
+
+/// What [`train_step`] hands back.
+pub enum StepOutcome {
+    Done(Figures),
+    /// The loss or a gradient is NaN/Inf; nothing was updated.
+    NonFinite(Figures, NonFinite),
+}
+
+/// One optimiser step at learning rate `lr`: forward (train mode), loss,
+/// backward, Adam update in place. BN running statistics are updated by
+/// the forward pass. If the loss or any gradient is not finite the weights
+/// and Adam state are left untouched and the offending value is reported.
+pub fn train_step(
+    net: &mut LamvsNet,
+    adam: &mut Adam,
+    lr: f64,
+    inputs: &Inputs,
+    targets: &Targets,
+) -> Result<StepOutcome> {
+    let delta = intervals(inputs)?;
+    adam.set_lr(lr)?;
+    let weights = net.config().stage_loss_weights;
+    let out = net.forward(inputs, Mode::Train)?;
+    let stages = stage_losses(&out, targets)?;
+    let loss = weighted_loss(&stages, weights)?;
+    let stage_values = values(&stages)?;
+    let figs = autograd::no_grad(|| figures(&out, targets, stage_values, weights, &delta))?;
+    if !figs.loss.is_finite() {
+        let stage = stage_values
+            .iter()
+            .position(|v| !v.is_finite())
+            .unwrap_or(0);
+        return Ok(StepOutcome::NonFinite(
+            figs,
+            NonFinite {
+                what: format!(
+                    "loss {} (stage {} loss {})",
+                    figs.loss,
+                    stage + 1,
+                    stage_values[stage]
+                ),
+            },
+        ));
+    }
+    loss.backward()?;
+    drop((loss, stages));
+    let grads = out.grads();
+    drop(out);
+    for (name, _) in net.params().trainable() {
+        if let Some(g) = grads.get(name) {
+            if !g.all_finite() {
+                return Ok(StepOutcome::NonFinite(
+                    figs,
+                    NonFinite {
+                        what: format!("gradient of {name} {:?}", g.shape()),
+                    },
+                ));
+            }
+        }
+    }
+    adam.step(net.params_mut(), &grads)?;
+    Ok(StepOutcome::Done(figs))
+}
+
+/// Eval-mode figures of one validation batch (BN running statistics, no graph).
+pub fn eval_figures(net: &mut LamvsNet, inputs: &Inputs, targets: &Targets) -> Result<Figures> {
+    let delta = intervals(inputs)?;
+    let weights = net.config().stage_loss_weights;
+    let out = net.forward(inputs, Mode::Eval)?;
+    autograd::no_grad(|| {
+        let stages = stage_losses(&out, targets)?;
+        figures(&out, targets, values(&stages)?, weights, &delta)
+    })
+}
