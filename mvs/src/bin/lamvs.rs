@@ -61,6 +61,26 @@ enum Command {
     Train(Box<mvs::cli::train::TrainArgs>),
     /// Write a checkpoint's weights as safetensors with the official names.
     Export(mvs::cli::export::ExportArgs),
+    /// Depth maps for whole scenes: the test recipe (SPEC 8) for every
+    /// reference view of pair.txt.
+    ///
+    /// Writes OUT/<scene>/depth_est, confidence, cams and images (the
+    /// official per-view files `lamvs fuse` reads), colour pictures, and
+    /// infer.json with the settings used. Resumable: complete views are
+    /// skipped (--force redoes them); --shard i/n splits the views across
+    /// machines. Every input is checked before the first forward pass.
+    Infer(mvs::cli::infer::InferArgs),
+    /// Filter and fuse the depth maps of `lamvs infer` into one point cloud (SPEC §9).
+    ///
+    /// Photometric mask from the three confidences, the level-wise reprojection test
+    /// against every source of pair.txt (dypcd_dtu: absolute depth bounds scaled by the
+    /// scene's interval / 2.65 mm, plus the source confidence; dypcd: relative bounds),
+    /// fused depth, masks per view, one binary PLY, and a picture of the cloud.
+    Fuse(mvs::cli::fuse::FuseArgs),
+    /// Score depth maps, point clouds or silhouettes (JSON plus a table).
+    Eval(mvs::cli::eval::EvalArgs),
+    /// Picture of a point cloud from a camera (z-buffered splats) as PNG.
+    Render(mvs::cli::render::RenderArgs),
 }
 
 #[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
@@ -198,6 +218,10 @@ fn main() -> ExitCode {
         Command::Bench(args) => return mvs::cli::bench::run(&args),
         Command::Train(args) => mvs::cli::train::run(&args),
         Command::Export(args) => mvs::cli::export::run(&args),
+        Command::Infer(args) => mvs::cli::infer::run(&args),
+        Command::Fuse(args) => mvs::cli::fuse::run(&args),
+        Command::Eval(args) => mvs::cli::eval::run(&args),
+        Command::Render(args) => mvs::cli::render::run(&args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

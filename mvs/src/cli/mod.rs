@@ -3,8 +3,12 @@
 
 pub mod bench;
 pub mod demo;
+pub mod eval;
 pub mod export;
 pub mod forward;
+pub mod fuse;
+pub mod infer;
+pub mod render;
 pub mod train;
 
 /// Parses an image size `HxW` (e.g. `128x160`) for `--size` options.

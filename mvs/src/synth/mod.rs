@@ -14,7 +14,9 @@
 //! `pair.txt`, as in DTU. Rendering is a pure function per pixel, so the
 //! output does not depend on the number of threads.
 
+pub mod corpus;
 pub mod geometry;
+pub mod gt_cloud;
 pub mod score;
 pub mod texture;
 pub mod write;
@@ -27,6 +29,7 @@ use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
 use texture::Texture;
 
+pub use corpus::{CorpusConfig, SynthCorpus};
 pub use write::{generate, total_steps};
 
 /// Image encoding of the test layout.

@@ -10,6 +10,7 @@
 //! OUT/dtu/scans.txt                                   scan1 … scanK
 //! OUT/test/scanK/{images/{v:08}.png|jpg, cams/{v:08}_cam.txt, pair.txt}
 //! OUT/test/scanK/depth_gt/{v:08}.pfm, {v:08}_mask.png H × W exact depth and mask
+//! OUT/test/scanK/gt_points.ply                       GT surface samples (gt_cloud.rs)
 //! OUT/blended/scanK/{blended_images/{v:08}.jpg, cams/{v:08}_cam.txt, cams/pair.txt,
 //!                    rendered_depth_maps/{v:08}.pfm}   depth 0 where invalid
 //! ```
@@ -51,7 +52,7 @@ pub fn total_steps(config: &SynthConfig) -> u64 {
 
 /// 8-bit RGB of a `[0, 1]` image, with optional Gaussian noise (σ in
 /// levels, Box–Muller on ChaCha8 seeded per image), rounded to nearest.
-fn quantise(rgb: &[f64], noise: f64, seed: u64) -> Vec<u8> {
+pub(crate) fn quantise(rgb: &[f64], noise: f64, seed: u64) -> Vec<u8> {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     rgb.iter()
         .map(|&v| {
@@ -64,6 +65,11 @@ fn quantise(rgb: &[f64], noise: f64, seed: u64) -> Vec<u8> {
             (v * 255.0 + n).round().clamp(0.0, 255.0) as u8
         })
         .collect()
+}
+
+/// The noise seed of image (scene `k`, view `v`, light `l`) of a dataset with master `seed`.
+pub(crate) fn image_noise_seed(seed: u64, k: usize, v: usize, l: usize) -> u64 {
+    seed ^ ((k as u64) << 40) ^ ((v as u64) << 8) ^ l as u64
 }
 
 fn depth_tensor(depth: &[f64], height: usize, width: usize) -> Result<Tensor> {
@@ -145,8 +151,11 @@ pub fn generate(
                     .iter()
                     .position(|&x| x == l)
                     .expect("the light was rendered");
-                let seed = config.seed ^ ((k as u64) << 40) ^ ((v as u64) << 8) ^ l as u64;
-                quantise(&colours[i], config.noise, seed)
+                quantise(
+                    &colours[i],
+                    config.noise,
+                    image_noise_seed(config.seed, k, v, l),
+                )
             };
             let depth = scene.render_depth(v, &cam.k, h, w)?;
             if config.layouts.dtu {
@@ -225,6 +234,13 @@ pub fn generate(
                 )?;
             }
             on_step();
+        }
+        if config.layouts.test {
+            super::gt_cloud::write_gt_points(
+                &scene,
+                config,
+                &test.join(name).join("gt_points.ply"),
+            )?;
         }
     }
     if config.layouts.dtu {
