@@ -82,8 +82,16 @@ fn exact_depth_fuses_onto_the_surface_and_noise_raises_the_scores() {
     let scene_dir = scene(tmp.path());
     let exact = fuse_and_score(&scene_dir, &tmp.path().join("exact"), 0.0, Method::DypcdDtu);
     let bound = 1e-3 * DISTANCE;
-    assert!(exact.accuracy.mean < bound, "accuracy {}", exact.accuracy.mean);
-    assert!(exact.completeness.mean < bound, "completeness {}", exact.completeness.mean);
+    assert!(
+        exact.accuracy.mean < bound,
+        "accuracy {}",
+        exact.accuracy.mean
+    );
+    assert!(
+        exact.completeness.mean < bound,
+        "completeness {}",
+        exact.completeness.mean
+    );
     assert!(exact.accuracy.kept as f64 > 0.99 * exact.accuracy.total as f64);
     let noisy = fuse_and_score(&scene_dir, &tmp.path().join("noisy"), 1.0, Method::DypcdDtu);
     assert!(noisy.accuracy.mean > 1.5 * exact.accuracy.mean);
@@ -132,8 +140,15 @@ fn bad_inputs_are_errors_naming_the_file() {
     generate(&config, tmp.path(), &|| {}).unwrap();
     let scene_dir = tmp.path().join("test/scan1");
     let good = tmp.path().join("good");
-    write_gt_as_inference(&scene_dir, &good.join("scan1"), GtLayoutConfig { noise_sigma: 0.0, seed: 0 })
-        .unwrap();
+    write_gt_as_inference(
+        &scene_dir,
+        &good.join("scan1"),
+        GtLayoutConfig {
+            noise_sigma: 0.0,
+            seed: 0,
+        },
+    )
+    .unwrap();
     fuse_scene(
         &FusionPaths::new(&good, &scene_dir),
         &FusionConfig::new(Method::DypcdDtu),
@@ -150,7 +165,10 @@ fn bad_inputs_are_errors_naming_the_file() {
     let out = fresh("missing");
     std::fs::remove_file(ViewFiles::new(&out.join("scan1"), 2).depth).unwrap();
     let e = fuse_error(&out, &scene_dir);
-    assert!(e.contains("pair.txt") && e.contains("view 2") && e.contains("00000002.pfm"), "{e}");
+    assert!(
+        e.contains("pair.txt") && e.contains("view 2") && e.contains("00000002.pfm"),
+        "{e}"
+    );
 
     // A scene camera without a depth line (dypcd_dtu needs the interval).
     let bad_scene = tmp.path().join("scene_nodepth/scan1");
@@ -160,15 +178,24 @@ fn bad_inputs_are_errors_naming_the_file() {
     let cut: Vec<&str> = text.lines().take(10).collect();
     std::fs::write(&cam, cut.join("\n") + "\n").unwrap();
     let e = fuse_error(&good, &bad_scene);
-    assert!(e.contains("00000000_cam.txt") && e.contains("depth line"), "{e}");
+    assert!(
+        e.contains("00000000_cam.txt") && e.contains("depth line"),
+        "{e}"
+    );
 
     // Depth maps of the wrong size.
     let out = fresh("size");
     let files = ViewFiles::new(&out.join("scan1"), 1);
-    mvs::io::pfm::write_pfm(&files.conf[2], &tensor::Tensor::from_vec(&[16, 20], vec![1.0f32; 320]).unwrap())
-        .unwrap();
+    mvs::io::pfm::write_pfm(
+        &files.conf[2],
+        &tensor::Tensor::from_vec(&[16, 20], vec![1.0f32; 320]).unwrap(),
+    )
+    .unwrap();
     let e = fuse_error(&out, &scene_dir);
-    assert!(e.contains("00000001.pfm") && e.contains("expected a 32 x 40"), "{e}");
+    assert!(
+        e.contains("00000001.pfm") && e.contains("expected a 32 x 40"),
+        "{e}"
+    );
 
     // NaN and negative depths.
     for (name, bad) in [("nan", f32::NAN), ("negative", -3.0)] {
@@ -176,9 +203,18 @@ fn bad_inputs_are_errors_naming_the_file() {
         let files = ViewFiles::new(&out.join("scan1"), 0);
         let mut d = vec![500.0f32; 32 * 40];
         d[45] = bad;
-        mvs::io::pfm::write_pfm(&files.depth, &tensor::Tensor::from_vec(&[32, 40], d).unwrap()).unwrap();
+        mvs::io::pfm::write_pfm(
+            &files.depth,
+            &tensor::Tensor::from_vec(&[32, 40], d).unwrap(),
+        )
+        .unwrap();
         let e = fuse_error(&out, &scene_dir);
-        assert!(e.contains("depth_est/00000000.pfm") && e.contains("row 1, col 5") && e.contains(">= 0"), "{e}");
+        assert!(
+            e.contains("depth_est/00000000.pfm")
+                && e.contains("row 1, col 5")
+                && e.contains(">= 0"),
+            "{e}"
+        );
     }
 
     // An output folder that cannot be written (a file where the mask folder goes).

@@ -81,7 +81,7 @@ pub struct TrainArgs {
     #[arg(long)]
     pub views: Option<usize>,
     /// Depth hypotheses per stage, coarse to fine [default: recipe, 48,32,8 / 96,64,16].
-    #[arg(long, value_delimiter = ',', num_args = 3)]
+    #[arg(long, value_delimiter = ',')]
     pub ndepths: Option<Vec<usize>>,
     /// Hypothesis list length L [default: recipe, 192 / 128].
     #[arg(long)]
@@ -99,7 +99,7 @@ pub struct TrainArgs {
     #[arg(long, value_parser = parse_on_off)]
     pub augment: Option<bool>,
     /// Stage loss weights w1,w2,w3 (unitless).
-    #[arg(long, value_delimiter = ',', num_args = 3, default_value = "0.5,1,2")]
+    #[arg(long, value_delimiter = ',', default_value = "0.5,1,2")]
     pub loss_weights: Vec<f32>,
     /// Base learning rate after warm-up [default: recipe, 1e-3 / 1e-4].
     #[arg(long)]
@@ -200,7 +200,13 @@ pub fn config_from_args(args: &TrainArgs) -> Result<TrainConfig> {
         c.model.train_views = v;
     }
     if let Some(d) = &args.ndepths {
-        c.model.ndepths = [d[0], d[1], d[2]];
+        let &[d1, d2, d3] = d.as_slice() else {
+            return Err(MvsError::invalid(
+                "ndepths",
+                format!("need 3 counts, got {d:?}"),
+            ));
+        };
+        c.model.ndepths = [d1, d2, d3];
     }
     if let Some(l) = args.num_depth {
         c.num_depth = l;

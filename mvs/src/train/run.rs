@@ -426,7 +426,7 @@ fn train_in_pool(config: &TrainConfig) -> Result<TrainSummary> {
     }
     drop(loader);
     bar.finish_and_clear();
-    if summary.last_val.is_none() && state.step == end && state.batch != 0 {
+    if state.step == total && state.batch != 0 {
         summary.last_val = run_validation(&mut net, &state, "end", &mut val_log, &mut text)?;
         super::curves::write_curves(&config.out)?;
     }

@@ -1,0 +1,338 @@
+//! `lamvs train`: bit-identical resume and determinism on 2 threads, a
+//! kill during a checkpoint write, bad input caught before the first step,
+//! crops, the 5 → 9 view `conv0` policy, and `lamvs export`.
+
+mod common;
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+use common::TempDir;
+use layers::{Array, ArrayData, Checkpoint};
+use mvs::data::{DtuTrainConfig, DtuTrainDataset, MvsDataset};
+use mvs::synth::{generate, Layouts, SynthConfig};
+use mvs::train::{adapt_conv0, last_checkpoint, train, Layout, Recipe, TrainConfig};
+
+/// Two 32x64 scans in the DTU layout (8 views: 8 samples per scan and light).
+fn dataset(dir: &Path) -> PathBuf {
+    let mut synth = SynthConfig::new(3, 8, 32, 64);
+    synth.scenes = 2;
+    synth.supersample = 1;
+    synth.score_points = 200;
+    synth.layouts = Layouts {
+        dtu: true,
+        test: false,
+        blended: false,
+    };
+    generate(&synth, dir, &|| {}).unwrap();
+    dir.join("dtu")
+}
+
+/// A tiny, fast run: N = 3, D = 16/8/8, B = 2, light 3 only, scan1 for
+/// training (4 batches per epoch), 2 samples of scan2 for validation.
+fn tiny(data: &Path, out: &Path) -> TrainConfig {
+    let mut c = TrainConfig::new(
+        data,
+        Layout::Dtu,
+        Recipe::Dtu,
+        vec!["scan1".into()],
+        vec!["scan2".into()],
+        out,
+    );
+    c.model.train_views = 3;
+    c.model.ndepths = [16, 8, 8];
+    c.num_depth = 64;
+    c.lights = vec![3];
+    c.batch_size = 2;
+    c.epochs = 2;
+    c.val_samples = 2;
+    c.threads = 2;
+    c.seed = 7;
+    c
+}
+
+fn weights(path: &Path) -> Vec<(String, Array)> {
+    Checkpoint::<f32>::load(path).unwrap().params.to_arrays()
+}
+
+/// The rows of a JSONL log without the wall-clock columns.
+fn rows_without_timing(path: &Path) -> Vec<String> {
+    std::fs::read_to_string(path)
+        .unwrap()
+        .lines()
+        .map(|l| {
+            let mut v: serde_json::Map<String, serde_json::Value> =
+                serde_json::from_str(l).unwrap();
+            for k in [
+                "seconds",
+                "samples_per_s",
+                "load_wait_s",
+                "compute_s",
+                "update_s",
+            ] {
+                v.remove(k);
+            }
+            serde_json::to_string(&v).unwrap()
+        })
+        .collect()
+}
+
+#[test]
+fn resume_continues_bit_identically_on_two_threads() {
+    let tmp = TempDir::new("train-resume");
+    let data = dataset(&tmp.path().join("data"));
+    // Straight: 8 steps (2 epochs).
+    let straight = tiny(&data, &tmp.path().join("straight"));
+    train(&straight).unwrap();
+    // Stopped after 3 steps (mid-epoch), resumed from last.ckpt to the end.
+    let mut first = tiny(&data, &tmp.path().join("split"));
+    first.stop_after = Some(3);
+    first.save_every = Some(2);
+    let s = train(&first).unwrap();
+    assert_eq!(s.steps, 3);
+    let mut second = tiny(&data, &tmp.path().join("split"));
+    second.resume = Some(last_checkpoint(&second.out));
+    let s = train(&second).unwrap();
+    assert_eq!((s.steps, s.epoch), (8, 2));
+
+    let a = std::fs::read(last_checkpoint(&straight.out)).unwrap();
+    let b = std::fs::read(last_checkpoint(&second.out)).unwrap();
+    assert!(
+        a == b,
+        "weights, Adam state and trainer state must be bit-identical"
+    );
+    for name in ["train.jsonl", "val.jsonl"] {
+        assert_eq!(
+            rows_without_timing(&straight.out.join(name)),
+            rows_without_timing(&second.out.join(name)),
+            "{name}"
+        );
+    }
+    assert!(straight.out.join("curves.png").is_file());
+    assert!(second.out.join("checkpoints/step-000002.ckpt").is_file());
+    assert!(second.out.join("checkpoints/step-000004.ckpt").is_file());
+
+    // lamvs export writes the weights with the official names.
+    let st = tmp.path().join("w.safetensors");
+    let run = Command::new(env!("CARGO_BIN_EXE_lamvs"))
+        .arg("export")
+        .arg(last_checkpoint(&straight.out))
+        .arg("--out")
+        .arg(&st)
+        .output()
+        .unwrap();
+    assert!(
+        run.status.success(),
+        "{}",
+        String::from_utf8_lossy(&run.stderr)
+    );
+    let file = layers::safetensors::read(&st).unwrap();
+    assert_eq!(file.tensors, weights(&last_checkpoint(&straight.out)));
+    assert!(file.get("feature.conv0.0.conv.weight").is_some());
+}
+
+#[test]
+fn two_runs_of_twenty_steps_give_identical_weights() {
+    let tmp = TempDir::new("train-determinism");
+    let data = dataset(&tmp.path().join("data"));
+    let mut runs = Vec::new();
+    for name in ["a", "b"] {
+        let mut c = tiny(&data, &tmp.path().join(name));
+        c.train_list = vec!["scan1".into(), "scan2".into()];
+        c.val_list.clear();
+        c.epochs = 3;
+        c.max_steps = Some(20);
+        c.crop = Some((32, 32));
+        train(&c).unwrap();
+        runs.push(weights(&last_checkpoint(&c.out)));
+    }
+    assert_eq!(runs[0].len(), runs[1].len());
+    for ((name, a), (_, b)) in runs[0].iter().zip(&runs[1]) {
+        let bits = |x: &Array| {
+            let mut bytes = Vec::new();
+            x.data.extend_le_bytes(&mut bytes);
+            bytes
+        };
+        assert!(
+            bits(a) == bits(b),
+            "{name} differs between two identical runs"
+        );
+    }
+}
+
+#[test]
+fn killing_the_process_during_a_checkpoint_write_leaves_the_last_one_loadable() {
+    let tmp = TempDir::new("train-kill");
+    let data = dataset(&tmp.path().join("data"));
+    let out = tmp.path().join("run");
+    let args = |extra: &[&str]| {
+        let mut cmd = Command::new(env!("CARGO_BIN_EXE_lamvs"));
+        cmd.args(["train", "--layout", "dtu", "--lights", "3", "--views", "3"])
+            .args([
+                "--ndepths",
+                "16,8,8",
+                "--num-depth",
+                "64",
+                "--batch-size",
+                "1",
+            ])
+            .args(["--epochs", "4", "--no-val", "--threads", "2", "--quiet"])
+            .args(["--save-every", "1", "--data"])
+            .arg(&data)
+            .arg("--list")
+            .arg(tmp.path().join("list.txt"))
+            .arg("--out")
+            .arg(&out)
+            .args(extra);
+        cmd
+    };
+    std::fs::write(tmp.path().join("list.txt"), "scan1\n").unwrap();
+    let ckpts = out.join("checkpoints");
+    let mut child = args(&[]).spawn().unwrap();
+    // Wait for a first complete checkpoint, then kill as soon as a
+    // temporary checkpoint file (a write in progress) shows up.
+    let start = std::time::Instant::now();
+    let mut hit_a_write = false;
+    while start.elapsed().as_secs() < 120 {
+        let names: Vec<String> = std::fs::read_dir(&ckpts)
+            .map(|d| {
+                d.filter_map(|e| e.ok())
+                    .map(|e| e.file_name().to_string_lossy().into_owned())
+                    .collect()
+            })
+            .unwrap_or_default();
+        let have_last = names.iter().any(|n| n == "last.ckpt");
+        if have_last && names.iter().any(|n| n.ends_with(".tmp")) {
+            hit_a_write = true;
+            break;
+        }
+        if child.try_wait().unwrap().is_some() {
+            break;
+        }
+    }
+    let _ = child.kill();
+    child.wait().unwrap();
+    eprintln!("killed during a checkpoint write: {hit_a_write}");
+    assert!(hit_a_write, "never saw a checkpoint write in progress");
+    let last = last_checkpoint(&out);
+    let ckpt = Checkpoint::<f32>::load(&last).expect("the previous checkpoint must load");
+    assert!(ckpt.step >= 1);
+    // The run resumes from it (the stale temporary file is ignored) and finishes.
+    let run = args(&["--resume", last.to_str().unwrap(), "--stop-after", "10"])
+        .output()
+        .unwrap();
+    assert!(
+        run.status.success(),
+        "{}",
+        String::from_utf8_lossy(&run.stderr)
+    );
+    assert_eq!(Checkpoint::<f32>::load(&last).unwrap().step, 10);
+}
+
+#[test]
+fn bad_input_fails_before_the_first_step() {
+    let tmp = TempDir::new("train-bad");
+    let data = dataset(&tmp.path().join("data"));
+    let expect_err = |c: &TrainConfig, needle: &str| {
+        let e = train(c).unwrap_err().to_string();
+        assert!(e.contains(needle), "`{e}` should mention `{needle}`");
+        assert!(
+            !c.out.join("train.jsonl").exists()
+                || std::fs::read_to_string(c.out.join("train.jsonl"))
+                    .unwrap()
+                    .is_empty(),
+            "no step may run"
+        );
+    };
+    // A list naming an unknown scan.
+    let mut c = tiny(&data, &tmp.path().join("unknown"));
+    c.train_list.push("scan9".into());
+    expect_err(&c, "scan9");
+    // A checkpoint of another configuration.
+    let mut ok = tiny(&data, &tmp.path().join("ok"));
+    ok.max_steps = Some(1);
+    ok.val_list.clear();
+    train(&ok).unwrap();
+    let mut other = tiny(&data, &tmp.path().join("other"));
+    other.val_list.clear();
+    other.batch_size = 1;
+    other.resume = Some(last_checkpoint(&ok.out));
+    expect_err(&other, "batch_size");
+    let mut other = tiny(&data, &tmp.path().join("other2"));
+    other.model.ndepths = [24, 8, 8];
+    other.resume = Some(last_checkpoint(&ok.out));
+    expect_err(&other, "another configuration");
+    // A run folder that cannot be written (below a regular file).
+    let file = tmp.path().join("a-file");
+    std::fs::write(&file, "x").unwrap();
+    let c = tiny(&data, &file.join("run"));
+    expect_err(&c, "a-file");
+    // A crop larger than the images.
+    let mut c = tiny(&data, &tmp.path().join("crop"));
+    c.crop = Some((64, 64));
+    expect_err(&c, "crop");
+    // A missing depth map (last, it breaks the data folder).
+    let victim = data.join("Depths_raw/scan2/depth_map_0005.pfm");
+    std::fs::remove_file(&victim).unwrap();
+    let c = tiny(&data, &tmp.path().join("missing"));
+    expect_err(&c, "depth_map_0005.pfm");
+}
+
+#[test]
+fn a_crop_keeps_every_pixel_ray_and_its_ground_truth() {
+    let tmp = TempDir::new("train-crop");
+    let data = dataset(&tmp.path().join("data"));
+    let mut c = DtuTrainConfig::new(&data, vec!["scan1".into()]);
+    c.n_views = 3;
+    c.lights = vec![3];
+    let d = DtuTrainDataset::open(c).unwrap();
+    let s = d.get(0, 0).unwrap();
+    let cut = s.crop(0, 32, 32, 32).unwrap();
+    assert_eq!(cut.images.shape(), &[3, 3, 32, 32]);
+    // Image pixel (y, x) of the crop is pixel (y, x + 32) of the sample.
+    let (sd, cd) = (s.images.data(), cut.images.data());
+    assert_eq!(cd[5 * 32 + 7], sd[5 * 64 + 7 + 32]);
+    // Stage s GT: window at column offset 32 / 4, 32 / 2, 32.
+    let (g, cg) = (s.gt.as_ref().unwrap(), cut.gt.as_ref().unwrap());
+    assert_eq!(
+        cg.depth[0].data()[3 * 8 + 1],
+        g.depth[0].data()[3 * 16 + 1 + 8]
+    );
+    assert_eq!(
+        cg.depth[2].data()[9 * 32 + 4],
+        g.depth[2].data()[9 * 64 + 4 + 32]
+    );
+    // Principal point moved by the offset at each stage's scale.
+    for (stage, f) in [(0usize, 4.0f32), (1, 2.0), (2, 1.0)] {
+        let (k0, k1) = (
+            &s.proj[stage].data()[16..28],
+            &cut.proj[stage].data()[16..28],
+        );
+        assert_eq!(k1[2], k0[2] - 32.0 / f);
+        assert_eq!(k1[6], k0[6]);
+        assert_eq!(k1[0], k0[0]);
+    }
+    assert!(s.crop(2, 0, 32, 32).is_err());
+    assert!(s.crop(0, 40, 32, 32).is_err());
+}
+
+#[test]
+fn conv0_of_five_views_tiles_onto_nine() {
+    // (O = 2, C_old = 4, k = 1): channel j of the new weight is old j mod 4, × 4/8.
+    let old = Array::new(
+        &[2, 4, 1],
+        ArrayData::F32((0..8).map(|v| v as f32).collect()),
+    )
+    .unwrap();
+    let new = adapt_conv0(&old, &[2, 8, 1]).unwrap();
+    let ArrayData::F32(v) = &new.data else {
+        panic!("f32")
+    };
+    assert_eq!(
+        v,
+        &[0.0, 0.5, 1.0, 1.5, 0.0, 0.5, 1.0, 1.5, 2.0, 2.5, 3.0, 3.5, 2.0, 2.5, 3.0, 3.5]
+    );
+    // The response to equal channels is unchanged: Σ_j W_new = Σ_j W_old.
+    assert_eq!(v[..8].iter().sum::<f32>(), 0.0 + 1.0 + 2.0 + 3.0);
+    assert!(adapt_conv0(&old, &[3, 8, 1]).is_err());
+}
