@@ -148,6 +148,16 @@ impl<T: Element> ParamVars<T> {
             .collect()
     }
 
+    /// Like [`ParamVars::grads`], but moves each gradient out of its leaf
+    /// instead of copying it (the leaves are left without a gradient): the
+    /// training step's way, one tensor move per parameter and no copy.
+    pub fn take_grads(&self) -> Grads<T> {
+        self.vars
+            .iter()
+            .filter_map(|(n, v)| v.take_grad().map(|g| (n.clone(), g)))
+            .collect()
+    }
+
     /// Writes buffers (running statistics) and counters back into `params`.
     /// Parameters are left alone: the optimiser owns them.
     pub fn store_buffers(&self, params: &mut Params<T>) -> Result<()> {

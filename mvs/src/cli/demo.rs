@@ -24,10 +24,9 @@ use tensor::Tensor;
 use crate::data::{DtuTrainConfig, DtuTrainDataset, MvsDataset, Sample, TestConfig, TestDataset};
 use crate::error::{MvsError, Result};
 use crate::io::pfm::write_pfm;
-use crate::model::{
-    classification_loss, depth_metrics, lamvs_loss, Inputs, LamvsConfig, LamvsNet, Mode, Targets,
-};
+use crate::model::{depth_metrics, Inputs, LamvsConfig, LamvsNet, Mode, Targets};
 use crate::synth::{generate, Layouts, SynthConfig};
+use crate::train::{train_step, StepOutcome};
 use crate::viz::{colour_map, write_map_png, Picture};
 
 /// Arguments of `lamvs demo`.
@@ -252,30 +251,24 @@ pub fn run(args: &DemoArgs) -> Result<()> {
     for step in 0..args.steps {
         let index = train_indices[rng.gen_range(0..train_indices.len())];
         let sample = train.get(index, args.seed.wrapping_add(step as u64))?;
-        adam.set_lr(schedule.lr_for_step(step as u64, steps_per_epoch as u64)?)?;
-        let out = net.forward(&Inputs::from_sample(&sample)?, Mode::Train)?;
+        let lr = schedule.lr_for_step(step as u64, steps_per_epoch as u64)?;
+        let inputs = Inputs::from_sample(&sample)?;
         let targets = Targets::from_sample(&sample)?;
-        let loss = lamvs_loss(&out, &targets, net.config().stage_loss_weights)?;
-        let value = loss.value().item()?;
+        // The trainer's step (one copy of it): forward, loss, backward, Adam.
+        let figures = match train_step(&mut net, &mut adam, lr, &inputs, &targets)? {
+            StepOutcome::Done(f, _) => f,
+            StepOutcome::NonFinite(_, bad) => {
+                return Err(MvsError::invalid(
+                    "demo",
+                    format!("step {step}: non-finite {}", bad.what),
+                ))
+            }
+        };
+        let value = figures.loss as f32;
         // Stage 1 searches the whole depth range, so its loss always sees the
         // GT bin; later stages only once stage 1 lands near it (their loss
         // rises while the network learns), so stage 1 is the one to watch.
-        let coarse = &out.stages[0];
-        let stage1 = autograd::no_grad(|| {
-            classification_loss(
-                &coarse.prob_volume,
-                &coarse.hypotheses,
-                coarse.interval,
-                &targets.depth[0],
-                &targets.mask[0],
-            )
-        })?
-        .value()
-        .item()?;
-        loss.backward()?;
-        let grads = out.grads();
-        drop(out);
-        adam.step(net.params_mut(), &grads)?;
+        let stage1 = figures.stage_loss[0] as f32;
         losses.push(value);
         stage1_losses.push(stage1);
         bar.set_message(format!("{value:.3} (stage 1 {stage1:.3})"));

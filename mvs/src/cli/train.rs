@@ -8,7 +8,9 @@ use crate::cli::parse_size;
 use crate::data::lists::{blended_val, dtu_test, dtu_train, read_list};
 use crate::error::{MvsError, Result};
 use crate::model::Aggregation;
-use crate::train::{train, InitWeights, Layout, Recipe, ScheduleKind, ScheduleUnit, TrainConfig};
+use crate::train::{
+    train, InitWeights, Layout, Recipe, ScheduleKind, ScheduleUnit, SynthData, TrainConfig,
+};
 use layers::Decay;
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
@@ -17,6 +19,9 @@ pub enum LayoutArg {
     Dtu,
     /// BlendedMVS layout ({scene}/blended_images/, cams/, rendered_depth_maps/).
     Blended,
+    /// No files: `lamvs synth` scenes rendered in memory by seed (--synth-* options);
+    /// validation on held-out scenes (the seeds after the training ones).
+    Synth,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
@@ -48,9 +53,9 @@ pub enum UnitArg {
 /// Arguments of `lamvs train`.
 #[derive(Args, Debug, Clone)]
 pub struct TrainArgs {
-    /// Dataset root folder.
+    /// Dataset root folder (required for dtu and blended; not used by synth).
     #[arg(long)]
-    pub data: PathBuf,
+    pub data: Option<PathBuf>,
     /// Layout of --data.
     #[arg(long, value_enum, default_value = "dtu")]
     pub layout: LayoutArg,
@@ -65,6 +70,21 @@ pub struct TrainArgs {
     /// No validation at all.
     #[arg(long, conflicts_with = "val_list")]
     pub no_val: bool,
+    /// synth: training scenes (seeds --synth-seed ..), each --synth-cameras samples per epoch.
+    #[arg(long, default_value_t = 1000)]
+    pub synth_scenes: usize,
+    /// synth: held-out validation scenes (the seeds right after the training scenes).
+    #[arg(long, default_value_t = 2)]
+    pub synth_val_scenes: usize,
+    /// synth: seed of the first training scene.
+    #[arg(long, default_value_t = 1000)]
+    pub synth_seed: u64,
+    /// synth: rendered image size HxW in pixels (multiples of 32; --crop cuts windows from it).
+    #[arg(long, default_value = "128x160", value_parser = parse_size)]
+    pub synth_size: (usize, usize),
+    /// synth: cameras per scene (each is a reference view once per epoch).
+    #[arg(long, default_value_t = 16)]
+    pub synth_cameras: usize,
     /// Validation samples, evenly spread over the validation list (0 = all of them).
     #[arg(long, default_value_t = 50)]
     pub val_samples: usize,
@@ -167,6 +187,17 @@ pub fn config_from_args(args: &TrainArgs) -> Result<TrainConfig> {
     let layout = match args.layout {
         LayoutArg::Dtu => Layout::Dtu,
         LayoutArg::Blended => Layout::Blended,
+        LayoutArg::Synth => Layout::Synth,
+    };
+    let data = match (&args.data, layout) {
+        (Some(d), _) => d.clone(),
+        (None, Layout::Synth) => PathBuf::new(),
+        (None, _) => {
+            return Err(MvsError::invalid(
+                "data",
+                "--data is required for the dtu and blended layouts",
+            ))
+        }
     };
     let recipe = match args.recipe {
         RecipeArg::Dtu => Recipe::Dtu,
@@ -181,14 +212,27 @@ pub fn config_from_args(args: &TrainArgs) -> Result<TrainConfig> {
                 "the blended layout needs --list (its training scenes)",
             ))
         }
+        (None, Layout::Synth) => Vec::new(),
     };
     let val_list = match (&args.val_list, args.no_val, layout) {
         (_, true, _) => Vec::new(),
         (Some(p), _, _) => read_list(p)?,
         (None, _, Layout::Dtu) => dtu_test(),
         (None, _, Layout::Blended) => blended_val(),
+        (None, _, Layout::Synth) => Vec::new(),
     };
-    let mut c = TrainConfig::new(&args.data, layout, recipe, train_list, val_list, &args.out);
+    let mut c = TrainConfig::new(&data, layout, recipe, train_list, val_list, &args.out);
+    c.synth = SynthData {
+        first_seed: args.synth_seed,
+        scenes: args.synth_scenes,
+        val_scenes: if args.no_val {
+            0
+        } else {
+            args.synth_val_scenes
+        },
+        size: args.synth_size,
+        cameras: args.synth_cameras,
+    };
     c.val_samples = args.val_samples;
     if let Some(e) = args.epochs {
         c.epochs = e;

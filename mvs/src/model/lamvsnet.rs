@@ -217,6 +217,12 @@ impl<T: Element> Outputs<T> {
     pub fn grads(&self) -> Grads<T> {
         self.vars.grads()
     }
+
+    /// [`Outputs::grads`] moved out of the graph's leaves instead of copied
+    /// (a second call returns nothing).
+    pub fn take_grads(&self) -> Grads<T> {
+        self.vars.take_grads()
+    }
 }
 
 /// LAMVSNet (or its variance-aggregation baseline) with its parameters.

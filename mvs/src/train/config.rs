@@ -16,6 +16,9 @@ pub enum Layout {
     Dtu,
     /// BlendedMVS low-res layout (`{scene}/blended_images/`, `cams/`, `rendered_depth_maps/`).
     Blended,
+    /// No files: `lamvs synth` scenes rendered in memory by seed
+    /// ([`crate::synth::SynthCorpus`], settings in [`SynthData`]).
+    Synth,
 }
 
 impl Layout {
@@ -23,7 +26,64 @@ impl Layout {
         match self {
             Layout::Dtu => "dtu",
             Layout::Blended => "blended",
+            Layout::Synth => "synth",
         }
+    }
+}
+
+/// The in-memory synthetic corpus of [`Layout::Synth`]: training scenes
+/// have seeds `first_seed … first_seed + scenes − 1`, validation scenes the
+/// next `val_scenes` seeds (held out: never trained on).
+#[derive(Debug, Clone, PartialEq)]
+pub struct SynthData {
+    /// Seed of training scene 0.
+    pub first_seed: u64,
+    /// Training scenes (each `cameras` samples per epoch). Count.
+    pub scenes: usize,
+    /// Held-out validation scenes. Count.
+    pub val_scenes: usize,
+    /// Rendered image size `H × W`, pixels (multiples of 32; `crop` cuts windows from it).
+    pub size: (usize, usize),
+    /// Cameras per scene (`lamvs synth --views`). Count, > N.
+    pub cameras: usize,
+}
+
+impl Default for SynthData {
+    fn default() -> Self {
+        SynthData {
+            first_seed: 1000,
+            scenes: 1000,
+            val_scenes: 2,
+            size: (128, 160),
+            cameras: 16,
+        }
+    }
+}
+
+impl SynthData {
+    /// The corpus of the training (`training = true`) or validation scenes.
+    pub fn corpus_config(
+        &self,
+        training: bool,
+        views: usize,
+        num_depth: usize,
+        lights: &[usize],
+        shuffle_views: bool,
+    ) -> crate::synth::CorpusConfig {
+        let (first, scenes) = if training {
+            (self.first_seed, self.scenes)
+        } else {
+            (
+                self.first_seed.wrapping_add(self.scenes as u64),
+                self.val_scenes,
+            )
+        };
+        let mut c = crate::synth::CorpusConfig::new(first, scenes, self.size.0, self.size.1, views);
+        c.synth.views = self.cameras;
+        c.num_depth = num_depth;
+        c.lights = lights.to_vec();
+        c.shuffle_views = shuffle_views;
+        c
     }
 }
 
@@ -131,8 +191,10 @@ pub struct TrainConfig {
     pub recipe: Recipe,
     /// Training scans / scenes.
     pub train_list: Vec<String>,
-    /// Validation scans / scenes (empty: no validation).
+    /// Validation scans / scenes (empty: no validation; ignored by `Synth`).
     pub val_list: Vec<String>,
+    /// The synthetic corpus (used by [`Layout::Synth`] only).
+    pub synth: SynthData,
     /// At most this many validation samples, evenly spread over the list
     /// (0 = all). Count.
     pub val_samples: usize,
@@ -203,6 +265,7 @@ impl TrainConfig {
             recipe,
             train_list,
             val_list,
+            synth: SynthData::default(),
             val_samples: 0,
             model,
             num_depth: recipe.num_depth(),
@@ -268,7 +331,7 @@ impl TrainConfig {
         self.model.validate()?;
         self.schedule.validate()?;
         self.adam.validate()?;
-        if self.train_list.is_empty() {
+        if self.train_list.is_empty() && self.layout != Layout::Synth {
             return Err(MvsError::invalid("list", "no training scans / scenes"));
         }
         if self.batch_size == 0 {
@@ -300,7 +363,21 @@ impl TrainConfig {
                 ));
             }
         }
-        if self.layout == Layout::Dtu && self.lights.iter().any(|&l| l > 6) {
+        if self.layout == Layout::Synth {
+            for training in [true, false] {
+                let c = self.synth.corpus_config(
+                    training,
+                    self.model.train_views,
+                    self.num_depth,
+                    &self.lights,
+                    self.shuffle_views,
+                );
+                if training || self.synth.val_scenes > 0 {
+                    c.validate()?;
+                }
+            }
+        }
+        if self.layout != Layout::Blended && self.lights.iter().any(|&l| l > 6) {
             return Err(MvsError::invalid("lights", "DTU lights are 0..=6"));
         }
         if self.model.aggregation == Aggregation::Late && self.model.train_views < 3 {
@@ -328,6 +405,13 @@ impl TrainConfig {
             "recipe": self.recipe.name(),
             "train_list": self.train_list,
             "val_list": self.val_list,
+            "synth": (self.layout == Layout::Synth).then(|| json!({
+                "first_seed": self.synth.first_seed,
+                "scenes": self.synth.scenes,
+                "val_scenes": self.synth.val_scenes,
+                "size": format!("{}x{}", self.synth.size.0, self.synth.size.1),
+                "cameras": self.synth.cameras,
+            })),
             "val_samples": self.val_samples,
             "model": model_tag(&self.model),
             "loss_weights": self.model.stage_loss_weights,

@@ -26,6 +26,7 @@ use crate::data::{
 };
 use crate::error::{MvsError, Result};
 use crate::model::{Inputs, Targets};
+use crate::synth::SynthCorpus;
 
 const ORDER: u64 = 0x6f72_6465_7200_0001;
 const VIEWS: u64 = 0x7669_6577_7300_0002;
@@ -67,6 +68,24 @@ pub fn open_dataset(config: &TrainConfig, training: bool) -> Result<SharedDatase
             d.check_files()?;
             Ok(Arc::new(d))
         }
+        Layout::Synth => {
+            let c = config.synth.corpus_config(
+                training,
+                n_views,
+                config.num_depth,
+                &config.lights,
+                config.shuffle_views,
+            );
+            Ok(Arc::new(SynthCorpus::new(c)?))
+        }
+    }
+}
+
+/// `true` if the run validates (a validation list, or held-out synthetic scenes).
+pub fn has_validation(config: &TrainConfig) -> bool {
+    match config.layout {
+        Layout::Synth => config.synth.val_scenes > 0,
+        _ => !config.val_list.is_empty(),
     }
 }
 

@@ -23,8 +23,8 @@ pub mod run;
 pub mod state;
 pub mod step;
 
-pub use config::{InitWeights, Layout, Recipe, ScheduleKind, ScheduleUnit, TrainConfig};
+pub use config::{InitWeights, Layout, Recipe, ScheduleKind, ScheduleUnit, SynthData, TrainConfig};
 pub use init::adapt_conv0;
 pub use run::{checkpoint_path, last_checkpoint, train, TrainSummary};
 pub use state::{load_checkpoint, save_checkpoint, TrainState};
-pub use step::{eval_figures, train_step, Figures, StepOutcome};
+pub use step::{eval_figures, train_step, Figures, StepOutcome, StepTimes};

@@ -38,6 +38,8 @@ pub const TRAIN_COLUMNS: &[&str] = &[
     "seconds",
     "samples_per_s",
     "load_wait_s",
+    "compute_s",
+    "update_s",
 ];
 
 /// Columns of `val.csv` (and keys of `val.jsonl`).
@@ -77,7 +79,9 @@ pub struct TrainSummary {
     pub first_val: Option<Figures>,
     pub last_val: Option<Figures>,
     pub last_checkpoint: Option<PathBuf>,
-    /// Seconds per step: forward + backward + update, and everything else.
+    /// Seconds in forward + backward passes, and in everything else of the
+    /// steps (figures, Adam, logging, waiting for data; not validation or
+    /// checkpoints, which happen between steps).
     pub compute_seconds: f64,
     pub other_seconds: f64,
 }
@@ -160,10 +164,10 @@ fn train_in_pool(config: &TrainConfig) -> Result<TrainSummary> {
     // --- Preflight: every check that can fail does so before the first step.
     prepare_out(&config.out)?;
     let train_set = open_dataset(config, true)?;
-    let val_set = if config.val_list.is_empty() {
-        None
-    } else {
+    let val_set = if super::data::has_validation(config) {
         Some(open_dataset(config, false)?)
+    } else {
+        None
     };
     let n = train_set.len();
     let bpe = (n / config.batch_size) as u64;
@@ -355,11 +359,9 @@ fn train_in_pool(config: &TrainConfig) -> Result<TrainSummary> {
         let load_wait = wait0.elapsed().as_secs_f64();
         debug_assert_eq!((batch.epoch, batch.batch), (state.epoch, state.batch));
         let lr = lr_for(config, &schedule, state.step, bpe)?;
-        let t0 = Instant::now();
         let outcome = train_step(&mut net, &mut adam, lr, &batch.inputs, &batch.targets)?;
-        let compute = t0.elapsed().as_secs_f64();
-        let figs = match outcome {
-            StepOutcome::Done(f) => f,
+        let (figs, times) = match outcome {
+            StepOutcome::Done(f, t) => (f, t),
             StepOutcome::NonFinite(_, bad) => {
                 let path = config
                     .out
@@ -383,7 +385,6 @@ fn train_in_pool(config: &TrainConfig) -> Result<TrainSummary> {
         state.batch += 1;
         state.samples += config.batch_size as u64;
         let seconds = last_tick.elapsed().as_secs_f64();
-        last_tick = Instant::now();
         let mut row = Map::new();
         row.insert("epoch".into(), json!(state.epoch));
         row.insert("step".into(), json!(state.step));
@@ -395,12 +396,16 @@ fn train_in_pool(config: &TrainConfig) -> Result<TrainSummary> {
             json!(config.batch_size as f64 / seconds.max(1e-9)),
         );
         row.insert("load_wait_s".into(), json!(load_wait));
+        row.insert("compute_s".into(), json!(times.forward_backward));
+        row.insert("update_s".into(), json!(times.other));
         train_log.write(&row)?;
         bar.set_message(format!(
             "loss {:.3}, abs [{:.1} {:.1} {:.1}] iv",
             figs.loss, figs.stage_abs_iv[0], figs.stage_abs_iv[1], figs.stage_abs_iv[2]
         ));
         bar.set_position(state.step);
+        summary.compute_seconds += times.forward_backward;
+        summary.other_seconds += times.other + load_wait + t1.elapsed().as_secs_f64();
 
         let epoch_done = state.batch == bpe;
         if epoch_done {
@@ -421,8 +426,8 @@ fn train_in_pool(config: &TrainConfig) -> Result<TrainSummary> {
             summary.last_checkpoint = Some(checkpoint(&net, &adam, &state)?);
             super::curves::write_curves(&config.out)?;
         }
-        summary.compute_seconds += compute;
-        summary.other_seconds += load_wait + t1.elapsed().as_secs_f64();
+        // Validation and checkpoints are not part of the next step's time.
+        last_tick = Instant::now();
     }
     drop(loader);
     bar.finish_and_clear();

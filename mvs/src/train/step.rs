@@ -108,9 +108,18 @@ pub struct NonFinite {
     pub what: String,
 }
 
+/// Wall-clock seconds of a step's parts.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct StepTimes {
+    /// Forward pass, loss and backward pass.
+    pub forward_backward: f64,
+    /// Everything else in the step: figures, gradient check, Adam update.
+    pub other: f64,
+}
+
 /// What [`train_step`] hands back.
 pub enum StepOutcome {
-    Done(Figures),
+    Done(Figures, StepTimes),
     /// The loss or a gradient is NaN/Inf; nothing was updated.
     NonFinite(Figures, NonFinite),
 }
@@ -126,6 +135,7 @@ pub fn train_step(
     inputs: &Inputs,
     targets: &Targets,
 ) -> Result<StepOutcome> {
+    let t0 = std::time::Instant::now();
     let delta = intervals(inputs)?;
     adam.set_lr(lr)?;
     let weights = net.config().stage_loss_weights;
@@ -133,6 +143,8 @@ pub fn train_step(
     let stages = stage_losses(&out, targets)?;
     let loss = weighted_loss(&stages, weights)?;
     let stage_values = values(&stages)?;
+    let mut forward_backward = t0.elapsed().as_secs_f64();
+    let t1 = std::time::Instant::now();
     let figs = autograd::no_grad(|| figures(&out, targets, stage_values, weights, &delta))?;
     if !figs.loss.is_finite() {
         let stage = stage_values
@@ -151,9 +163,13 @@ pub fn train_step(
             },
         ));
     }
+    let mut other = t1.elapsed().as_secs_f64();
+    let t2 = std::time::Instant::now();
     loss.backward()?;
     drop((loss, stages));
-    let grads = out.grads();
+    forward_backward += t2.elapsed().as_secs_f64();
+    let t3 = std::time::Instant::now();
+    let grads = out.take_grads();
     drop(out);
     for (name, _) in net.params().trainable() {
         if let Some(g) = grads.get(name) {
@@ -168,7 +184,15 @@ pub fn train_step(
         }
     }
     adam.step(net.params_mut(), &grads)?;
-    Ok(StepOutcome::Done(figs))
+    drop(grads);
+    other += t3.elapsed().as_secs_f64();
+    Ok(StepOutcome::Done(
+        figs,
+        StepTimes {
+            forward_backward,
+            other,
+        },
+    ))
 }
 
 /// Eval-mode figures of one validation batch (BN running statistics, no graph).
