@@ -132,12 +132,15 @@ fn resume_continues_bit_identically_on_two_threads() {
 }
 
 #[test]
-fn two_runs_of_twenty_steps_give_identical_weights() {
+fn runs_of_twenty_steps_give_identical_weights_on_two_and_one_threads() {
     let tmp = TempDir::new("train-determinism");
     let data = dataset(&tmp.path().join("data"));
     let mut runs = Vec::new();
-    for name in ["a", "b"] {
+    // Two 2-thread runs, and a third on 1 thread: the kernels reduce in a
+    // fixed order, so the weights agree across thread counts too.
+    for (name, threads) in [("a", 2), ("b", 2), ("c", 1)] {
         let mut c = tiny(&data, &tmp.path().join(name));
+        c.threads = threads;
         c.train_list = vec!["scan1".into(), "scan2".into()];
         c.val_list.clear();
         c.epochs = 3;
@@ -146,17 +149,19 @@ fn two_runs_of_twenty_steps_give_identical_weights() {
         train(&c).unwrap();
         runs.push(weights(&last_checkpoint(&c.out)));
     }
-    assert_eq!(runs[0].len(), runs[1].len());
-    for ((name, a), (_, b)) in runs[0].iter().zip(&runs[1]) {
-        let bits = |x: &Array| {
-            let mut bytes = Vec::new();
-            x.data.extend_le_bytes(&mut bytes);
-            bytes
-        };
-        assert!(
-            bits(a) == bits(b),
-            "{name} differs between two identical runs"
-        );
+    for other in &runs[1..] {
+        assert_eq!(runs[0].len(), other.len());
+        for ((name, a), (_, b)) in runs[0].iter().zip(other) {
+            let bits = |x: &Array| {
+                let mut bytes = Vec::new();
+                x.data.extend_le_bytes(&mut bytes);
+                bytes
+            };
+            assert!(
+                bits(a) == bits(b),
+                "{name} differs between two identical runs"
+            );
+        }
     }
 }
 
