@@ -16,6 +16,7 @@ pub mod io;
 pub mod model;
 pub mod render;
 pub mod synth;
+pub mod train;
 pub mod viz;
 
 pub use error::{MvsError, Result};

@@ -4,11 +4,13 @@
 pub mod bench;
 pub mod demo;
 pub mod eval;
+pub mod export;
 pub mod forward;
 pub mod fuse;
 pub mod import;
 pub mod infer;
 pub mod render;
+pub mod train;
 
 /// Parses an image size `HxW` (e.g. `128x160`) for `--size` options.
 pub fn parse_size(text: &str) -> Result<(usize, usize), String> {
