@@ -341,3 +341,28 @@ fn conv0_of_five_views_tiles_onto_nine() {
     assert_eq!(v[..8].iter().sum::<f32>(), 0.0 + 1.0 + 2.0 + 3.0);
     assert!(adapt_conv0(&old, &[3, 8, 1]).is_err());
 }
+
+#[test]
+fn a_non_finite_loss_stops_the_run_and_saves_the_state() {
+    let tmp = TempDir::new("train-nan");
+    let data = dataset(&tmp.path().join("data"));
+    let mut c = tiny(&data, &tmp.path().join("run"));
+    c.val_list.clear();
+    // Adam moves every weight by ~lr per step: 1e30 overflows float32 at once.
+    c.schedule.base_lr = 1e30;
+    c.schedule.warmup_epochs = 0.0;
+    c.max_steps = Some(6);
+    let e = train(&c).unwrap_err().to_string();
+    assert!(e.contains("non-finite"), "{e}");
+    let saved: Vec<PathBuf> = std::fs::read_dir(c.out.join("checkpoints"))
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| p.to_string_lossy().contains("nonfinite-step-"))
+        .collect();
+    assert_eq!(saved.len(), 1, "{e}");
+    let ckpt = Checkpoint::<f32>::load(&saved[0]).unwrap();
+    assert!(e.contains(&format!("step {}", ckpt.step)), "{e}");
+    assert!(std::fs::read_to_string(c.out.join("log.txt"))
+        .unwrap()
+        .contains("stopped: step"));
+}
