@@ -40,7 +40,7 @@ pub struct CorpusConfig {
     pub num_depth: usize,
     /// Factor on the camera interval, as the DTU loader. Default 1.06.
     pub interval_scale: f64,
-    /// Lighting indices (0 … 6 of [`lights`]) a sample may use. Default all 7.
+    /// Lighting indices (0 … 6 of the scene's `lights`) a sample may use. Default all 7.
     pub lights: Vec<usize>,
     /// Permute the selected sources per sample (SPEC §5.3). Default true.
     pub shuffle_views: bool,

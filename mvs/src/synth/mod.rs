@@ -9,6 +9,13 @@
 //! are averaged over `s × s` sub-pixel rays and lit by 7 light settings
 //! (Lambertian, one directional light each plus ambient).
 //!
+//! Rich scenes ([`stage`], `--preset rich`): other rigs (turntable ring,
+//! forward path), many shape kinds (cylinders, cones, tori, thin poles,
+//! occluders, height-field terrain), photographs as textures, Blinn–Phong
+//! highlights under key + fill lights, per-view camera responses
+//! ([`photometric`]) and per-view depth ranges. [`corpus`] renders
+//! training samples of either kind in memory.
+//!
 //! Determinism: cameras depend only on `seed`; scene `k`'s objects on
 //! `(seed, k)`, so every scan of a DTU-layout dataset shares the cameras and
 //! `pair.txt`, as in DTU. Rendering is a pure function per pixel, so the
