@@ -59,10 +59,11 @@ fn generation_is_deterministic_and_seeded() {
     let c = make("det-c", &config(8));
     let list = files(a.path());
     assert_eq!(list, files(b.path()));
-    // dtu: 12 cams + pair + 84 images + 24 GT + list; test: 12·4 + pair + list; blended: 12·3 + pair + list; synth.txt
+    // dtu: 12 cams + pair + 84 images + 24 GT + list; test: 12·4 + pair + list + gt_points.ply;
+    // blended: 12·3 + pair + list; synth.txt
     assert_eq!(
         list.len(),
-        12 + 1 + 84 + 24 + 1 + 48 + 1 + 1 + 36 + 1 + 1 + 1
+        12 + 1 + 84 + 24 + 1 + 48 + 1 + 1 + 1 + 36 + 1 + 1 + 1
     );
     for f in &list {
         assert_eq!(
