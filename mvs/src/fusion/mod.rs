@@ -469,16 +469,12 @@ fn write_mask(path: &Path, h: usize, w: usize, m: &[bool]) -> Result<()> {
 /// stored f32) where `keep`, row-major; colour `⌊(b / 255) · 255⌋` in f32 (SPEC §9.4).
 fn view_points(
     view: &LoadedView,
+    cam_path: &Path,
     filter: &ViewFilter,
     rgb: &[u8],
     cloud: &mut PointCloud,
 ) -> Result<()> {
-    let singular = || {
-        MvsError::dataset(
-            &PathBuf::from(format!("cams/{:08}_cam.txt", view.id)),
-            "singular intrinsic or extrinsic matrix",
-        )
-    };
+    let singular = || MvsError::dataset(cam_path, "singular intrinsic or extrinsic matrix");
     let k_inv = view.camera.k.try_inverse().ok_or_else(singular)?;
     let e_inv = view.camera.e.try_inverse().ok_or_else(singular)?;
     for y in 0..view.height {
@@ -631,7 +627,7 @@ pub fn fuse_scene(
             write_mask(&p_geo, view.height, view.width, &filter.geo)?;
             write_mask(&p_final, view.height, view.width, &filter.keep)?;
             let mut cloud = PointCloud::default();
-            view_points(view, &filter, &rgb, &mut cloud)?;
+            view_points(view, &files.cam, &filter, &rgb, &mut cloud)?;
             on_view();
             Ok((
                 ViewReport {
