@@ -11,10 +11,12 @@ pub mod eval;
 pub mod fusion;
 pub mod golden;
 pub mod infer;
+pub mod import;
 pub mod io;
 pub mod model;
 pub mod render;
 pub mod synth;
+pub mod train;
 pub mod viz;
 
 pub use error::{MvsError, Result};
