@@ -357,12 +357,36 @@ fn a_non_finite_loss_stops_the_run_and_saves_the_state() {
     let saved: Vec<PathBuf> = std::fs::read_dir(c.out.join("checkpoints"))
         .unwrap()
         .map(|e| e.unwrap().path())
+        .filter(|p| p.extension().is_some_and(|x| x == "ckpt"))
         .filter(|p| p.to_string_lossy().contains("nonfinite-step-"))
         .collect();
     assert_eq!(saved.len(), 1, "{e}");
     let ckpt = Checkpoint::<f32>::load(&saved[0]).unwrap();
     assert!(e.contains(&format!("step {}", ckpt.step)), "{e}");
-    assert!(std::fs::read_to_string(c.out.join("log.txt"))
+    // The re-run under check_finite names the op and tape node.
+    assert!(e.contains("first produced by op "), "{e}");
+    assert!(e.contains(" at node #"), "{e}");
+    let log = std::fs::read_to_string(c.out.join("log.txt")).unwrap();
+    assert!(log.contains("stopped: step"), "{log}");
+    assert!(log.contains("first produced by op "), "{log}");
+    let sidecar: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(saved[0].with_extension("json")).unwrap())
+            .unwrap();
+    let origin = &sidecar["origin"];
+    let op = origin["op"].as_str().unwrap();
+    let node = origin["node"].as_u64().unwrap();
+    assert!(e.contains(&format!("op {op} at node #{node}")), "{e}");
+    assert!(origin["line"]
+        .as_str()
         .unwrap()
-        .contains("stopped: step"));
+        .starts_with(&format!("#{node} {op}(")));
+    assert!(origin["nan"].as_u64().unwrap() + origin["inf"].as_u64().unwrap() > 0);
+    assert_eq!(sidecar["step"].as_u64().unwrap(), ckpt.step);
+    // The saved state is the one before the failed step: finite weights and
+    // BN statistics (the failed forward's statistics were undone).
+    for (name, a) in ckpt.params.to_arrays() {
+        if let ArrayData::F32(v) = &a.data {
+            assert!(v.iter().all(|x| x.is_finite()), "{name} is not finite");
+        }
+    }
 }

@@ -149,6 +149,32 @@ fn prepare_out(out: &Path) -> Result<()> {
     std::fs::remove_file(&probe).map_err(|e| MvsError::io(&probe, "removing", e))
 }
 
+/// The sidecar `nonfinite-step-N.json` next to the saved state: where the
+/// run stopped and the op that first produced a NaN or an infinity.
+fn nonfinite_json(state: &TrainState, bad: &super::step::NonFinite) -> Value {
+    let origin = bad.origin.as_ref().map(|o| {
+        json!({
+            "phase": format!("{:?}", o.phase).to_lowercase(),
+            "op": o.op,
+            "node": o.node.map(|n| n.0),
+            "inputs": o.inputs.iter().map(|i| i.to_string()).collect::<Vec<_>>(),
+            "grad_of": o.grad_of.map(|n| n.0),
+            "shape": o.shape,
+            "nan": o.nan,
+            "inf": o.inf,
+            "first_index": o.first_index,
+            "line": o.line,
+        })
+    });
+    json!({
+        "step": state.step,
+        "epoch": state.epoch,
+        "batch": state.batch,
+        "what": bad.what,
+        "origin": origin,
+    })
+}
+
 /// Runs (or resumes) training as `config` says, inside a pool of
 /// `config.threads` compute threads.
 pub fn train(config: &TrainConfig) -> Result<TrainSummary> {
@@ -368,13 +394,27 @@ fn train_in_pool(config: &TrainConfig) -> Result<TrainSummary> {
                     .join("checkpoints")
                     .join(format!("nonfinite-step-{:06}.ckpt", state.step));
                 save_checkpoint(&path, &net, &adam, &state, &tag)?;
+                let sidecar = path.with_extension("json");
+                let report = nonfinite_json(&state, &bad);
+                let text_json = serde_json::to_string_pretty(&report).unwrap_or_default();
+                crate::io::write_atomic(&sidecar, text_json.as_bytes())?;
+                let origin = match &bad.origin {
+                    Some(o) => format!(
+                        "; first produced by op {} at node {} ({:?}): {o}",
+                        o.op,
+                        o.node.map_or("const".to_string(), |n| n.to_string()),
+                        o.phase
+                    ),
+                    None => "; the re-run under check_finite saw no non-finite op".to_string(),
+                };
                 let message = format!(
-                    "step {} (epoch {}, batch {}): non-finite {}; state before the update saved to {}",
+                    "step {} (epoch {}, batch {}): non-finite {}{origin}; state before the step saved to {} (report {})",
                     state.step,
                     state.epoch,
                     state.batch,
                     bad.what,
-                    path.display()
+                    path.display(),
+                    sidecar.display()
                 );
                 text.line(&format!("stopped: {message}"))?;
                 return Err(MvsError::invalid("training", message));

@@ -105,7 +105,79 @@ fn values(stages: &[Var]) -> Result<[f64; 3]> {
 /// A non-finite value met during a step: what, and where it appeared first.
 #[derive(Debug, Clone, PartialEq)]
 pub struct NonFinite {
+    /// What the step saw: the loss (and its stage) or the first parameter
+    /// whose gradient is not finite.
     pub what: String,
+    /// The op and tape node that first produced a NaN or an infinity, from
+    /// re-running the step under [`autograd::check_finite`]; `None` if the
+    /// re-run saw none (it should see the same values as the step).
+    pub origin: Option<autograd::NonFinite>,
+}
+
+/// The floating-point buffers (BN running statistics) of `net`, taken
+/// before a step so that a failed step can be re-run from the same state.
+/// Two scalars per BN channel plus the counters: negligible next to the
+/// forward pass, which copies every entry into its values anyway.
+fn float_buffers(net: &LamvsNet) -> Vec<(String, tensor::Tensor<f32>)> {
+    net.params()
+        .iter()
+        .filter(|(_, e)| e.kind() == layers::Kind::Buffer)
+        .filter_map(|(n, e)| match e.value() {
+            layers::Value::Float(t) => Some((n.to_string(), t.clone())),
+            layers::Value::Int(_) => None,
+        })
+        .collect()
+}
+
+fn restore_buffers(net: &mut LamvsNet, saved: &[(String, tensor::Tensor<f32>)]) -> Result<()> {
+    for (name, t) in saved {
+        net.params_mut().set_tensor(name, t.clone())?;
+    }
+    Ok(())
+}
+
+/// Re-runs the failed step (forward, loss, backward; no update) from the
+/// pre-step state under [`autograd::check_finite`] and returns the first
+/// non-finite op: the forward hit if any (a non-finite value poisons every
+/// gradient downstream), otherwise the backward hit. The state is left as it
+/// was before the step (the re-run's BN statistics are undone too), so it can
+/// be saved for inspection. Counters (`num_batches_tracked`) are restored as
+/// well.
+fn diagnose(
+    net: &mut LamvsNet,
+    before: &[(String, tensor::Tensor<f32>)],
+    counters: &[(String, i64)],
+    inputs: &Inputs,
+    targets: &Targets,
+) -> Result<Option<autograd::NonFinite>> {
+    let restore = |net: &mut LamvsNet| -> Result<()> {
+        restore_buffers(net, before)?;
+        for (name, c) in counters {
+            net.params_mut().set_counter(name, *c)?;
+        }
+        Ok(())
+    };
+    restore(net)?;
+    let weights = net.config().stage_loss_weights;
+    let (run, report) = autograd::check_finite(|| -> Result<()> {
+        let out = net.forward(inputs, Mode::Train)?;
+        let stages = stage_losses(&out, targets)?;
+        weighted_loss(&stages, weights)?.backward()?;
+        Ok(())
+    });
+    restore(net)?;
+    run?;
+    Ok(report.first().cloned())
+}
+
+fn int_counters(net: &LamvsNet) -> Vec<(String, i64)> {
+    net.params()
+        .iter()
+        .filter_map(|(n, e)| match e.value() {
+            layers::Value::Int(t) => Some((n.to_string(), t.data().first().copied().unwrap_or(0))),
+            layers::Value::Float(_) => None,
+        })
+        .collect()
 }
 
 /// Wall-clock seconds of a step's parts.
@@ -126,8 +198,10 @@ pub enum StepOutcome {
 
 /// One optimiser step at learning rate `lr`: forward (train mode), loss,
 /// backward, Adam update in place. BN running statistics are updated by
-/// the forward pass. If the loss or any gradient is not finite the weights
-/// and Adam state are left untouched and the offending value is reported.
+/// the forward pass. If the loss or any gradient is not finite the step is
+/// re-run from the same state under [`autograd::check_finite`] to find the op
+/// and tape node that produced it first; the weights, BN statistics and Adam
+/// state are left as they were before the step.
 pub fn train_step(
     net: &mut LamvsNet,
     adam: &mut Adam,
@@ -139,6 +213,7 @@ pub fn train_step(
     let delta = intervals(inputs)?;
     adam.set_lr(lr)?;
     let weights = net.config().stage_loss_weights;
+    let (buffers, counters) = (float_buffers(net), int_counters(net));
     let out = net.forward(inputs, Mode::Train)?;
     let stages = stage_losses(&out, targets)?;
     let loss = weighted_loss(&stages, weights)?;
@@ -151,6 +226,8 @@ pub fn train_step(
             .iter()
             .position(|v| !v.is_finite())
             .unwrap_or(0);
+        drop((loss, stages, out));
+        let origin = diagnose(net, &buffers, &counters, inputs, targets)?;
         return Ok(StepOutcome::NonFinite(
             figs,
             NonFinite {
@@ -160,6 +237,7 @@ pub fn train_step(
                     stage + 1,
                     stage_values[stage]
                 ),
+                origin,
             },
         ));
     }
@@ -171,17 +249,17 @@ pub fn train_step(
     let t3 = std::time::Instant::now();
     let grads = out.take_grads();
     drop(out);
-    for (name, _) in net.params().trainable() {
-        if let Some(g) = grads.get(name) {
-            if !g.all_finite() {
-                return Ok(StepOutcome::NonFinite(
-                    figs,
-                    NonFinite {
-                        what: format!("gradient of {name} {:?}", g.shape()),
-                    },
-                ));
-            }
-        }
+    let bad = net
+        .params()
+        .trainable()
+        .find_map(|(name, _)| match grads.get(name) {
+            Some(g) if !g.all_finite() => Some(format!("gradient of {name} {:?}", g.shape())),
+            _ => None,
+        });
+    if let Some(what) = bad {
+        drop(grads);
+        let origin = diagnose(net, &buffers, &counters, inputs, targets)?;
+        return Ok(StepOutcome::NonFinite(figs, NonFinite { what, origin }));
     }
     adam.step(net.params_mut(), &grads)?;
     drop(grads);
