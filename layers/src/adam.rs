@@ -30,7 +30,7 @@ use std::collections::BTreeMap;
 use tensor::{Element, Tensor};
 
 use crate::error::{LayersError, Result, StateMismatch, TensorMismatch, MEMORY};
-use crate::params::{Grads, Kind, Params};
+use crate::params::{Grads, Kind, ParamId, Params};
 
 /// Adam hyper-parameters. Defaults are SPEC §7.1's DTU recipe, which are
 /// also PyTorch's defaults.
@@ -101,11 +101,13 @@ pub struct AdamSlot<T: Element = f32> {
     pub exp_avg_sq: Tensor<T>,
 }
 
-/// The optimiser: configuration plus state keyed by parameter name.
+/// The optimiser: configuration plus one moment slot per parameter, indexed
+/// by the parameter's [`ParamId`] (names only at checkpoint load and save,
+/// through [`Adam::from_parts`] and [`Adam::slots_named`]).
 #[derive(Debug, Clone, PartialEq)]
 pub struct Adam<T: Element = f32> {
     config: AdamConfig,
-    state: BTreeMap<String, AdamSlot<T>>,
+    state: Vec<Option<AdamSlot<T>>>,
 }
 
 impl<T: Element> Adam<T> {
@@ -115,25 +117,75 @@ impl<T: Element> Adam<T> {
         config.validate()?;
         Ok(Adam {
             config,
-            state: BTreeMap::new(),
+            state: Vec::new(),
         })
     }
 
-    /// An optimiser with restored state (from a checkpoint). Use
-    /// [`Adam::check_against`] to verify it fits a parameter set.
-    pub fn from_parts(config: AdamConfig, state: BTreeMap<String, AdamSlot<T>>) -> Result<Self> {
+    /// An optimiser with restored state (from a checkpoint), keyed by name:
+    /// every name must be a trainable parameter of `params` with the moments'
+    /// shape (otherwise the error lists what does not fit). Parameters
+    /// without state are fine (not updated yet).
+    pub fn from_parts(
+        config: AdamConfig,
+        params: &Params<T>,
+        state: BTreeMap<String, AdamSlot<T>>,
+    ) -> Result<Self> {
         config.validate()?;
-        for (name, slot) in &state {
+        let mut mismatch = StateMismatch::default();
+        let mut slots: Vec<Option<AdamSlot<T>>> = Vec::new();
+        for (name, slot) in state {
             if slot.exp_avg.shape() != slot.exp_avg_sq.shape() {
                 return Err(LayersError::BadTensor {
                     op: "Adam::from_parts",
-                    name: name.clone(),
+                    name,
                     expected: format!("exp_avg_sq of shape {:?}", slot.exp_avg.shape()),
                     found: format!("shape {:?}", slot.exp_avg_sq.shape()),
                 });
             }
+            let found = Some((slot.exp_avg.shape().to_vec(), T::NAME.to_string()));
+            let id = params.id(&name);
+            match id.and_then(|id| params.entry_at(id).map(|e| (id, e))) {
+                Some((id, e)) if e.kind() == Kind::Parameter => {
+                    if e.value().shape() != slot.exp_avg.shape() {
+                        mismatch.mismatched.push(TensorMismatch {
+                            name,
+                            expected: Some((e.value().shape().to_vec(), e.value().dtype().into())),
+                            found,
+                        });
+                    } else {
+                        if slots.len() <= id.0 {
+                            slots.resize_with(id.0 + 1, || None);
+                        }
+                        slots[id.0] = Some(slot);
+                    }
+                }
+                _ => mismatch.unexpected.push(TensorMismatch {
+                    name,
+                    expected: None,
+                    found,
+                }),
+            }
         }
-        Ok(Adam { config, state })
+        if !mismatch.is_empty() {
+            return Err(LayersError::StateMismatch {
+                source: MEMORY.into(),
+                mismatch,
+            });
+        }
+        Ok(Adam {
+            config,
+            state: slots,
+        })
+    }
+
+    /// The same state for another parameter set with the same names (ids
+    /// may differ): `from` names this optimiser's ids, `to` gives the new ones.
+    pub fn remap(&self, from: &Params<T>, to: &Params<T>) -> Result<Self> {
+        let named = self
+            .slots_named(from)
+            .map(|(n, s)| (n.to_string(), s.clone()))
+            .collect();
+        Self::from_parts(self.config, to, named)
     }
 
     /// The hyper-parameters.
@@ -150,35 +202,51 @@ impl<T: Element> Adam<T> {
         Ok(())
     }
 
-    /// The state of one parameter, if it was updated at least once.
-    pub fn slot(&self, name: &str) -> Option<&AdamSlot<T>> {
-        self.state.get(name)
+    /// The state of parameter `id`, if it was updated at least once.
+    pub fn slot(&self, id: ParamId) -> Option<&AdamSlot<T>> {
+        self.state.get(id.0).and_then(|s| s.as_ref())
     }
 
-    /// All per-parameter states, ordered by name.
-    pub fn slots(&self) -> impl Iterator<Item = (&str, &AdamSlot<T>)> {
-        self.state.iter().map(|(n, s)| (n.as_str(), s))
+    /// All per-parameter states, in id (state_dict) order.
+    pub fn slots(&self) -> impl Iterator<Item = (ParamId, &AdamSlot<T>)> {
+        self.state
+            .iter()
+            .enumerate()
+            .filter_map(|(i, s)| s.as_ref().map(|s| (ParamId(i), s)))
     }
 
-    /// Which state entries do not fit `params`: state for names that are not
+    /// [`Adam::slots`] with the names of `params` (the set this optimiser
+    /// steps), for checkpoints; ids unknown to `params` are left out.
+    pub fn slots_named<'a>(
+        &'a self,
+        params: &'a Params<T>,
+    ) -> impl Iterator<Item = (&'a str, &'a AdamSlot<T>)> + 'a {
+        self.slots()
+            .filter_map(|(id, s)| params.name_of(id).map(|n| (n, s)))
+    }
+
+    /// Which state slots do not fit `params`: slots of ids that are not
     /// trainable parameters (`unexpected`) or whose moment shapes differ
     /// (`mismatched`). Parameters without state are fine (not updated yet).
     pub fn check_against(&self, params: &Params<T>) -> Result<()> {
         let mut mismatch = StateMismatch::default();
-        for (name, slot) in &self.state {
+        for (id, slot) in self.slots() {
             let found = Some((slot.exp_avg.shape().to_vec(), T::NAME.to_string()));
-            match params.get(name) {
+            let name = params
+                .name_of(id)
+                .map_or_else(|| id.to_string(), |n| n.to_string());
+            match params.entry_at(id) {
                 Some(e) if e.kind() == Kind::Parameter => {
                     if e.value().shape() != slot.exp_avg.shape() {
                         mismatch.mismatched.push(TensorMismatch {
-                            name: name.clone(),
+                            name,
                             expected: Some((e.value().shape().to_vec(), e.value().dtype().into())),
                             found,
                         });
                     }
                 }
                 _ => mismatch.unexpected.push(TensorMismatch {
-                    name: name.clone(),
+                    name,
                     expected: None,
                     found,
                 }),
@@ -195,37 +263,46 @@ impl<T: Element> Adam<T> {
     }
 
     /// One optimiser step (`optimizer.step()`) at the configured learning
-    /// rate. Every gradient must belong to a trainable parameter of the same
-    /// shape; this is checked before anything is changed.
+    /// rate, updating each parameter's storage in place. Every gradient must
+    /// belong to a trainable parameter of the same shape; this is checked
+    /// before anything is changed.
     pub fn step(&mut self, params: &mut Params<T>, grads: &Grads<T>) -> Result<()> {
-        for (name, grad) in grads.iter() {
-            let trainable = params
-                .get(name)
-                .is_some_and(|e| e.requires_grad() && e.value().shape() == grad.shape());
+        for (id, grad) in grads.iter() {
+            let entry = params.entry_at(id);
+            let trainable =
+                entry.is_some_and(|e| e.requires_grad() && e.value().shape() == grad.shape());
+            let name = || {
+                params
+                    .name_of(id)
+                    .map_or_else(|| id.to_string(), |n| n.to_string())
+            };
             if !trainable {
-                let expected = match params.get(name) {
+                let expected = match entry {
                     Some(e) if e.requires_grad() => format!("shape {:?}", e.value().shape()),
                     Some(_) => "no gradient (a buffer or frozen parameter)".into(),
-                    None => "no gradient (unknown name)".into(),
+                    None => "no gradient (unknown parameter id)".into(),
                 };
                 return Err(LayersError::BadTensor {
                     op: "Adam::step",
-                    name: name.into(),
+                    name: name(),
                     expected,
                     found: format!("a gradient of shape {:?}", grad.shape()),
                 });
             }
             // Restored state (from_parts) must fit too.
-            if let Some(slot) = self.state.get(name) {
+            if let Some(slot) = self.slot(id) {
                 if slot.exp_avg.shape() != grad.shape() {
                     return Err(LayersError::BadTensor {
                         op: "Adam::step",
-                        name: name.into(),
+                        name: name(),
                         expected: format!("optimizer state of shape {:?}", grad.shape()),
                         found: format!("state of shape {:?}", slot.exp_avg.shape()),
                     });
                 }
             }
+        }
+        if self.state.len() < params.len() {
+            self.state.resize_with(params.len(), || None);
         }
 
         let c = self.config;
@@ -237,12 +314,9 @@ impl<T: Element> Adam<T> {
         // PyTorch's lerp switches formula at |weight| = 0.5 to stay accurate.
         let lerp_small = (1.0 - c.beta1).abs() < 0.5;
 
-        let names: Vec<String> = params.trainable().map(|(n, _)| n.to_string()).collect();
-        for name in names {
-            let Some(grad) = grads.get(&name) else {
-                continue;
-            };
-            let slot = self.state.entry(name.clone()).or_insert_with(|| AdamSlot {
+        // Every gradient was checked to be a trainable parameter's above.
+        for (id, grad) in grads.iter() {
+            let slot = self.state[id.0].get_or_insert_with(|| AdamSlot {
                 step: 0,
                 exp_avg: Tensor::zeros(grad.shape()),
                 exp_avg_sq: Tensor::zeros(grad.shape()),
@@ -254,7 +328,10 @@ impl<T: Element> Adam<T> {
             let neg_step_size = T::of(-(c.lr / bias_correction1));
             let bias_correction2_sqrt = T::of(bias_correction2.sqrt());
 
-            let p = params.data_mut(&name)?;
+            let Some(p) = params.tensor_mut_at(id) else {
+                continue; // unreachable: checked above
+            };
+            let p = p.data_mut();
             let m = slot.exp_avg.data_mut();
             let v = slot.exp_avg_sq.data_mut();
             for i in 0..p.len() {
@@ -289,7 +366,7 @@ mod tests {
 
     fn grads(value: f64) -> Grads<f64> {
         let mut g = Grads::new();
-        g.insert("w", Tensor::full(&[1], value));
+        g.set(ParamId(0), Tensor::full(&[1], value)); // "w"
         g
     }
 
@@ -325,7 +402,7 @@ mod tests {
         }
         let got = p.tensor("w").unwrap().data()[0];
         assert!((got - w).abs() < 1e-12, "{got} vs {w}");
-        assert_eq!(adam.slot("w").unwrap().step, 2);
+        assert_eq!(adam.slot(ParamId(0)).unwrap().step, 2);
     }
 
     #[test]
@@ -337,18 +414,18 @@ mod tests {
         let mut adam = Adam::new(AdamConfig::default()).unwrap();
         adam.step(&mut p, &Grads::new()).unwrap();
         assert_eq!(p.tensor("w").unwrap().data(), &[1.0]);
-        assert!(adam.slot("w").is_none());
+        assert!(adam.slot(ParamId(0)).is_none());
 
-        for (name, shape) in [
-            ("w", vec![2]),
-            ("frozen", vec![2]),
-            ("buf", vec![1]),
-            ("x", vec![1]),
+        for (id, shape, says) in [
+            (0, vec![2], "w"),
+            (1, vec![2], "frozen"),
+            (2, vec![1], "buf"),
+            (3, vec![1], "unknown parameter id"),
         ] {
             let mut g = grads(1.0);
-            g.insert(name, Tensor::zeros(&shape));
+            g.set(ParamId(id), Tensor::zeros(&shape));
             let err = adam.step(&mut p, &g).unwrap_err();
-            assert!(err.to_string().contains(name), "{err}");
+            assert!(err.to_string().contains(says), "{err}");
         }
         // Nothing changed by the refused steps.
         assert_eq!(p.tensor("w").unwrap().data(), &[1.0]);
@@ -365,10 +442,11 @@ mod tests {
                 exp_avg_sq: Tensor::zeros(&[3]),
             },
         );
-        let mut adam = Adam::from_parts(AdamConfig::default(), state).unwrap();
-        let mut p = one_param(1.0);
-        let err = adam.step(&mut p, &grads(1.0)).unwrap_err();
-        assert!(err.to_string().contains("optimizer state"), "{err}");
+        let p = one_param(1.0);
+        let err = Adam::from_parts(AdamConfig::default(), &p, state.clone()).unwrap_err();
+        assert!(err.to_string().contains("mismatched w"), "{err}");
+        let err = Adam::from_parts(AdamConfig::default(), &Params::new(), state).unwrap_err();
+        assert!(err.to_string().contains("unexpected w"), "{err}");
     }
 
     #[test]
@@ -395,6 +473,6 @@ mod tests {
         let err = adam.check_against(&other).unwrap_err();
         assert!(err.to_string().contains("mismatched w"), "{err}");
         let err = adam.check_against(&Params::new()).unwrap_err();
-        assert!(err.to_string().contains("unexpected w"), "{err}");
+        assert!(err.to_string().contains("unexpected entry #0"), "{err}");
     }
 }

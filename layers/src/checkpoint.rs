@@ -138,14 +138,18 @@ impl<T: Element> Checkpoint<T> {
             .collect();
         let optimizer = self.optimizer.as_ref().map(|adam| {
             let c = adam.config();
+            // Slots by name, sorted by name: the order of the files written
+            // before the optimiser was indexed by id.
+            let mut named: Vec<(&str, &AdamSlot<T>)> = adam.slots_named(&self.params).collect();
+            named.sort_unstable_by(|a, b| a.0.cmp(b.0));
             AdamRecord {
                 lr: c.lr,
                 beta1: c.beta1,
                 beta2: c.beta2,
                 eps: c.eps,
                 weight_decay: c.weight_decay,
-                slots: adam
-                    .slots()
+                slots: named
+                    .into_iter()
                     .map(|(name, s)| SlotRecord {
                         name: name.to_string(),
                         step: s.step,
@@ -279,7 +283,7 @@ impl<T: Element> Checkpoint<T> {
                         return Err(err(format!("optimizer state {:?} appears twice", s.name)));
                     }
                 }
-                Some(Adam::from_parts(config, state)?)
+                Some(Adam::from_parts(config, &params, state)?)
             }
         };
         Ok(Checkpoint {
@@ -326,14 +330,17 @@ impl<T: Element> Checkpoint<T> {
                 loaded.set_requires_grad(name, entry.requires_grad())?;
             }
         }
-        if let Some(adam) = &self.optimizer {
-            adam.check_against(&loaded)?;
-        }
+        // The optimiser's ids are the checkpoint's; map them to the model's
+        // by name (the same ids when both follow the same state_dict order).
+        let optimizer = match &self.optimizer {
+            Some(adam) => Some(adam.remap(&self.params, &loaded)?),
+            None => None,
+        };
         *params = loaded;
         Ok(Resume {
             epoch: self.epoch,
             step: self.step,
-            optimizer: self.optimizer,
+            optimizer,
         })
     }
 
@@ -426,10 +433,10 @@ mod tests {
     fn trained() -> Checkpoint<f32> {
         let mut params = model();
         let mut adam = Adam::new(AdamConfig::default()).unwrap();
-        let mut grads = Grads::new();
-        for (name, t) in params.trainable() {
-            grads.insert(name, t.map(|v| v * 0.5 + 0.01));
-        }
+        let grads: Grads<f32> = params
+            .trainable_ids()
+            .map(|(id, _, t)| (id, t.map(|v| v * 0.5 + 0.01)))
+            .collect();
         adam.step(&mut params, &grads).unwrap();
         params
             .increment_counter("a.bn.num_batches_tracked")

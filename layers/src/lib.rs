@@ -14,5 +14,5 @@ pub use adam::{Adam, AdamConfig, AdamSlot};
 pub use checkpoint::{write_atomic, Checkpoint, Resume, CHECKPOINT_FORMAT_VERSION};
 pub use error::{LayersError, Result, StateMismatch, TensorMismatch};
 pub use init::Init;
-pub use params::{Array, ArrayData, Entry, Grads, IntTensor, Kind, Params, Value};
+pub use params::{Array, ArrayData, Entry, Grads, IntTensor, Kind, ParamId, Params, Value};
 pub use schedule::{Decay, LrSchedule};

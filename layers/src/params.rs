@@ -4,8 +4,8 @@
 //!
 //! [`Params`] holds plain tensors, no graph: each training step the model
 //! makes autograd leaves from the trainable entries, the tape returns the
-//! gradients as a name → tensor map ([`Grads`]), and the optimiser writes the
-//! updated tensors back here.
+//! gradients indexed by each entry's dense [`ParamId`] ([`Grads`]), and the
+//! optimiser updates the tensors here in place.
 //!
 //! PyTorch equivalent: `module.state_dict()` (keys, order, values),
 //! `module.named_parameters()` (the trainable subset), `p.requires_grad_(…)`,
@@ -313,6 +313,19 @@ impl<T: Element> Entry<T> {
     }
 }
 
+/// The dense id of a [`Params`] entry: its position in state_dict order,
+/// fixed when the entry is added. Gradients ([`Grads`]) and the optimiser's
+/// moments ([`Adam`](crate::Adam)) are indexed by it; names are used only to
+/// load, save and look entries up.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash)]
+pub struct ParamId(pub usize);
+
+impl std::fmt::Display for ParamId {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "entry #{}", self.0)
+    }
+}
+
 /// Named parameters and buffers in insertion order, which is the PyTorch
 /// `state_dict` order when the model registers them in module order
 /// (`conv.weight`, then `bn.weight`, `bn.bias`, `bn.running_mean`,
@@ -399,6 +412,41 @@ impl<T: Element> Params<T> {
     /// Names in state_dict order.
     pub fn names(&self) -> impl Iterator<Item = &str> {
         self.entries.iter().map(|(n, _)| n.as_str())
+    }
+
+    /// The dense id of the entry called `name`.
+    pub fn id(&self, name: &str) -> Option<ParamId> {
+        self.index.get(name).map(|&i| ParamId(i))
+    }
+
+    /// The name of entry `id`.
+    pub fn name_of(&self, id: ParamId) -> Option<&str> {
+        self.entries.get(id.0).map(|(n, _)| n.as_str())
+    }
+
+    /// The entry with id `id`.
+    pub fn entry_at(&self, id: ParamId) -> Option<&Entry<T>> {
+        self.entries.get(id.0).map(|(_, e)| e)
+    }
+
+    /// The float tensor of entry `id`, mutable in place (the optimiser's
+    /// update); `None` for an unknown id or an integer buffer.
+    pub fn tensor_mut_at(&mut self, id: ParamId) -> Option<&mut Tensor<T>> {
+        match self.entries.get_mut(id.0).map(|(_, e)| &mut e.value) {
+            Some(Value::Float(t)) => Some(t),
+            _ => None,
+        }
+    }
+
+    /// The trainable parameters with their ids, in state_dict order.
+    pub fn trainable_ids(&self) -> impl Iterator<Item = (ParamId, &str, &Tensor<T>)> {
+        self.entries
+            .iter()
+            .enumerate()
+            .filter_map(|(i, (n, e))| match &e.value {
+                Value::Float(t) if e.requires_grad => Some((ParamId(i), n.as_str(), t)),
+                _ => None,
+            })
     }
 
     /// The entry called `name`.
@@ -720,18 +768,18 @@ impl<T: Element> std::fmt::Display for Params<T> {
     }
 }
 
-/// Gradient store: parameter name → gradient tensor (PyTorch's `p.grad`
-/// for every parameter at once). The tape fills it; the optimiser reads it.
+/// Gradient store: one optional gradient per [`Params`] entry, indexed by
+/// [`ParamId`] (PyTorch's `p.grad` for every parameter at once). The tape
+/// fills it; the optimiser reads it. Names only through the `*_by_name`
+/// helpers, which resolve them in a [`Params`].
 #[derive(Debug, Clone, PartialEq)]
 pub struct Grads<T: Element = f32> {
-    map: HashMap<String, Tensor<T>>,
+    slots: Vec<Option<Tensor<T>>>,
 }
 
 impl<T: Element> Default for Grads<T> {
     fn default() -> Self {
-        Grads {
-            map: HashMap::new(),
-        }
+        Grads { slots: Vec::new() }
     }
 }
 
@@ -743,25 +791,41 @@ impl<T: Element> Grads<T> {
 
     /// A zero gradient for every trainable parameter of `params`.
     pub fn zeros_like(params: &Params<T>) -> Self {
-        Grads {
-            map: params
-                .trainable()
-                .map(|(n, t)| (n.to_string(), Tensor::zeros(t.shape())))
-                .collect(),
+        params
+            .trainable_ids()
+            .map(|(id, _, t)| (id, Tensor::zeros(t.shape())))
+            .collect()
+    }
+
+    /// Sets (replaces) the gradient of entry `id`.
+    pub fn set(&mut self, id: ParamId, grad: Tensor<T>) {
+        if self.slots.len() <= id.0 {
+            self.slots.resize_with(id.0 + 1, || None);
         }
+        self.slots[id.0] = Some(grad);
     }
 
-    /// Sets (replaces) the gradient of `name`.
-    pub fn insert(&mut self, name: &str, grad: Tensor<T>) {
-        self.map.insert(name.to_string(), grad);
+    /// Sets the gradient of the entry called `name` in `params`.
+    pub fn insert_by_name(
+        &mut self,
+        params: &Params<T>,
+        name: &str,
+        grad: Tensor<T>,
+    ) -> Result<()> {
+        let id = params.id(name).ok_or_else(|| LayersError::UnknownName {
+            op: "Grads::insert_by_name",
+            name: name.into(),
+        })?;
+        self.set(id, grad);
+        Ok(())
     }
 
-    /// Adds `grad` into the stored gradient of `name` (PyTorch's gradient
+    /// Adds `grad` into the stored gradient of `id` (PyTorch's gradient
     /// accumulation across backward calls); the shapes must agree.
-    pub fn accumulate(&mut self, name: &str, grad: &Tensor<T>) -> Result<()> {
-        match self.map.get_mut(name) {
+    pub fn accumulate(&mut self, id: ParamId, grad: &Tensor<T>) -> Result<()> {
+        match self.slots.get_mut(id.0).and_then(|s| s.as_mut()) {
             None => {
-                self.map.insert(name.to_string(), grad.clone());
+                self.set(id, grad.clone());
                 Ok(())
             }
             Some(stored) if stored.shape() == grad.shape() => {
@@ -772,58 +836,62 @@ impl<T: Element> Grads<T> {
             }
             Some(stored) => Err(LayersError::BadTensor {
                 op: "Grads::accumulate",
-                name: name.into(),
+                name: id.to_string(),
                 expected: format!("shape {:?}", stored.shape()),
                 found: format!("shape {:?}", grad.shape()),
             }),
         }
     }
 
-    /// The gradient of `name`, if any.
-    pub fn get(&self, name: &str) -> Option<&Tensor<T>> {
-        self.map.get(name)
+    /// The gradient of entry `id`, if any.
+    pub fn get(&self, id: ParamId) -> Option<&Tensor<T>> {
+        self.slots.get(id.0).and_then(|s| s.as_ref())
+    }
+
+    /// The gradient of the entry called `name` in `params`, if any.
+    pub fn get_by_name(&self, params: &Params<T>, name: &str) -> Option<&Tensor<T>> {
+        params.id(name).and_then(|id| self.get(id))
     }
 
     /// Number of stored gradients.
     pub fn len(&self) -> usize {
-        self.map.len()
+        self.slots.iter().filter(|s| s.is_some()).count()
     }
 
     /// `true` if no gradient is stored.
     pub fn is_empty(&self) -> bool {
-        self.map.is_empty()
+        self.len() == 0
     }
 
-    /// All stored gradients (unordered).
-    pub fn iter(&self) -> impl Iterator<Item = (&str, &Tensor<T>)> {
-        self.map.iter().map(|(n, t)| (n.as_str(), t))
+    /// All stored gradients in id (state_dict) order.
+    pub fn iter(&self) -> impl Iterator<Item = (ParamId, &Tensor<T>)> {
+        self.slots
+            .iter()
+            .enumerate()
+            .filter_map(|(i, s)| s.as_ref().map(|t| (ParamId(i), t)))
     }
 
     /// Fills every stored gradient with zeros, keeping the buffers
     /// (`optimizer.zero_grad(set_to_none=False)`).
     pub fn zero(&mut self) {
-        for t in self.map.values_mut() {
+        for t in self.slots.iter_mut().flatten() {
             t.data_mut().iter_mut().for_each(|v| *v = T::zero());
         }
     }
 
     /// Drops every gradient (`optimizer.zero_grad(set_to_none=True)`).
     pub fn clear(&mut self) {
-        self.map.clear();
+        self.slots.clear();
     }
 }
 
-impl<T: Element> FromIterator<(String, Tensor<T>)> for Grads<T> {
-    fn from_iter<I: IntoIterator<Item = (String, Tensor<T>)>>(iter: I) -> Self {
-        Grads {
-            map: iter.into_iter().collect(),
+impl<T: Element> FromIterator<(ParamId, Tensor<T>)> for Grads<T> {
+    fn from_iter<I: IntoIterator<Item = (ParamId, Tensor<T>)>>(iter: I) -> Self {
+        let mut g = Grads::new();
+        for (id, t) in iter {
+            g.set(id, t);
         }
-    }
-}
-
-impl<T: Element> From<HashMap<String, Tensor<T>>> for Grads<T> {
-    fn from(map: HashMap<String, Tensor<T>>) -> Self {
-        Grads { map }
+        g
     }
 }
 
@@ -996,12 +1064,14 @@ mod tests {
         let p = bn_block();
         let mut g = Grads::zeros_like(&p);
         assert_eq!(g.len(), 3);
-        g.accumulate("c.bn.bias", &Tensor::full(&[4], 1.5)).unwrap();
-        g.accumulate("c.bn.bias", &Tensor::full(&[4], 1.0)).unwrap();
-        assert_eq!(g.get("c.bn.bias").unwrap().data(), &[2.5; 4]);
-        assert!(g.accumulate("c.bn.bias", &Tensor::full(&[3], 1.0)).is_err());
+        let bias = p.id("c.bn.bias").unwrap();
+        assert_eq!(bias, ParamId(2));
+        g.accumulate(bias, &Tensor::full(&[4], 1.5)).unwrap();
+        g.accumulate(bias, &Tensor::full(&[4], 1.0)).unwrap();
+        assert_eq!(g.get_by_name(&p, "c.bn.bias").unwrap().data(), &[2.5; 4]);
+        assert!(g.accumulate(bias, &Tensor::full(&[3], 1.0)).is_err());
         g.zero();
-        assert_eq!(g.get("c.bn.bias").unwrap().data(), &[0.0; 4]);
+        assert_eq!(g.get(bias).unwrap().data(), &[0.0; 4]);
         g.clear();
         assert!(g.is_empty());
     }

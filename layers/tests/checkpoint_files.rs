@@ -39,8 +39,8 @@ fn trained_checkpoint(steps: usize) -> Checkpoint<f32> {
     let mut adam = Adam::new(AdamConfig::default()).unwrap();
     for s in 0..steps {
         let grads: Grads<f32> = params
-            .trainable()
-            .map(|(n, t)| (n.to_string(), t.map(|v| v * 0.3 - 0.01 * s as f32)))
+            .trainable_ids()
+            .map(|(id, _, t)| (id, t.map(|v| v * 0.3 - 0.01 * s as f32)))
             .collect();
         adam.step(&mut params, &grads).unwrap();
         params
@@ -73,8 +73,8 @@ fn file_round_trip_is_bit_exact_and_resumes_identically() {
     let resume = Checkpoint::<f32>::load_into(&path, "cbr-test", &mut params).unwrap();
     let mut adam = resume.optimizer.unwrap();
     let grads: Grads<f32> = params
-        .trainable()
-        .map(|(n, t)| (n.to_string(), t.map(|v| v * 0.3 - 0.01 * 3.0)))
+        .trainable_ids()
+        .map(|(id, _, t)| (id, t.map(|v| v * 0.3 - 0.01 * 3.0)))
         .collect();
     adam.step(&mut params, &grads).unwrap();
     params

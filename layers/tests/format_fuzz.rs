@@ -42,8 +42,8 @@ fn valid_checkpoint() -> Vec<u8> {
     add_batch_norm(&mut params, "bn", 2).unwrap();
     let mut adam = Adam::new(AdamConfig::default()).unwrap();
     let grads: Grads<f32> = params
-        .trainable()
-        .map(|(n, t)| (n.to_string(), t.map(|v| v + 0.1)))
+        .trainable_ids()
+        .map(|(id, _, t)| (id, t.map(|v| v + 0.1)))
         .collect();
     adam.step(&mut params, &grads).unwrap();
     Checkpoint {

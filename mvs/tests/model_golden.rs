@@ -154,7 +154,7 @@ fn train_case(name: &str) {
     for (key, array) in &reference.tensors {
         let want = array.to_tensor::<f32>().unwrap();
         let got = grads
-            .get(key)
+            .get_by_name(net.params(), key)
             .unwrap_or_else(|| panic!("no gradient for {key}"));
         let rel = rel_norm_diff(got, &want);
         if rel > worst.0 {
@@ -225,7 +225,7 @@ fn train_grads_f64(name: &str) {
     for (key, array) in &reference.tensors {
         let want = array.to_tensor::<f64>().unwrap();
         let got = grads
-            .get(key)
+            .get_by_name(net.params(), key)
             .unwrap_or_else(|| panic!("no gradient for {key}"));
         let (mut num, mut den) = (0f64, 0f64);
         for (x, y) in got.data().iter().zip(want.data()) {

@@ -408,7 +408,9 @@ fn adam_matches_pytorch_for_ten_steps() {
             adam.set_lr(lr).unwrap();
             let mut grads = Grads::new();
             for n in &names {
-                grads.insert(n, tensor(&file, &format!("grad.{step}.{n}")));
+                grads
+                    .insert_by_name(&params, n, tensor(&file, &format!("grad.{step}.{n}")))
+                    .unwrap();
             }
             adam.step(&mut params, &grads).unwrap();
             for n in &names {
@@ -426,7 +428,7 @@ fn adam_matches_pytorch_for_ten_steps() {
             }
         }
         for n in &names {
-            let slot = adam.slot(n).unwrap();
+            let slot = adam.slot(params.id(n).unwrap()).unwrap();
             assert_eq!(slot.step, 10);
             for (key, got) in [("exp_avg", &slot.exp_avg), ("exp_avg_sq", &slot.exp_avg_sq)] {
                 let want = tensor::<f64>(&file, &format!("{key}.{n}"));

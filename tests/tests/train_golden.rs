@@ -26,7 +26,7 @@
 use std::path::{Path, PathBuf};
 
 use layers::params::{Array, ArrayData};
-use layers::{Adam, AdamConfig, LrSchedule};
+use layers::{Adam, AdamConfig, Decay, LrSchedule};
 use mvs::golden::GoldenCase;
 use mvs::model::{lamvs_loss, Inputs, LamvsNet, Mode, Targets};
 use serde_json::Value as Json;
@@ -131,8 +131,10 @@ fn train<T: Element>(m: &Json, steps: usize) -> (Vec<f64>, LamvsNet<T>) {
         base_lr: s["base_lr"].as_f64().expect("base_lr"),
         warmup_epochs: s["warmup_epochs"].as_f64().expect("warmup_epochs"),
         warmup_start: s["warmup_start"].as_f64().expect("warmup_start"),
-        milestones: floats(&s["milestones"]),
-        gamma: s["gamma"].as_f64().expect("gamma"),
+        decay: Decay::Steps {
+            milestones: floats(&s["milestones"]),
+            gamma: s["gamma"].as_f64().expect("gamma"),
+        },
     };
     assert_eq!(
         schedule,

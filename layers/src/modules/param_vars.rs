@@ -6,7 +6,7 @@ use autograd::Var;
 use tensor::{Element, Tensor};
 
 use crate::error::{LayersError, Result};
-use crate::params::{Grads, Kind, Params, Value};
+use crate::params::{Grads, Kind, ParamId, Params, Value};
 
 /// The entries of a [`Params`] for one forward pass: every float entry as a
 /// [`Var`] (a leaf for a trainable parameter when gradients are wanted, a
@@ -20,8 +20,8 @@ use crate::params::{Grads, Kind, Params, Value};
 /// `backward` (PyTorch: `{n: p.grad for n, p in model.named_parameters()}`).
 #[derive(Debug, Clone)]
 pub struct ParamVars<T: Element = f32> {
-    /// Float entries in state_dict order.
-    vars: Vec<(String, Var<T>)>,
+    /// Float entries in state_dict order, with their ids in the [`Params`].
+    vars: Vec<(ParamId, Var<T>)>,
     index: HashMap<String, usize>,
     counters: HashMap<String, i64>,
 }
@@ -42,12 +42,12 @@ impl<T: Element> ParamVars<T> {
         let mut vars = Vec::new();
         let mut index = HashMap::new();
         let mut counters = HashMap::new();
-        for (name, entry) in params.iter() {
+        for (i, (name, entry)) in params.iter().enumerate() {
             match entry.value() {
                 Value::Float(t) => {
                     let leaf = with_grad && entry.requires_grad();
                     index.insert(name.to_string(), vars.len());
-                    vars.push((name.to_string(), Var::new(t.clone(), leaf)));
+                    vars.push((ParamId(i), Var::new(t.clone(), leaf)));
                 }
                 Value::Int(t) => {
                     counters.insert(name.to_string(), t.data().first().copied().unwrap_or(0));
@@ -140,11 +140,11 @@ impl<T: Element> ParamVars<T> {
             })
     }
 
-    /// The gradient of every leaf that a `backward` reached, by name.
+    /// The gradient of every leaf that a `backward` reached, by [`ParamId`].
     pub fn grads(&self) -> Grads<T> {
         self.vars
             .iter()
-            .filter_map(|(n, v)| v.grad().map(|g| (n.clone(), g)))
+            .filter_map(|(id, v)| v.grad().map(|g| (*id, g)))
             .collect()
     }
 
@@ -154,7 +154,7 @@ impl<T: Element> ParamVars<T> {
     pub fn take_grads(&self) -> Grads<T> {
         self.vars
             .iter()
-            .filter_map(|(n, v)| v.take_grad().map(|g| (n.clone(), g)))
+            .filter_map(|(id, v)| v.take_grad().map(|g| (*id, g)))
             .collect()
     }
 

@@ -710,8 +710,8 @@ pub(crate) fn compare_grads(
     }
     let mut extra: Vec<&str> = got
         .grads
-        .iter()
-        .map(|(n, _)| n)
+        .keys()
+        .map(|n| n.as_str())
         .filter(|n| want.get(n).is_none())
         .collect();
     extra.sort_unstable();

@@ -22,10 +22,11 @@
 mod case;
 mod compare;
 
+use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-use layers::{Array, Grads, Kind};
+use layers::{Array, Kind};
 use tensor::{Element, Tensor};
 
 pub use case::{GoldenCase, Manifest, Pass, Reference, ReferenceStage, GOLDEN_FORMAT, STAGES};
@@ -116,8 +117,8 @@ impl PassOutputs {
 #[derive(Debug, Clone)]
 pub struct TrainOutputs {
     pub pass: PassOutputs,
-    /// d loss / d parameter, by official name.
-    pub grads: Grads<f32>,
+    /// d loss / d parameter, by official name (a file-format edge: names).
+    pub grads: HashMap<String, Tensor<f32>>,
     /// Every BN buffer after the pass, by official name, state_dict order.
     pub bn: Vec<(String, Array)>,
     /// Parameter names in state_dict order (the order `grads.safetensors` is written in).
@@ -216,10 +217,11 @@ fn run_generic<T: Element>(case: &GoldenCase, train: bool) -> Result<CaseRun> {
             let start = Instant::now();
             loss.backward()?;
             let backward_seconds = start.elapsed().as_secs_f64();
-            let grads: Grads<f32> = out
+            let named = net.params();
+            let grads: HashMap<String, Tensor<f32>> = out
                 .grads()
                 .iter()
-                .map(|(n, g)| (n.to_string(), g.cast()))
+                .filter_map(|(id, g)| named.name_of(id).map(|n| (n.to_string(), g.cast())))
                 .collect();
             let params = net.params().cast::<f32>();
             Some(TrainOutputs {

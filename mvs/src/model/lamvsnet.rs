@@ -213,7 +213,7 @@ impl<T: Element> Outputs<T> {
     }
 
     /// After `loss.backward()` on a train-mode pass: the gradient of every
-    /// parameter, by state_dict name (PyTorch `p.grad`).
+    /// parameter, by its [`layers::ParamId`] (PyTorch `p.grad`).
     pub fn grads(&self) -> Grads<T> {
         self.vars.grads()
     }

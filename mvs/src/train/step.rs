@@ -251,8 +251,8 @@ pub fn train_step(
     drop(out);
     let bad = net
         .params()
-        .trainable()
-        .find_map(|(name, _)| match grads.get(name) {
+        .trainable_ids()
+        .find_map(|(id, name, _)| match grads.get(id) {
             Some(g) if !g.all_finite() => Some(format!("gradient of {name} {:?}", g.shape())),
             _ => None,
         });
