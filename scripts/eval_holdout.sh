@@ -22,8 +22,8 @@ for i in 0 1 2 3 4 5 6 7 8 9; do
   "$lamvs" infer "$out/synth/run$seed/s$seed" --model "$model" --out "$out/synth/infer" --views 5 --quiet
   "$lamvs" eval depth "$out/synth/infer" --scene "$out/synth/run$seed/s$seed" > "$out/synth/depth_s$seed.txt"
   "$lamvs" fuse "$out/synth/infer" --scene "$out/synth/run$seed/s$seed" --method dypcd_dtu --quiet > "$out/synth/fuse_s$seed.txt"
-  "$lamvs" eval cloud "$out/synth/infer/s$seed.ply" --gt "$scene/test/scan1/gt_points.ply" > "$out/synth/cloud_s$seed.txt"
+  "$lamvs" eval cloud "$out/synth/infer/s$seed.ply" --gt "$scene/test/scan1/gt_points.ply" > "$out/synth/cloud_s$seed.txt" 2>&1 || echo "s$seed: no cloud score (see $out/synth/cloud_s$seed.txt)"
 done
 "$lamvs" infer tests/fixtures/middlebury_temple --model "$model" --out "$out/temple" --views 5 --max-size 480x640 --quiet
 "$lamvs" fuse "$out/temple" --scene tests/fixtures/middlebury_temple --method dypcd_dtu --quiet | tee "$out/temple_fuse.txt"
-"$lamvs" eval silhouette "$out/temple/middlebury_temple.ply" --scene tests/fixtures/middlebury_temple | tee "$out/temple_silhouette.txt"
+"$lamvs" eval silhouette "$out/temple/middlebury_temple.ply" --scene tests/fixtures/middlebury_temple 2>&1 | tee "$out/temple_silhouette.txt" || true
