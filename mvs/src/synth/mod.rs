@@ -485,18 +485,7 @@ impl SynthScene {
                     rng.gen_range(-1.0..1.0),
                 ) * (0.02 * d);
                 let rotation = look_at(center, target, Vector3::new(0.0, 1.0, 0.0));
-                let f = 2.26 * w as f64 * rng.gen_range(0.997..1.003);
-                let k = Matrix3::new(
-                    f,
-                    0.0,
-                    (w as f64 - 1.0) / 2.0 + rng.gen_range(-0.01..0.01) * w as f64,
-                    0.0,
-                    f * rng.gen_range(0.998..1.002),
-                    (h as f64 - 1.0) / 2.0 + rng.gen_range(-0.01..0.01) * h as f64,
-                    0.0,
-                    0.0,
-                    1.0,
-                );
+                let k = stage::intrinsics(&mut rng, 2.26, h, w);
                 cameras.push(SynthCamera {
                     translation: -(rotation * center),
                     rotation,

@@ -78,8 +78,9 @@ fn unit(rng: &mut ChaCha8Rng) -> Vector3<f64> {
     Vector3::new(r * a.cos(), r * a.sin(), z)
 }
 
-/// Pinhole intrinsics with focal length `f_rel · W` and a small jitter.
-fn intrinsics(rng: &mut ChaCha8Rng, f_rel: f64, h: usize, w: usize) -> Matrix3<f64> {
+/// Pinhole intrinsics with focal length `f_rel · W` and a small jitter
+/// (also the basic arc's cameras, `f_rel = 2.26`).
+pub(super) fn intrinsics(rng: &mut ChaCha8Rng, f_rel: f64, h: usize, w: usize) -> Matrix3<f64> {
     let f = f_rel * w as f64 * rng.gen_range(0.997..1.003);
     Matrix3::new(
         f,
