@@ -4,11 +4,12 @@
 //! `tests/fixtures/middlebury_temple`), its BIN twin, and broken models.
 
 use mvs::data::{MvsDataset, TestConfig, TestDataset};
+use mvs::eval::align::Similarity;
 use mvs::import::colmap::{colmap_scene, Camera, CameraModel, ColmapImportConfig, ColmapModel};
 use mvs::import::scene::{write_scene, ImportedScene};
 use mvs::io::cam::read_cam;
 use mvs::io::pair::read_pair;
-use nalgebra::{Matrix3, Vector3};
+use nalgebra::Vector3;
 use std::path::{Path, PathBuf};
 
 fn fixtures() -> PathBuf {
@@ -44,41 +45,6 @@ fn tmp(name: &str) -> PathBuf {
     d
 }
 
-/// Least-squares similarity `y ≈ s R x + t` (Umeyama 1991); returns the residual norms.
-fn similarity_residuals(x: &[Vector3<f64>], y: &[Vector3<f64>]) -> Vec<f64> {
-    let n = x.len() as f64;
-    let mx = x.iter().sum::<Vector3<f64>>() / n;
-    let my = y.iter().sum::<Vector3<f64>>() / n;
-    let mut cov = Matrix3::zeros();
-    let mut var_x = 0.0;
-    for (a, b) in x.iter().zip(y) {
-        cov += (b - my) * (a - mx).transpose();
-        var_x += (a - mx).norm_squared();
-    }
-    cov /= n;
-    var_x /= n;
-    let svd = cov.svd(true, true);
-    let (u, vt) = (svd.u.unwrap(), svd.v_t.unwrap());
-    let mut d = Matrix3::identity();
-    if (u * vt).determinant() < 0.0 {
-        d[(2, 2)] = -1.0;
-    }
-    let r = u * d * vt;
-    let s = (svd
-        .singular_values
-        .as_slice()
-        .iter()
-        .zip([d[(0, 0)], d[(1, 1)], d[(2, 2)]]))
-    .map(|(sv, di)| sv * di)
-    .sum::<f64>()
-        / var_x;
-    let t = my - s * r * mx;
-    x.iter()
-        .zip(y)
-        .map(|(a, b)| (s * r * a + t - b).norm())
-        .collect()
-}
-
 /// Centre errors after the similarity fit equal the ones sfm_report.json
 /// gives; K equals the GT K (COLMAP's principal point − 0.5).
 #[test]
@@ -100,7 +66,7 @@ fn temple_cameras_match_the_ground_truth() {
         ours.push(v.center());
         gt.push(g.center());
     }
-    let err = similarity_residuals(&ours, &gt);
+    let err = Similarity::fit(&ours, &gt).unwrap().residuals(&ours, &gt);
     let mean = err.iter().sum::<f64>() / err.len() as f64;
     let max = err.iter().copied().fold(0.0, f64::max);
     let report: serde_json::Value = serde_json::from_str(
@@ -499,4 +465,81 @@ fn undistortion_moves_features_to_the_pinhole_projection() {
     let pin = camera(CameraModel::Pinhole, vec![80.0, 84.0, 47.1, 32.4]);
     let rgb: Vec<u8> = (0..96 * 64 * 3).map(|i| (i * 7 % 251) as u8).collect();
     assert_eq!(pin.undistort_rgb8(&rgb).unwrap(), rgb);
+}
+
+/// `camera_alignment` (what `lamvs eval cams` prints) on the written
+/// imported scene gives sfm_report.json's centre errors, and its similarity
+/// agrees with the committed sim3_colmap_to_gt.txt; a cloud in the GT frame
+/// moved into COLMAP's frame and back through the written similarity file
+/// scores as the original on the silhouettes (`eval silhouette --sim3`).
+#[test]
+fn camera_alignment_of_the_imported_scene_moves_clouds_into_the_gt_frame() {
+    use mvs::eval::align::camera_alignment;
+    use mvs::eval::silhouette::silhouette_scores;
+    let dir = tmp("align");
+    write_scene(&dir, &import(&bin_model()), &|| ()).unwrap();
+    let fit = camera_alignment(&dir, &temple()).unwrap();
+    let n = fit.views.len() as f64;
+    let mean = fit.views.iter().map(|v| v.1).sum::<f64>() / n;
+    let report: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(fixtures().join("colmap_temple/sfm_report.json")).unwrap(),
+    )
+    .unwrap();
+    let r_mean = report["models"][0]["alignment"]["centre_error_mean"]
+        .as_f64()
+        .unwrap();
+    assert!((mean - r_mean).abs() < 1e-6, "mean {mean} vs {r_mean}");
+    assert!(
+        fit.views.iter().all(|v| v.2 < 1.0),
+        "axis errors {:?}",
+        fit.views
+    );
+    let committed =
+        Similarity::read(&fixtures().join("colmap_temple/sim3_colmap_to_gt.txt")).unwrap();
+    assert!((fit.similarity.scale / committed.scale - 1.0).abs() < 1e-3);
+    assert!((fit.similarity.rotation - committed.rotation).abs().max() < 1e-3);
+
+    // Points on the temple in the GT frame: the GT cameras' rays through the
+    // silhouette's centre of mass, at the mid depth of each view's range.
+    let views = mvs::cli::eval::silhouette_views(&temple(), &temple().join("masks")).unwrap();
+    let mut gt_points = Vec::new();
+    for v in &views {
+        let (mut sx, mut sy, mut count) = (0.0, 0.0, 0.0);
+        for (i, &inside) in v.inside.iter().enumerate() {
+            if inside {
+                sx += (i % v.width) as f64;
+                sy += (i / v.width) as f64;
+                count += 1.0;
+            }
+        }
+        let cam = read_cam(&temple().join(format!("cams/{:08}_cam.txt", v.id))).unwrap();
+        let line = cam.depth_line(Path::new("cam")).unwrap();
+        for step in 0..9 {
+            let depth = line.depth_min + (0.3 + 0.05 * step as f64) * (192.0 * line.interval);
+            let ray =
+                cam.intrinsic.try_inverse().unwrap() * Vector3::new(sx / count, sy / count, 1.0);
+            let x_cam = ray * (depth / ray.z);
+            let r = cam.extrinsic.fixed_view::<3, 3>(0, 0).into_owned();
+            let t = cam.extrinsic.fixed_view::<3, 1>(0, 3).into_owned();
+            let x = r.transpose() * (x_cam - t);
+            gt_points.push([x.x as f32, x.y as f32, x.z as f32]);
+        }
+    }
+    let direct = silhouette_scores(&gt_points, &views, 1).unwrap();
+    let path = dir.join("sim3.txt");
+    fit.similarity.write(&path, "test").unwrap();
+    let sim = Similarity::read(&path).unwrap();
+    let inverse = Similarity {
+        scale: 1.0 / sim.scale,
+        rotation: sim.rotation.transpose(),
+        translation: -(sim.rotation.transpose() * sim.translation) / sim.scale,
+    };
+    let round_trip: Vec<[f32; 3]> = gt_points
+        .iter()
+        .map(|&p| sim.apply_f32(inverse.apply_f32(p)))
+        .collect();
+    let moved = silhouette_scores(&round_trip, &views, 1).unwrap();
+    assert!(direct.precision > 0.0 && direct.completeness > 0.0);
+    assert!((direct.precision - moved.precision).abs() < 0.01);
+    assert!((direct.completeness - moved.completeness).abs() < 0.01);
 }

@@ -1,7 +1,8 @@
-//! `lamvs eval depth|cloud|silhouette`: scores of depth maps, point clouds
-//! and silhouettes; a JSON file plus a table on stdout.
+//! `lamvs eval depth|cloud|silhouette|cams`: scores of depth maps, point
+//! clouds, silhouettes and cameras; a JSON file plus a table on stdout.
 
 use crate::error::{MvsError, Result};
+use crate::eval::align::{camera_alignment, CameraAlignment, Similarity};
 use crate::eval::cloud::{evaluate_cloud, CloudEvalConfig};
 use crate::eval::depth::{gt_files, mean_scores, read_gt, score_depth, DepthScores};
 use crate::eval::silhouette::{silhouette_scores, SilhouetteView};
@@ -40,6 +41,12 @@ pub enum EvalCommand {
     /// completeness (share of silhouette pixels the projected cloud covers), for scenes
     /// with masks (Middlebury).
     Silhouette(EvalSilhouetteArgs),
+    /// The cameras of a scene against the same views' cameras in another frame (e.g. a
+    /// `lamvs import colmap` scene against the ground truth): the least-squares
+    /// similarity of the camera centres (Umeyama), the centre errors after it, and the
+    /// angle between the viewing directions; writes the similarity for `--sim3` of
+    /// `eval cloud` and `eval silhouette`. Views are matched by id.
+    Cams(EvalCamsArgs),
 }
 
 #[derive(Args, Debug, Clone)]
@@ -85,6 +92,10 @@ pub struct EvalCloudArgs {
     /// Seed of the random thinning order.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
+    /// Move the reconstruction by this similarity before scoring (the five-line
+    /// file `lamvs eval cams --sim3-out` writes: s; R's rows; t; y = s R x + t).
+    #[arg(long)]
+    pub sim3: Option<PathBuf>,
     /// JSON output [default: the PLY's path with extension .eval.json].
     #[arg(long)]
     pub json: Option<PathBuf>,
@@ -103,7 +114,26 @@ pub struct EvalSilhouetteArgs {
     /// Pixels around each projected point counted as covered (a (2r+1)^2 square).
     #[arg(long, default_value_t = 1)]
     pub radius: usize,
+    /// Move the reconstruction by this similarity before scoring (the five-line
+    /// file `lamvs eval cams --sim3-out` writes: s; R's rows; t; y = s R x + t).
+    #[arg(long)]
+    pub sim3: Option<PathBuf>,
     /// JSON output [default: the PLY's path with extension .silhouette.json].
+    #[arg(long)]
+    pub json: Option<PathBuf>,
+}
+
+#[derive(Args, Debug, Clone)]
+pub struct EvalCamsArgs {
+    /// The scene whose cameras are scored (MVSNet layout: pair.txt, cams/).
+    pub scene: PathBuf,
+    /// The reference scene (e.g. the ground truth) with the same view ids.
+    #[arg(long)]
+    pub gt: PathBuf,
+    /// Where to write the fitted similarity (SCENE frame -> GT frame).
+    #[arg(long)]
+    pub sim3_out: Option<PathBuf>,
+    /// JSON output [default: SCENE/cams_eval.json].
     #[arg(long)]
     pub json: Option<PathBuf>,
 }
@@ -275,8 +305,26 @@ fn run_depth(args: &EvalDepthArgs) -> Result<()> {
     )
 }
 
+/// The reconstruction's points, moved by the similarity file if one is given.
+fn read_points(ply: &Path, sim3: Option<&Path>) -> Result<Vec<[f32; 3]>> {
+    let mut points = read_ply(ply)?.points;
+    if let Some(path) = sim3 {
+        let similarity = Similarity::read(path)?;
+        println!(
+            "moved {} points by {} (scale {:.6})",
+            points.len(),
+            path.display(),
+            similarity.scale
+        );
+        for p in &mut points {
+            *p = similarity.apply_f32(*p);
+        }
+    }
+    Ok(points)
+}
+
 fn run_cloud(args: &EvalCloudArgs) -> Result<()> {
-    let data = read_ply(&args.ply)?;
+    let points = read_points(&args.ply, args.sim3.as_deref())?;
     let gt = read_ply(&args.gt)?;
     let config = CloudEvalConfig {
         downsample: args.downsample,
@@ -284,7 +332,7 @@ fn run_cloud(args: &EvalCloudArgs) -> Result<()> {
         threshold: args.threshold,
         seed: args.seed,
     };
-    let s = evaluate_cloud(&data.points, &gt.points, config)?;
+    let s = evaluate_cloud(&points, &gt.points, config)?;
     println!(
         "{} points ({} after thinning at {}) against {} GT points",
         s.data_points, s.data_thinned, args.downsample, s.gt_points
@@ -313,6 +361,7 @@ fn run_cloud(args: &EvalCloudArgs) -> Result<()> {
     let mut value = s.json();
     value["ply"] = json!(args.ply);
     value["gt"] = json!(args.gt);
+    value["sim3"] = json!(args.sim3);
     write_json(&path, &value)
 }
 
@@ -337,13 +386,13 @@ pub fn silhouette_views(scene: &Path, mask_dir: &Path) -> Result<Vec<SilhouetteV
 }
 
 fn run_silhouette(args: &EvalSilhouetteArgs) -> Result<()> {
-    let cloud = read_ply(&args.ply)?;
+    let points = read_points(&args.ply, args.sim3.as_deref())?;
     let mask_dir = args
         .masks
         .clone()
         .unwrap_or_else(|| args.scene.join("masks"));
     let views = silhouette_views(&args.scene, &mask_dir)?;
-    let s = silhouette_scores(&cloud.points, &views, args.radius)?;
+    let s = silhouette_scores(&points, &views, args.radius)?;
     println!("{:>6} {:>10} {:>10}", "view", "inside %", "covered %");
     for v in &s.views {
         println!(
@@ -368,7 +417,51 @@ fn run_silhouette(args: &EvalSilhouetteArgs) -> Result<()> {
     let mut value = s.json();
     value["ply"] = json!(args.ply);
     value["masks"] = json!(mask_dir);
+    value["sim3"] = json!(args.sim3);
     write_json(&path, &value)
+}
+
+fn run_cams(args: &EvalCamsArgs) -> Result<()> {
+    let CameraAlignment { similarity, views } = camera_alignment(&args.scene, &args.gt)?;
+    println!("{:>6} {:>14} {:>10}", "view", "centre error", "axis deg");
+    for (id, centre, angle) in &views {
+        println!("{id:>6} {centre:>14.6} {angle:>10.4}");
+    }
+    let n = views.len() as f64;
+    let mean = views.iter().map(|v| v.1).sum::<f64>() / n;
+    let max = views.iter().map(|v| v.1).fold(0.0, f64::max);
+    let mean_angle = views.iter().map(|v| v.2).sum::<f64>() / n;
+    println!(
+        "{} views: centre error mean {mean:.6} max {max:.6} (GT units), axis error mean {mean_angle:.4} deg; scale {:.8}",
+        views.len(),
+        similarity.scale
+    );
+    if let Some(path) = &args.sim3_out {
+        let comment = format!(
+            "{} -> {}: least-squares similarity of {} camera centres (lamvs eval cams)",
+            args.scene.display(),
+            args.gt.display(),
+            views.len()
+        );
+        similarity.write(path, &comment)?;
+        println!("wrote {}", path.display());
+    }
+    let path = args
+        .json
+        .clone()
+        .unwrap_or_else(|| args.scene.join("cams_eval.json"));
+    let r = &similarity.rotation;
+    write_json(
+        &path,
+        &json!({
+            "scene": args.scene, "gt": args.gt,
+            "scale": similarity.scale,
+            "rotation": [[r[(0, 0)], r[(0, 1)], r[(0, 2)]], [r[(1, 0)], r[(1, 1)], r[(1, 2)]], [r[(2, 0)], r[(2, 1)], r[(2, 2)]]],
+            "translation": [similarity.translation.x, similarity.translation.y, similarity.translation.z],
+            "centre_error_mean": mean, "centre_error_max": max, "axis_error_mean_deg": mean_angle,
+            "views": views.iter().map(|(id, c, a)| json!({"id": id, "centre_error": c, "axis_error_deg": a})).collect::<Vec<_>>(),
+        }),
+    )
 }
 
 /// Runs `lamvs eval`.
@@ -377,5 +470,6 @@ pub fn run(args: &EvalArgs) -> Result<()> {
         EvalCommand::Depth(a) => run_depth(a),
         EvalCommand::Cloud(a) => run_cloud(a),
         EvalCommand::Silhouette(a) => run_silhouette(a),
+        EvalCommand::Cams(a) => run_cams(a),
     }
 }

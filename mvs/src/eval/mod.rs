@@ -1,8 +1,10 @@
 //! Scores (SPEC §11): depth maps against GT ([`depth`]), a point cloud
 //! against a GT cloud ([`cloud`], DTU accuracy / completeness and a
 //! Tanks-and-Temples-style F-score, nearest neighbours through [`grid`]),
-//! and a cloud against object silhouettes ([`silhouette`]).
+//! a cloud against object silhouettes ([`silhouette`]), and the similarity
+//! between two frames of a scene ([`align`]).
 
+pub mod align;
 pub mod cloud;
 pub mod depth;
 pub mod grid;
