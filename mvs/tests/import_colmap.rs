@@ -501,7 +501,8 @@ fn camera_alignment_of_the_imported_scene_moves_clouds_into_the_gt_frame() {
 
     // Points on the temple in the GT frame: the GT cameras' rays through the
     // silhouette's centre of mass, at the mid depth of each view's range.
-    let views = mvs::cli::eval::silhouette_views(&temple(), &temple().join("masks")).unwrap();
+    let views =
+        mvs::eval::silhouette::silhouette_views(&temple(), &temple().join("masks")).unwrap();
     let mut gt_points = Vec::new();
     for v in &views {
         let (mut sx, mut sy, mut count) = (0.0, 0.0, 0.0);

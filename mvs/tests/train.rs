@@ -131,6 +131,50 @@ fn resume_continues_bit_identically_on_two_threads() {
     assert!(file.get("feature.conv0.0.conv.weight").is_some());
 }
 
+/// `touch RUN_DIR/STOP` ends a run after the current step with a checkpoint
+/// (no `--save-every` needed), and resuming from it finishes bit-identically;
+/// a stop file present before the run starts is stale and ignored.
+#[test]
+fn a_stop_file_checkpoints_and_stops_and_the_resume_is_bit_identical() {
+    use mvs::train::stop_file;
+    let tmp = TempDir::new("train-stop");
+    let data = dataset(&tmp.path().join("data"));
+    let straight = tiny(&data, &tmp.path().join("straight"));
+    std::fs::create_dir_all(&straight.out).unwrap();
+    std::fs::write(stop_file(&straight.out), b"").unwrap();
+    let s = train(&straight).unwrap();
+    assert_eq!(s.steps, 8, "a stale stop file must not stop the run");
+    assert!(!stop_file(&straight.out).exists());
+
+    let first = tiny(&data, &tmp.path().join("stopped"));
+    let log = first.out.join("train.jsonl");
+    let stop = stop_file(&first.out);
+    let toucher = std::thread::spawn(move || {
+        // Once two steps are logged, ask the run to stop.
+        for _ in 0..60_000 {
+            let rows = std::fs::read_to_string(&log).map_or(0, |t| t.lines().count());
+            if rows >= 2 {
+                std::fs::write(&stop, b"").unwrap();
+                return;
+            }
+            std::thread::sleep(std::time::Duration::from_millis(1));
+        }
+    });
+    let s = train(&first).unwrap();
+    toucher.join().unwrap();
+    assert!(s.steps >= 2 && s.steps < 8, "stopped at step {}", s.steps);
+    assert!(!stop_file(&first.out).exists());
+    let mut second = tiny(&data, &first.out);
+    second.resume = Some(last_checkpoint(&first.out));
+    assert_eq!(train(&second).unwrap().steps, 8);
+    assert!(
+        std::fs::read(last_checkpoint(&straight.out)).unwrap()
+            == std::fs::read(last_checkpoint(&second.out)).unwrap(),
+        "stopped at {} and resumed: the end state must be bit-identical",
+        s.steps
+    );
+}
+
 #[test]
 fn runs_of_twenty_steps_give_identical_weights_on_two_and_one_threads() {
     let tmp = TempDir::new("train-determinism");

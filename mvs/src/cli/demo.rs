@@ -16,9 +16,10 @@
 //! that view's camera; then a summary table (stdout, `summary.md`,
 //! `summary.json`). Every number printed comes from this run.
 
-use crate::cli::eval::{depth_scene, depth_view, error_picture, silhouette_views};
+use crate::cli::eval::{depth_scene, depth_view, error_picture};
 use crate::cli::fuse::render_from_view;
 use crate::cli::parse_size;
+use crate::eval::silhouette::silhouette_views;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 

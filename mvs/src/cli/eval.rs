@@ -5,9 +5,8 @@ use crate::error::{MvsError, Result};
 use crate::eval::align::{camera_alignment, CameraAlignment, Similarity};
 use crate::eval::cloud::{evaluate_cloud, CloudEvalConfig};
 use crate::eval::depth::{gt_files, mean_scores, read_gt, score_depth, DepthScores};
-use crate::eval::silhouette::{silhouette_scores, SilhouetteView};
+use crate::eval::silhouette::{silhouette_scores, silhouette_views};
 use crate::io::cam::{read_cam, DepthStepRule};
-use crate::io::image::read_gray;
 use crate::io::pair::read_pair;
 use crate::io::pfm::read_pfm;
 use crate::io::ply::read_ply;
@@ -363,26 +362,6 @@ fn run_cloud(args: &EvalCloudArgs) -> Result<()> {
     value["gt"] = json!(args.gt);
     value["sim3"] = json!(args.sim3);
     write_json(&path, &value)
-}
-
-/// The views of `scene`'s `pair.txt` with their silhouettes
-/// `mask_dir/{id:08}.png` (> 127 = object) and cameras `scene/cams/` (K at
-/// the mask's resolution), for [`silhouette_scores`].
-pub fn silhouette_views(scene: &Path, mask_dir: &Path) -> Result<Vec<SilhouetteView>> {
-    let mut views = Vec::new();
-    for id in scene_views(scene)? {
-        let mask = read_gray(&mask_dir.join(format!("{id:08}.png")))?;
-        let cam = read_cam(&scene.join("cams").join(format!("{id:08}_cam.txt")))?;
-        views.push(SilhouetteView {
-            id,
-            k: cam.intrinsic,
-            e: cam.extrinsic,
-            height: mask.height,
-            width: mask.width,
-            inside: mask.data.iter().map(|&v| v > 127).collect(),
-        });
-    }
-    Ok(views)
 }
 
 fn run_silhouette(args: &EvalSilhouetteArgs) -> Result<()> {

@@ -154,7 +154,8 @@ pub struct TrainArgs {
     #[arg(long)]
     pub save_every: Option<u64>,
     /// End this invocation after global step N without changing the run's plan
-    /// (continue later with --resume).
+    /// (continue later with --resume). To stop a running invocation instead,
+    /// `touch OUT/STOP`: it writes a checkpoint after the current step and ends.
     #[arg(long)]
     pub stop_after: Option<u64>,
     /// Initial weights: a safetensors file with the official names (e.g. the DTU

@@ -9,9 +9,13 @@
 //! Per view the inside share and the coverage are reported too.
 
 use crate::error::{MvsError, Result};
+use crate::io::cam::read_cam;
+use crate::io::image::read_gray;
+use crate::io::pair::read_pair;
 use nalgebra::{Matrix3, Matrix4, Vector4};
 use rayon::prelude::*;
 use serde_json::{json, Value};
+use std::path::Path;
 
 /// One view: camera at the mask's resolution and the silhouette (row-major).
 pub struct SilhouetteView {
@@ -163,6 +167,32 @@ pub fn silhouette_scores(
         radius,
         views: per_view,
     })
+}
+
+/// The views of `scene`'s `pair.txt` with their silhouettes
+/// `mask_dir/{id:08}.png` (> 127 = object) and cameras `scene/cams/` (K at
+/// the mask's resolution), for [`silhouette_scores`].
+pub fn silhouette_views(scene: &Path, mask_dir: &Path) -> Result<Vec<SilhouetteView>> {
+    let mut views = Vec::new();
+    let mut ids: Vec<usize> = read_pair(&scene.join("pair.txt"))?
+        .entries
+        .iter()
+        .map(|e| e.ref_id)
+        .collect();
+    ids.dedup();
+    for id in ids {
+        let mask = read_gray(&mask_dir.join(format!("{id:08}.png")))?;
+        let cam = read_cam(&scene.join("cams").join(format!("{id:08}_cam.txt")))?;
+        views.push(SilhouetteView {
+            id,
+            k: cam.intrinsic,
+            e: cam.extrinsic,
+            height: mask.height,
+            width: mask.width,
+            inside: mask.data.iter().map(|&v| v > 127).collect(),
+        });
+    }
+    Ok(views)
 }
 
 #[cfg(test)]

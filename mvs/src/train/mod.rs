@@ -25,6 +25,6 @@ pub mod step;
 
 pub use config::{InitWeights, Layout, Recipe, ScheduleKind, ScheduleUnit, SynthData, TrainConfig};
 pub use init::adapt_conv0;
-pub use run::{checkpoint_path, last_checkpoint, train, TrainSummary};
+pub use run::{checkpoint_path, last_checkpoint, stop_file, train, TrainSummary};
 pub use state::{load_checkpoint, save_checkpoint, TrainState};
 pub use step::{eval_figures, train_step, Figures, StepOutcome, StepTimes};

@@ -177,6 +177,15 @@ fn nonfinite_json(state: &TrainState, bad: &super::step::NonFinite) -> Value {
 
 /// Runs (or resumes) training as `config` says, inside a pool of
 /// `config.threads` compute threads.
+/// `RUN_DIR/STOP`: when this file exists after a step, the trainer writes a
+/// checkpoint (as `--save-every` would), removes the file and stops, so a
+/// long run ends without losing the steps since the last periodic checkpoint
+/// (`touch RUN_DIR/STOP`; `--resume RUN_DIR/checkpoints/last.ckpt` continues
+/// bit-identically).
+pub fn stop_file(out: &Path) -> PathBuf {
+    out.join("STOP")
+}
+
 pub fn train(config: &TrainConfig) -> Result<TrainSummary> {
     config.validate()?;
     let pool = rayon::ThreadPoolBuilder::new()
@@ -369,6 +378,17 @@ fn train_in_pool(config: &TrainConfig) -> Result<TrainSummary> {
         2,
     )?;
     let schedule = config.schedule.clone();
+    let stale_stop = stop_file(&config.out);
+    if stale_stop.is_file() {
+        // Left by an earlier run (or touched before this one started): not a request to
+        // stop this run after its first step.
+        std::fs::remove_file(&stale_stop)
+            .map_err(|e| MvsError::io(&stale_stop, "removing a stale stop file", e))?;
+        text.line(&format!(
+            "removed the stale stop file {}",
+            stale_stop.display()
+        ))?;
+    }
     let run_start = Instant::now();
     let mut last_tick = Instant::now();
     while state.step < end {
@@ -462,9 +482,21 @@ fn train_in_pool(config: &TrainConfig) -> Result<TrainSummary> {
             ))?;
         }
         let periodic = config.save_every.is_some_and(|k| state.step % k == 0);
-        if epoch_done || periodic || state.step == end {
+        let stop = stop_file(&config.out);
+        let stop_requested = stop.is_file();
+        if epoch_done || periodic || state.step == end || stop_requested {
             summary.last_checkpoint = Some(checkpoint(&net, &adam, &state)?);
             super::curves::write_curves(&config.out)?;
+        }
+        if stop_requested {
+            std::fs::remove_file(&stop)
+                .map_err(|e| MvsError::io(&stop, "removing the stop file", e))?;
+            text.line(&format!(
+                "stop file {} seen after step {}: checkpoint written, stopping",
+                stop.display(),
+                state.step
+            ))?;
+            break;
         }
         // Validation and checkpoints are not part of the next step's time.
         last_tick = Instant::now();
