@@ -35,6 +35,8 @@
 //!   [`check_finite`] finds the op and node that first produced a NaN or an
 //!   infinity, forward or backward (off by default, for re-running a bad step).
 
+#![forbid(unsafe_code)]
+
 mod backward;
 pub mod check;
 pub mod error;

@@ -1,5 +1,7 @@
 //! `layers`: convolutions, batch norm, sampling, parameters, Adam, checkpoints.
 
+#![forbid(unsafe_code)]
+
 pub mod adam;
 pub mod checkpoint;
 pub mod error;

@@ -11,7 +11,7 @@
 //! unfused path: 3); prints the median wall time, the effective GFLOP/s of
 //! the convolution alone (`2·C·27` FLOPs per output; backward counted as 2×
 //! that) and the CPU time per run (steadier on a shared machine). PyTorch
-//! (BASELINE.md, 2 threads): Conv3d C→1 alone 272 ms = 6.2 GFLOP/s at
+//! (docs/PERFORMANCE.md, 2 threads): Conv3d C→1 alone 272 ms = 6.2 GFLOP/s at
 //! stage 1 and 168 ms = 6.8 GFLOP/s at stage 3; grid_sample alone at stage 1
 //! 186 ms (617 ms with its backward).
 

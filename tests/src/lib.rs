@@ -1,1 +1,3 @@
 //! Integration tests live in `tests/tests/`.
+
+#![forbid(unsafe_code)]

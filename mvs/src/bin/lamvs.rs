@@ -1,10 +1,22 @@
-//! `lamvs`: the LAMVSNet command line.
+//! `lamvs`: the LAMVSNet command line (`lamvs <command> --help` documents
+//! every option). Each command's arguments and runner live in
+//! `mvs/src/cli/<command>.rs`, except `synth`, which is defined here;
+//! "SPEC §x.y" means the heading of docs/SPEC.md.
 //!
-//! Subcommands (more — `forward`, `infer`, `train`, `bench` — plug into
-//! [`Command`]):
-//!
-//! * `lamvs synth --out DIR …`: write a synthetic dataset with exact ground
-//!   truth in the DTU training, test and BlendedMVS layouts.
+//! * `demo`: the shipped model reconstructs a synthetic scene and the
+//!   Middlebury temple, with scores and pictures.
+//! * `synth`: a synthetic dataset with exact ground truth in the DTU
+//!   training, MVSNet test and BlendedMVS layouts.
+//! * `train`: training on a DTU or BlendedMVS layout (SPEC §7); `export`:
+//!   a checkpoint's weights as safetensors with the official names.
+//! * `infer`: depth maps for whole scenes, the test recipe (SPEC §8).
+//! * `fuse`: depth filtering and fusion into one point cloud (SPEC §9).
+//! * `eval depth|cloud|silhouette`: scores (SPEC §11); `render`: a picture
+//!   of a point cloud from a camera.
+//! * `import`: COLMAP or Middlebury cameras to the test layout, an official
+//!   PyTorch checkpoint to safetensors.
+//! * `forward`: one golden case against the PyTorch reference; `bench`:
+//!   timings with the reference script's protocol.
 
 use clap::{Args, Parser, Subcommand, ValueEnum};
 use indicatif::{ProgressBar, ProgressStyle};

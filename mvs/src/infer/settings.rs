@@ -268,7 +268,7 @@ pub fn read_scene_settings(path: &Path) -> Result<SceneSettingsFile> {
                     let s = v
                         .as_str()
                         .ok_or_else(|| bad(field, format!("expected a string \"HxW\", got {v}")))?;
-                    let size = crate::cli::parse_size(s).map_err(|m| bad(field, m))?;
+                    let size = crate::io::parse_size(s).map_err(|m| bad(field, m))?;
                     entry.max_size = Some(check_size(size).map_err(|m| bad(field, m))?);
                 }
                 "conf" => {

@@ -43,3 +43,28 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
 pub(crate) fn parse_finite(token: &str) -> Option<f64> {
     token.parse::<f64>().ok().filter(|v| v.is_finite())
 }
+
+/// Parses an image size `HxW` (e.g. `128x160`): the `--size` options and the
+/// `max_size` field of infer settings files.
+pub fn parse_size(text: &str) -> std::result::Result<(usize, usize), String> {
+    let (h, w) = text
+        .split_once(['x', 'X'])
+        .ok_or_else(|| format!("expected HxW (e.g. 128x160), got `{text}`"))?;
+    let parse = |s: &str| {
+        s.trim()
+            .parse::<usize>()
+            .map_err(|_| format!("expected HxW with integer sides, got `{text}`"))
+    };
+    Ok((parse(h)?, parse(w)?))
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn sizes_parse_as_height_by_width() {
+        assert_eq!(super::parse_size("64x96"), Ok((64, 96)));
+        assert_eq!(super::parse_size("128X160"), Ok((128, 160)));
+        assert!(super::parse_size("128").is_err());
+        assert!(super::parse_size("ax96").is_err());
+    }
+}

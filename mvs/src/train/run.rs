@@ -4,7 +4,6 @@
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-use indicatif::{ProgressBar, ProgressStyle};
 use layers::{Adam, LrSchedule};
 use serde_json::{json, Map, Value};
 
@@ -84,6 +83,55 @@ pub struct TrainSummary {
     /// checkpoints, which happen between steps).
     pub compute_seconds: f64,
     pub other_seconds: f64,
+}
+
+/// The step bar of a training run: indicatif's (with ETA) when the `cli`
+/// feature is on; without it the run reports only through its logs.
+struct StepBar {
+    #[cfg(feature = "cli")]
+    bar: indicatif::ProgressBar,
+}
+
+impl StepBar {
+    #[cfg(feature = "cli")]
+    fn new(end: u64, position: u64, quiet: bool) -> Self {
+        use indicatif::{ProgressBar, ProgressStyle};
+        let bar = if quiet {
+            ProgressBar::hidden()
+        } else {
+            ProgressBar::new(end)
+        };
+        bar.set_style(
+            ProgressStyle::with_template(
+                "train [{bar:30}] {pos}/{len} steps, {msg}, {elapsed} elapsed, eta {eta}",
+            )
+            .expect("the template is valid")
+            .progress_chars("=> "),
+        );
+        bar.set_position(position);
+        Self { bar }
+    }
+
+    #[cfg(not(feature = "cli"))]
+    fn new(_end: u64, _position: u64, _quiet: bool) -> Self {
+        Self {}
+    }
+
+    /// Moves the bar to `position` with the message `message()` (built only when shown).
+    fn update(&self, position: u64, message: impl FnOnce() -> String) {
+        #[cfg(feature = "cli")]
+        {
+            self.bar.set_message(message());
+            self.bar.set_position(position);
+        }
+        #[cfg(not(feature = "cli"))]
+        let _ = (position, message);
+    }
+
+    fn finish(&self) {
+        #[cfg(feature = "cli")]
+        self.bar.finish_and_clear();
+    }
 }
 
 /// The run folder's checkpoint names.
@@ -299,20 +347,7 @@ fn train_in_pool(config: &TrainConfig) -> Result<TrainSummary> {
     ))?;
 
     // --- Training.
-    let quiet = config.quiet;
-    let bar = if quiet {
-        ProgressBar::hidden()
-    } else {
-        ProgressBar::new(end)
-    };
-    bar.set_style(
-        ProgressStyle::with_template(
-            "train [{bar:30}] {pos}/{len} steps, {msg}, {elapsed} elapsed, eta {eta}",
-        )
-        .expect("the template is valid")
-        .progress_chars("=> "),
-    );
-    bar.set_position(state.step);
+    let bar = StepBar::new(end, state.step, config.quiet);
     let mut summary = TrainSummary {
         steps: state.step,
         epoch: state.epoch,
@@ -439,11 +474,12 @@ fn train_in_pool(config: &TrainConfig) -> Result<TrainSummary> {
         row.insert("compute_s".into(), json!(times.forward_backward));
         row.insert("update_s".into(), json!(times.other));
         train_log.write(&row)?;
-        bar.set_message(format!(
-            "loss {:.3}, abs [{:.1} {:.1} {:.1}] iv",
-            figs.loss, figs.stage_abs_iv[0], figs.stage_abs_iv[1], figs.stage_abs_iv[2]
-        ));
-        bar.set_position(state.step);
+        bar.update(state.step, || {
+            format!(
+                "loss {:.3}, abs [{:.1} {:.1} {:.1}] iv",
+                figs.loss, figs.stage_abs_iv[0], figs.stage_abs_iv[1], figs.stage_abs_iv[2]
+            )
+        });
         summary.compute_seconds += times.forward_backward;
         summary.other_seconds += times.other + load_wait + t1.elapsed().as_secs_f64();
 
@@ -470,7 +506,7 @@ fn train_in_pool(config: &TrainConfig) -> Result<TrainSummary> {
         last_tick = Instant::now();
     }
     drop(loader);
-    bar.finish_and_clear();
+    bar.finish();
     if state.step == total && state.batch != 0 {
         summary.last_val = run_validation(&mut net, &state, "end", &mut val_log, &mut text)?;
         super::curves::write_curves(&config.out)?;
