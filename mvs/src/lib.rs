@@ -1,12 +1,17 @@
-//! `mvs`: the LAMVSNet multi-view stereo system.
+//! `mvs`: the LAMVSNet multi-view stereo system. "SPEC §x.y" in this crate
+//! is the heading of `docs/SPEC.md`, the project's description of the method.
 //!
-//! Data side: [`io`] (file formats), [`data`] (dataset loaders producing
-//! network-ready [`data::Sample`]s), [`synth`] (synthetic scenes with exact
-//! ground truth). The `lamvs` binary (`src/bin/lamvs.rs`) is the command line.
+//! Data side: [`io`] (file formats, SPEC §10), [`data`] (dataset loaders
+//! producing network-ready [`data::Sample`]s), [`synth`] (synthetic scenes
+//! with exact ground truth), [`import`] (COLMAP, Middlebury, PyTorch
+//! checkpoints). The network: [`model`]. Around it: [`train`] (SPEC §7),
+//! [`infer`] (the test recipe, SPEC §8), [`fusion`] (SPEC §9), [`eval`]
+//! (SPEC §11), [`render`] and [`viz`] (pictures). The `lamvs` binary
+//! (`src/bin/lamvs.rs`) is the command line.
 //!
 //! Cargo features (both on by default): `cli` — the command line's argument
-//! structs and runners ([`cli`], clap), progress bars (indicatif) and the
-//! `lamvs` binary; `golden` — the golden-case harness ([`golden`]) that
+//! structs and runners (`mvs::cli`, clap), progress bars (indicatif) and the
+//! `lamvs` binary; `golden` — the golden-case harness (`mvs::golden`) that
 //! `lamvs forward` and the golden tests use. An embedder that only calls the
 //! library builds with `default-features = false` (README, "Embedding").
 

@@ -85,7 +85,8 @@ fn citations(text: &str) -> Vec<String> {
         let range_end = after
             .strip_prefix('–')
             .or_else(|| after.strip_prefix('-'))
-            .and_then(|r| r.strip_prefix(SECTION).or(Some(r)))
+            // `a–§b` is counted at its own `§`.
+            .filter(|r| !r.starts_with(SECTION))
             .and_then(number);
         if let Some((last, _)) = range_end {
             found.push(last);
@@ -138,7 +139,9 @@ fn the_parsers_read_citations_headings_and_document_names() {
     );
     assert!(citations("SPEC section, SPECS 3, x§y").is_empty());
     assert_eq!(
-        headings(&format!("# Title\n## {s}5 Cost\n### {s}5.3 View\n#### no\ntext {s}7\n")),
+        headings(&format!(
+            "# Title\n## {s}5 Cost\n### {s}5.3 View\n#### no\ntext {s}7\n"
+        )),
         ["5", "5.3"]
     );
     assert_eq!(
@@ -181,7 +184,11 @@ fn every_cited_section_and_document_exists_in_the_repository() {
         let Ok(text) = std::fs::read_to_string(path) else {
             continue;
         };
-        let shown = path.strip_prefix(&root).unwrap_or(path).display().to_string();
+        let shown = path
+            .strip_prefix(&root)
+            .unwrap_or(path)
+            .display()
+            .to_string();
         for (line_no, line) in text.lines().enumerate() {
             for n in citations(line) {
                 cited += 1;
@@ -202,7 +209,10 @@ fn every_cited_section_and_document_exists_in_the_repository() {
             }
         }
     }
-    assert!(cited > 100, "only {cited} citations found: is the scan looking in {root:?}?");
+    assert!(
+        cited > 100,
+        "only {cited} citations found: is the scan looking in {root:?}?"
+    );
     assert!(
         missing.is_empty(),
         "cited but not in the repository (no heading under docs/, or no such file):\n{}",
