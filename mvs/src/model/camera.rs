@@ -13,39 +13,21 @@
 //! math (warp.rs) then runs in the network's precision like the reference.
 
 use nalgebra::Matrix4;
+use tensor::ops::cost_volume::Homography;
 use tensor::{Element, Tensor};
 
 use crate::error::{MvsError, Result};
 
-/// `q = rot · [x, y, 1]ᵀ · d + trans` for one (reference, source) pair.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct RelativeProjection {
-    /// `R' = T[0:3, 0:3]`.
-    pub rot: [[f64; 3]; 3],
-    /// `t' = T[0:3, 3]`.
-    pub trans: [f64; 3],
-}
+/// `q = R' · [x, y, 1]ᵀ · d + t'` for one (reference, source) pair: the
+/// tensor kernels' [`Homography`] (the same struct feeds the fused cost
+/// kernel and [`homography_grid`](super::warp::homography_grid)).
+pub type RelativeProjection = Homography;
 
-impl RelativeProjection {
-    /// The identity map (source camera = reference camera).
-    pub fn identity() -> Self {
-        RelativeProjection {
-            rot: [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]],
-            trans: [0.0; 3],
-        }
-    }
-
-    /// From a 4×4 `T = M_src · M_ref⁻¹`.
-    pub fn from_matrix(t: &Matrix4<f64>) -> Self {
-        let mut rot = [[0.0; 3]; 3];
-        let mut trans = [0.0; 3];
-        for r in 0..3 {
-            for c in 0..3 {
-                rot[r][c] = t[(r, c)];
-            }
-            trans[r] = t[(r, 3)];
-        }
-        RelativeProjection { rot, trans }
+/// `R' = T[0:3, 0:3]`, `t' = T[0:3, 3]` of a 4×4 `T = M_src · M_ref⁻¹`.
+pub fn split_relative(t: &Matrix4<f64>) -> RelativeProjection {
+    Homography {
+        rot: std::array::from_fn(|r| std::array::from_fn(|c| t[(r, c)])),
+        trans: std::array::from_fn(|r| t[(r, 3)]),
     }
 }
 
@@ -95,7 +77,7 @@ pub fn relative_projections<T: Element>(proj: &Tensor<T>) -> Result<Vec<Vec<Rela
                 )
             })?;
             Ok((1..n)
-                .map(|v| RelativeProjection::from_matrix(&(fold_projection(view(bi, v)) * inv)))
+                .map(|v| split_relative(&(fold_projection(view(bi, v)) * inv)))
                 .collect())
         })
         .collect()

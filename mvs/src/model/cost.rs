@@ -4,7 +4,6 @@
 use autograd::Var;
 use layers::modules::{Conv, ParamVars};
 use layers::{Init, Params};
-use tensor::ops::cost_volume::Homography;
 use tensor::{Element, Tensor};
 
 use super::camera::RelativeProjection;
@@ -103,17 +102,8 @@ pub fn pairwise_cost<T: Element>(
     };
     match path {
         CostPath::Fused => {
-            // The kernel rounds R', t' to T and builds the ray exactly as
-            // `warp::homography_grid`, so the sample points are identical.
-            let homographies: Vec<Homography> = poses
-                .iter()
-                .map(|p| Homography {
-                    rot: p.rot,
-                    trans: p.trans,
-                })
-                .collect();
             let weight = vars.get(&g.weight_name())?; // [1, C, 3, 3, 3]
-            Ok(ref_feat.cost_volume(src_feat, &homographies, hyp, weight)?) // [B, 1, D, h, w]
+            Ok(ref_feat.cost_volume(src_feat, poses, hyp, weight)?) // [B, 1, D, h, w]
         }
         CostPath::Composed => {
             let ref_vol = ref_feat.reshape(&[b, c, 1, h, w])?; // [B, C, 1, h, w]

@@ -17,6 +17,7 @@ use super::cascade::{
 use super::config::{Aggregation, LamvsConfig, STAGE_SCALE};
 use super::cost::{pairwise_cost, variance_cost, CostAggregation, CostPath};
 use super::feature::FeatureNet;
+use super::parts::{self, Part};
 use super::regnet::CostRegNet;
 use super::weights;
 use crate::data::Sample;
@@ -355,6 +356,7 @@ impl<T: Element> LamvsNet<T> {
         let mut features: Vec<[Var<T>; 3]> = Vec::with_capacity(n);
         for v in 0..n {
             let image = Var::constant(inputs.view_images(v)?); // [B, 3, H, W]
+            let _t = parts::time(Part::FeatureNet);
             features.push(self.feature.forward(vars, &image, mode)?); // 3 × [B, C_s, h_s, w_s]
         }
         // 2. Base interval Δ from batch element 0.
@@ -375,6 +377,7 @@ impl<T: Element> LamvsNet<T> {
             // 4. Cost volume(s) for the regulariser.
             let poses = source_poses(&relative_projections(&inputs.proj[s])?, b, n);
             let ref_feat = &features[0][s]; // [B, C, h, w]
+            let timer = parts::time(Part::CostConstruction(s));
             let volumes = match &self.cost_aggregation {
                 Some(agg) => {
                     let mut costs = Vec::with_capacity(n - 1);
@@ -397,6 +400,7 @@ impl<T: Element> LamvsNet<T> {
                     vec![variance_cost(ref_feat, &srcs, &poses, &hyp)?] // [B, C, D, h, w]
                 }
             };
+            drop(timer);
             // 5. Regularise, softmax over D, winner-take-all.
             let out = self.regularize(
                 vars,
@@ -428,13 +432,17 @@ impl<T: Element> LamvsNet<T> {
         collect: Option<&mut Intermediates<T>>,
     ) -> Result<StageOutput<T>> {
         let reg = &self.cost_regularization[s];
+        let regnet = |vars: &mut ParamVars<T>, x: &Var<T>| {
+            let _t = parts::time(Part::CostRegNet(s));
+            reg.forward(vars, x, mode)
+        };
         let &[b, d, h, w] = hyp.shape() else {
             return Err(MvsError::invalid("hypotheses", "expected [B, D, h, w]"));
         };
         let q = volumes.len();
         let (logits, prob, depth, confidence) = if q == 1 {
             // Softmax as exp(log_softmax), like the reference's single-pass head.
-            let logits = reg.forward(vars, &volumes[0], mode)?; // [B, 1, D, h, w]
+            let logits = regnet(vars, &volumes[0])?; // [B, 1, D, h, w]
             let prob = logits.reshape(&[b, d, h, w])?.log_softmax(1)?.exp()?; // [B, D, h, w]
             let (depth, conf) = winner_take_all(prob.value(), hyp)?; // [B, h, w] each
             (logits, prob, depth, conf)
@@ -446,14 +454,14 @@ impl<T: Element> LamvsNet<T> {
             let (logits, prob) = if mode == Mode::Train {
                 let refs: Vec<&Var<T>> = volumes.iter().collect();
                 let stacked = Var::concat(&refs, 0)?; // [Q·B, N_t − 1, D, h, w]
-                let logits = reg.forward(vars, &stacked, mode)?; // [Q·B, 1, D, h, w]
+                let logits = regnet(vars, &stacked)?; // [Q·B, 1, D, h, w]
                 let prob = logits.reshape(&[q * b, d, h, w])?.softmax(1)?; // [Q·B, D, h, w]
                 (logits, prob)
             } else {
                 let mut all_logits = Vec::with_capacity(q);
                 let mut all_probs = Vec::with_capacity(q);
                 for vol in volumes {
-                    let logits = reg.forward(vars, vol, mode)?; // [B, 1, D, h, w]
+                    let logits = regnet(vars, vol)?; // [B, 1, D, h, w]
                     all_probs.push(logits.reshape(&[b, d, h, w])?.softmax(1)?); // [B, D, h, w]
                     all_logits.push(logits);
                 }

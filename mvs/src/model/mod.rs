@@ -15,6 +15,7 @@
 //! | hypotheses, view adaptation, WTA head (§5.4–5.6) | `cascade.rs` |
 //! | the cascade (§1.4) | `lamvsnet.rs` |
 //! | loss (§6.1), metrics (§6.2) | `loss.rs`, `metrics.rs` |
+//! | wall time per part (`lamvs bench --parts`) | `parts.rs` |
 //! | settings, weight files | `config.rs`, `weights.rs` |
 
 pub mod camera;
@@ -25,6 +26,7 @@ pub mod feature;
 pub mod lamvsnet;
 pub mod loss;
 pub mod metrics;
+pub mod parts;
 pub mod regnet;
 pub mod warp;
 pub mod weights;

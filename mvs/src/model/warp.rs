@@ -14,14 +14,16 @@
 //! sampled source feature (reference: the grid is built under `no_grad`).
 
 use autograd::Var;
-use rayon::prelude::*;
+use tensor::ops::cost_volume;
 use tensor::{Element, Tensor};
 
 use super::camera::RelativeProjection;
 use crate::error::{MvsError, Result};
 
 /// The sampling grid `[B, D·h, w, 2]` (x then y, normalised) for depth
-/// hypotheses `hyp [B, D, h, w]`, one [`RelativeProjection`] per batch element.
+/// hypotheses `hyp [B, D, h, w]`, one [`RelativeProjection`] per batch
+/// element: the tensor kernel [`cost_volume::homography_grid`], whose warp
+/// arithmetic the fused cost kernel shares, so both sample the same points.
 ///
 /// Precision follows the reference: `R'`, `t'` are rounded to `T`, the ray
 /// `R'·[x, y, 1]ᵀ` is computed exactly and rounded to `T` (float32 GEMM), and
@@ -30,55 +32,7 @@ pub fn homography_grid<T: Element>(
     poses: &[RelativeProjection],
     hyp: &Tensor<T>,
 ) -> Result<Tensor<T>> {
-    let &[b, d, h, w] = hyp.shape() else {
-        return Err(MvsError::invalid(
-            "hypotheses",
-            format!("expected [B, D, h, w], got {:?}", hyp.shape()),
-        ));
-    };
-    if poses.len() != b {
-        return Err(MvsError::invalid(
-            "proj",
-            format!("{} camera pairs for a batch of {b}", poses.len()),
-        ));
-    }
-    if h < 2 || w < 2 {
-        return Err(MvsError::invalid(
-            "hypotheses",
-            format!("the align_corners normalisation needs h, w >= 2, got {h}×{w}"),
-        ));
-    }
-    let half_w = T::of((w as f64 - 1.0) / 2.0);
-    let half_h = T::of((h as f64 - 1.0) / 2.0);
-    let guard = T::of(1e-5);
-    let plane = h * w;
-    let mut grid = vec![T::zero(); b * d * plane * 2];
-    grid.par_chunks_mut(plane * 2)
-        .zip(hyp.data().par_chunks(plane))
-        .enumerate()
-        .for_each(|(bd, (out, depth))| {
-            let pose = &poses[bd / d];
-            let rot = pose.rot.map(|row| row.map(|v| T::of(v).as_f64()));
-            let trans = pose.trans.map(T::of);
-            for y in 0..h {
-                for x in 0..w {
-                    let (xf, yf) = (x as f64, y as f64);
-                    let ray = |r: usize| T::of(rot[r][0] * xf + rot[r][1] * yf + rot[r][2]);
-                    let dep = depth[y * w + x];
-                    let qx = ray(0) * dep + trans[0];
-                    let qy = ray(1) * dep + trans[1];
-                    let mut qz = ray(2) * dep + trans[2];
-                    if qz == T::zero() {
-                        qz += guard;
-                    }
-                    let (u, v) = (qx / qz, qy / qz);
-                    let i = (y * w + x) * 2;
-                    out[i] = u / half_w - T::one();
-                    out[i + 1] = v / half_h - T::one();
-                }
-            }
-        });
-    Ok(Tensor::from_vec(&[b, d * h, w, 2], grid)?)
+    Ok(cost_volume::homography_grid(poses, hyp)?) // [B, D·h, w, 2]
 }
 
 /// Warps `src [B, C, h, w]` into the reference view at every hypothesis:

@@ -37,6 +37,8 @@
 
 use crate::element::Element;
 use crate::error::{Result, TensorError};
+use crate::ops::bilinear::{corners, Axis, Corners, ALL_CORNERS};
+use crate::ops::parallel::SharedMut;
 use crate::Tensor;
 use rayon::prelude::*;
 
@@ -112,85 +114,6 @@ fn check_d_out(op: &'static str, d: &Dims, d_out: &[usize]) -> Result<()> {
     Ok(())
 }
 
-/// The un-normalisation `pixel = (coord + 1) · scale − shift` of one axis.
-#[derive(Clone, Copy)]
-struct Axis<T> {
-    scale: T,
-    shift: T,
-    size: usize,
-}
-
-impl<T: Element> Axis<T> {
-    fn new(size: usize, align_corners: bool) -> Self {
-        let two = T::of(2.0);
-        if align_corners {
-            Axis {
-                scale: T::of((size - 1) as f64) / two,
-                shift: T::zero(),
-                size,
-            }
-        } else {
-            Axis {
-                scale: T::of(size as f64) / two,
-                shift: T::of(0.5),
-                size,
-            }
-        }
-    }
-
-    fn pixel(&self, coord: T) -> T {
-        (coord + T::one()) * self.scale - self.shift
-    }
-
-    /// `⌊pixel⌋` if the pixel is close enough to the image to touch it;
-    /// `None` for NaN, ±∞ and anything more than one pixel outside.
-    fn floor(&self, pixel: T) -> Option<isize> {
-        let inside = pixel > T::of(-1.0) && pixel < T::of(self.size as f64);
-        inside.then(|| pixel.floor().as_f64() as isize)
-    }
-}
-
-/// The four corners of one sample point: flat offsets into a channel plane,
-/// bilinear weights (order nw, ne, sw, se), which corners are inside, and the
-/// fractional parts needed by the grid gradient.
-#[derive(Clone, Copy, Default)]
-struct Corners<T> {
-    offset: [usize; 4],
-    weight: [T; 4],
-    /// Bit k set = corner k inside the image. 0 = the point samples nothing.
-    mask: u8,
-    /// `w = ix − x0`, `n = iy − y0`.
-    w: T,
-    n: T,
-}
-
-const ALL_CORNERS: u8 = 0b1111;
-
-fn corners<T: Element>(x: T, y: T, ax: &Axis<T>, ay: &Axis<T>) -> Corners<T> {
-    let (ix, iy) = (ax.pixel(x), ay.pixel(y));
-    let (Some(x0), Some(y0)) = (ax.floor(ix), ay.floor(iy)) else {
-        return Corners::default();
-    };
-    let w = ix - T::of(x0 as f64);
-    let n = iy - T::of(y0 as f64);
-    let (e, s) = (T::one() - w, T::one() - n);
-    let mut c = Corners {
-        offset: [0; 4],
-        weight: [s * e, s * w, n * e, n * w],
-        mask: 0,
-        w,
-        n,
-    };
-    for (k, (dy, dx)) in [(0, 0), (0, 1), (1, 0), (1, 1)].into_iter().enumerate() {
-        let (cx, cy) = (x0 + dx, y0 + dy);
-        if cx >= 0 && cy >= 0 && (cx as usize) < ax.size && (cy as usize) < ay.size {
-            c.offset[k] = cy as usize * ax.size + cx as usize;
-            c.mask |= 1 << k;
-        }
-    }
-    c
-}
-
 /// Fills `row` with the corners of grid row `grid_row [W_out, 2]`.
 fn row_corners<T: Element>(grid_row: &[T], ax: &Axis<T>, ay: &Axis<T>, row: &mut [Corners<T>]) {
     for (c, xy) in row.iter_mut().zip(grid_row.chunks_exact(2)) {
@@ -233,18 +156,6 @@ fn scatter<T: Element>(plane: &mut [T], c: &Corners<T>, value: T) {
     }
 }
 
-/// A raw pointer that rayon tasks may share; each task writes rows no other
-/// task touches.
-#[derive(Clone, Copy)]
-struct SharedMut<T>(*mut T);
-unsafe impl<T: Send> Send for SharedMut<T> {}
-unsafe impl<T: Send> Sync for SharedMut<T> {}
-impl<T> SharedMut<T> {
-    fn get(self) -> *mut T {
-        self.0
-    }
-}
-
 /// Bilinear grid sampling with zero padding (see the module docs).
 ///
 /// `input [B, C, H_in, W_in]`, `grid [B, H_out, W_out, 2]` (x first) →
@@ -263,7 +174,9 @@ pub fn grid_sample<T: Element>(
         Axis::new(d.h_in, align_corners),
     );
     let mut out = vec![T::zero(); d.batch * d.channels * d.out_plane()];
-    let out_ptr = SharedMut(out.as_mut_ptr());
+    // SAFETY: a task (one `(b, r)`) takes only row `r` of every channel of
+    // image `b`, which no other task asks for.
+    let out_ptr = unsafe { SharedMut::new(&mut out) };
     let (x, g) = (input.data(), grid.data());
     (0..d.batch * d.h_out).into_par_iter().for_each_init(
         || vec![Corners::default(); d.w_out],
@@ -272,16 +185,9 @@ pub fn grid_sample<T: Element>(
             row_corners(&g[index * d.w_out * 2..][..d.w_out * 2], &ax, &ay, row);
             for c in 0..d.channels {
                 let plane = &x[(b * d.channels + c) * d.in_plane()..][..d.in_plane()];
-                // SAFETY: row `r` of channel `c` of image `b` is written by this
-                // task only (tasks are distinct `(b, r)`), and lies inside `out`.
-                let dst = unsafe {
-                    std::slice::from_raw_parts_mut(
-                        out_ptr
-                            .get()
-                            .add((b * d.channels + c) * d.out_plane() + r * d.w_out),
-                        d.w_out,
-                    )
-                };
+                // Row `r` of channel `c` of image `b`: this task's alone.
+                let dst =
+                    out_ptr.slice((b * d.channels + c) * d.out_plane() + r * d.w_out, d.w_out);
                 for (v, corner) in dst.iter_mut().zip(row.iter()) {
                     *v = gather(plane, corner);
                 }

@@ -3,6 +3,7 @@
 //! test oracle.
 
 pub mod batch_norm;
+pub(crate) mod bilinear;
 pub mod conv;
 pub mod cost_volume;
 pub mod elementwise;
@@ -13,7 +14,9 @@ pub mod layout;
 pub mod matmul;
 #[cfg(test)]
 pub(crate) mod nn_test_util;
+pub(crate) mod parallel;
 pub mod reduce;
+pub mod simd;
 pub mod softmax;
 pub(crate) mod strided;
 #[cfg(test)]
