@@ -41,7 +41,7 @@ for c in "${CASES[@]}"; do
   if [ "$kind" = micro ]; then
     L=(micro --wait-idle "$WAIT_IDLE"); T=(--case micro --wait-idle "$WAIT_IDLE")
   else
-    extra=(); [ "$kind" = infer ] && extra=(--parts)
+    extra=(--parts)  # bench_torch.py splits inference only; lamvs also train steps
     L=("$kind" --size "$size" --views "$VIEWS" --warmup "$WARMUP" --repeats "$REPEATS" --wait-idle "$WAIT_IDLE" "${extra[@]}")
     T=(--case "$kind" --size "$size" --views "$VIEWS" --warmup "$WARMUP" --reps "$REPEATS" --wait-idle "$WAIT_IDLE" "${extra[@]}")
   fi
@@ -78,9 +78,10 @@ for (case, size, views), p in pairs.items():
     if "parts_s" in l or "parts_s" in t:
         lp, tp = l.get("parts_s", {}), t.get("parts_s", {})
         tp = dict(tp); cc = tp.pop("cost_construction", None)
-        print("\n  parts (%s %s): lamvs vs PyTorch, seconds" % (case, size))
+        lg, peak = l.get("parts_gflops_per_s", {}), l.get("fma_peak_gflops", {})
+        print("\n  parts (%s %s): lamvs vs PyTorch, seconds; lamvs GFLOP/s (FMA peak %s)" % (case, size, peak))
         for k in sorted(set(lp) | set(tp)):
-            print("    %-28s %8s %8s" % (k, f(lp.get(k)), f(tp.get(k))))
+            print("    %-28s %8s %8s %9s" % (k, f(lp.get(k)), f(tp.get(k)), f(lg.get(k), "%.1f")))
         if cc is not None:
             print("    %-28s %8s %8s" % ("cost_construction (all)",
                   f(sum(v for k, v in lp.items() if k.startswith("cost_construction"))), f(cc)))

@@ -23,8 +23,10 @@ use std::fmt;
 use layers::{Array, ArrayData};
 use tensor::Tensor;
 
-use super::case::{f32_values, Pass, Reference, STAGES};
-use super::{PassOutputs, TrainOutputs};
+use super::case::{f32_values, Pass, Reference, ReferenceStage, STAGES};
+use super::stats::{mismatch_note, rel_of, stats};
+use super::ties::{downstream, near_ties, COST_RECEPTIVE_RADIUS};
+use super::{PassOutputs, StageTensors, TrainOutputs};
 use crate::error::{MvsError, Result};
 use layers::safetensors::SafeTensors;
 
@@ -234,85 +236,6 @@ impl fmt::Display for Report {
     }
 }
 
-/// Element statistics of `a` against the reference `b`, skipping `skip(i)`.
-struct Stats {
-    max_abs: f64,
-    diff_sq: f64,
-    ref_sq: f64,
-    compared: usize,
-    /// First few `(index, a, b)` with |a − b| above the tolerance given.
-    first_bad: Vec<(usize, f32, f32)>,
-    bad: usize,
-}
-
-fn stats(a: &[f32], b: &[f32], tol: f64, skip: impl Fn(usize) -> bool) -> Stats {
-    let mut s = Stats {
-        max_abs: 0.0,
-        diff_sq: 0.0,
-        ref_sq: 0.0,
-        compared: 0,
-        first_bad: Vec::new(),
-        bad: 0,
-    };
-    for (i, (&x, &y)) in a.iter().zip(b).enumerate() {
-        if skip(i) {
-            continue;
-        }
-        s.compared += 1;
-        let d = (x as f64 - y as f64).abs();
-        let d = if x.is_nan() != y.is_nan() || (d.is_nan() && x.to_bits() != y.to_bits()) {
-            f64::INFINITY
-        } else if d.is_nan() {
-            0.0
-        } else {
-            d
-        };
-        s.max_abs = s.max_abs.max(d);
-        s.diff_sq += d * d;
-        s.ref_sq += (y as f64) * (y as f64);
-        if d > tol {
-            s.bad += 1;
-            if s.first_bad.len() < 3 {
-                s.first_bad.push((i, x, y));
-            }
-        }
-    }
-    s
-}
-
-fn rel_of(diff_sq: f64, ref_sq: f64) -> f64 {
-    if diff_sq == 0.0 {
-        0.0
-    } else if ref_sq == 0.0 {
-        f64::INFINITY
-    } else {
-        (diff_sq / ref_sq).sqrt()
-    }
-}
-
-/// Row-major multi-index of flat index `i` in `shape`.
-fn unravel(mut i: usize, shape: &[usize]) -> Vec<usize> {
-    let mut idx = vec![0; shape.len()];
-    for (k, &d) in shape.iter().enumerate().rev() {
-        if d > 0 {
-            idx[k] = i % d;
-            i /= d;
-        }
-    }
-    idx
-}
-
-fn mismatch_note(first_bad: &[(usize, f32, f32)], bad: usize, shape: &[usize]) -> String {
-    if first_bad.is_empty() {
-        return String::new();
-    }
-    let shown: Vec<String> = first_bad
-        .iter()
-        .map(|&(i, x, y)| format!("{:?}: rust {x:.7e} ref {y:.7e}", unravel(i, shape)))
-        .collect();
-    format!("{bad} above tolerance; {}", shown.join("; "))
-}
-
 fn shape_row(name: String, got: &[usize], want: &[usize], criterion: Criterion) -> Row {
     Row {
         name,
@@ -358,90 +281,12 @@ fn abs_row(
     }
 }
 
-/// Per pixel of `[Q, D, h, w]` (batch 1): is the reference's winner ambiguous?
-/// The winning pass `q*` has the largest maximum; a near-tie is a top-2 gap
-/// below `gap` inside `q*`, or a second pass whose maximum is within `gap`.
-fn near_ties(prob: &Tensor, gap: f32) -> Vec<bool> {
-    let &[q, d, h, w] = prob.shape() else {
-        return Vec::new();
-    };
-    let plane = h * w;
-    let p = prob.data();
-    (0..plane)
-        .map(|px| {
-            let mut pass_best: Vec<(f32, f32)> = Vec::with_capacity(q);
-            for qi in 0..q {
-                let (mut first, mut second) = (f32::NEG_INFINITY, f32::NEG_INFINITY);
-                for k in 0..d {
-                    let v = p[(qi * d + k) * plane + px];
-                    if v > first {
-                        second = first;
-                        first = v;
-                    } else if v > second {
-                        second = v;
-                    }
-                }
-                pass_best.push((first, second));
-            }
-            let winner = (0..q).fold(0, |best, qi| {
-                if pass_best[qi].0 > pass_best[best].0 {
-                    qi
-                } else {
-                    best
-                }
-            });
-            let (top, runner_up) = pass_best[winner];
-            let inside = top - runner_up < gap;
-            let across =
-                (0..q).any(|qi| qi != winner && pass_best[winner].0 - pass_best[qi].0 < gap);
-            inside || across
-        })
-        .collect()
-}
-
-/// Spatial receptive-field radius, in pixels of a stage, of one output of the
-/// per-view cost convolution followed by the 3-D U-Net (SPEC §3.3–3.4): the
-/// sum over layers of (kernel radius 1) × (input pixel spacing): cost conv 1,
-/// encoder conv0 1, conv1 1, conv2 2, conv3 2, conv4 4, conv5 4, conv6 8,
-/// decoder conv7 8, conv9 4, conv11 2, prob 1.
-pub const COST_RECEPTIVE_RADIUS: usize = 38;
-
-/// The stage-(s+1) pixels (`2h × 2w`) whose outputs can depend on a marked
-/// stage-s pixel (`h × w`): the bilinear ×2 footprint of its hypotheses
-/// (outputs `2i − 1 … 2i + 2`), dilated by the regulariser's receptive
-/// field `radius` (square window, separable max filter).
-fn downstream(marked: &[bool], h: usize, w: usize, radius: usize) -> Vec<bool> {
-    let (h2, w2) = (2 * h, 2 * w);
-    // 1. Upsampling footprint, extended by `radius` along x: one row pass.
-    let mut rows = vec![false; h2 * w2];
-    for y in 0..h {
-        for x in 0..w {
-            if !marked[y * w + x] {
-                continue;
-            }
-            let x_lo = (2 * x).saturating_sub(1 + radius);
-            let x_hi = (2 * x + 3 + radius).min(w2);
-            for oy in (2 * y).saturating_sub(1)..(2 * y + 3).min(h2) {
-                rows[oy * w2 + x_lo..oy * w2 + x_hi].fill(true);
-            }
-        }
-    }
-    // 2. The same extension along y.
-    let mut out = vec![false; h2 * w2];
-    for y in 0..h2 {
-        for x in 0..w2 {
-            if rows[y * w2 + x] {
-                for oy in y.saturating_sub(radius)..(y + radius + 1).min(h2) {
-                    out[oy * w2 + x] = true;
-                }
-            }
-        }
-    }
-    out
-}
-
 /// Compares one pass's outputs with the reference; returns the number of
 /// depth pixels (over all stages) that differ at near-ties.
+///
+/// Per stage, coarse → fine: the depth row ([`depth_row`]), the value rows
+/// ([`value_rows`]), then the pixels the next stage must skip
+/// ([`next_excluded`]); after the stages the intervals and the loss.
 pub(crate) fn compare_pass(
     rows: &mut Vec<Row>,
     pass: Pass,
@@ -455,207 +300,270 @@ pub(crate) fn compare_pass(
     // differed at a near-tie (batch 1: one flag per pixel).
     let mut excluded: Option<Vec<bool>> = None;
     for (s, key) in STAGES.iter().enumerate() {
-        let o = &got.stages[s];
-        let r = &want.stages[s];
+        let (o, r) = (&got.stages[s], &want.stages[s]);
         let name = |what: &str| format!("{tag}_{key}_{what}");
-        let plane = o.depth.numel();
-        let is_excluded = |px: usize| {
-            excluded
-                .as_ref()
-                .is_some_and(|e| e.get(px).copied().unwrap_or(false))
-        };
-        let n_excluded = (0..plane).filter(|&px| is_excluded(px)).count();
-        let skipped_note = if n_excluded > 0 {
-            format!("{n_excluded} px skipped (downstream of a near-tie)")
-        } else {
-            String::new()
-        };
-        let ties = r.prob_volume.as_ref().map(|p| near_ties(p, tol.tie_gap));
-        // Depth: exact, except at reference near-ties.
-        let mut flipped = vec![false; plane];
+        let skip = Skipped::new(excluded.as_deref(), o.depth.numel());
+        let mut flipped = vec![false; skip.plane];
         if let Some(ref_depth) = &r.depth {
-            let criterion = Criterion::SameHypothesis {
-                abs: tol.hypotheses_abs as f64,
-                tie_gap: tol.tie_gap as f64,
-            };
-            if o.depth.shape() != ref_depth.shape() {
-                rows.push(shape_row(
-                    name("depth"),
-                    o.depth.shape(),
-                    ref_depth.shape(),
-                    criterion,
-                ));
-            } else {
-                let st = stats(
-                    o.depth.data(),
-                    ref_depth.data(),
-                    tol.hypotheses_abs as f64,
-                    is_excluded,
-                );
-                let (mut at_ties, mut not_ties) = (Vec::new(), Vec::new());
-                for (px, (&a, &b)) in o.depth.data().iter().zip(ref_depth.data()).enumerate() {
-                    let same = (a as f64 - b as f64).abs() <= tol.hypotheses_abs as f64;
-                    if is_excluded(px) || same || (a.is_nan() && b.is_nan()) {
-                        continue;
-                    }
-                    flipped[px] = true;
-                    if ties.as_ref().is_some_and(|t| t[px]) {
-                        at_ties.push(px);
-                    } else {
-                        not_ties.push((px, a, b));
-                    }
-                }
-                tie_flips += at_ties.len();
-                let n_ties = ties
-                    .as_ref()
-                    .map_or(0, |t| t.iter().filter(|&&t| t).count());
-                let (h, w) = (ref_depth.shape()[1], ref_depth.shape()[2]);
-                let tie_places: Vec<String> = at_ties
-                    .iter()
-                    .take(3)
-                    .map(|&px| format!("(y {}, x {})", (px / w) % h, px % w))
-                    .collect();
-                let mut note = format!(
-                    "{} of {} px pick another hypothesis ({} at near-ties{}; {n_ties} near-ties)",
-                    at_ties.len() + not_ties.len(),
-                    st.compared,
-                    at_ties.len(),
-                    if tie_places.is_empty() {
-                        String::new()
-                    } else {
-                        format!(": {}", tie_places.join(", "))
-                    }
-                );
-                if !not_ties.is_empty() {
-                    let bad = not_ties.len();
-                    not_ties.truncate(3);
-                    note = format!(
-                        "{note}; not at a tie: {}",
-                        mismatch_note(&not_ties, bad, ref_depth.shape())
-                    );
-                }
-                if !skipped_note.is_empty() {
-                    note = format!("{skipped_note}; {note}");
-                }
-                rows.push(Row {
-                    name: name("depth"),
-                    group: None,
-                    max_abs: st.max_abs,
-                    rel: rel_of(st.diff_sq, st.ref_sq),
-                    criterion,
-                    ok: not_ties.is_empty(),
-                    note,
-                });
-            }
+            let (row, at_ties) =
+                depth_row(name("depth"), o, r, ref_depth, tol, &skip, &mut flipped);
+            rows.push(row);
+            tie_flips += at_ties;
         }
-        if let Some(ref_conf) = &r.confidence {
-            rows.push(abs_row(
-                name("confidence"),
-                &o.confidence,
-                ref_conf,
-                tol.confidence_abs,
-                is_excluded,
-                &skipped_note,
-            ));
-        }
-        if let Some(ref_prob) = &r.prob_volume {
-            rows.push(abs_row(
-                name("prob_volume"),
-                &o.prob_volume,
-                ref_prob,
-                tol.prob_abs,
-                |i| is_excluded(i % plane),
-                &skipped_note,
-            ));
-        }
-        if let Some(ref_hyp) = &r.hypotheses {
-            rows.push(abs_row(
-                name("hypotheses"),
-                &o.hypotheses,
-                ref_hyp,
-                tol.hypotheses_abs,
-                |i| is_excluded(i % plane),
-                &skipped_note,
-            ));
-        }
-        // The next stage skips what this stage's differing or skipped pixels feed.
-        let &[_, h, w] = o.depth.shape() else {
-            continue;
-        };
+        value_rows(rows, &name, o, r, tol, &skip);
         if s + 1 < STAGES.len() {
-            let marked: Vec<bool> = (0..plane)
-                .map(|px| flipped[px] || is_excluded(px))
-                .collect();
-            excluded = marked
-                .iter()
-                .any(|&m| m)
-                .then(|| downstream(&marked, h, w, COST_RECEPTIVE_RADIUS));
+            if let Some(next) = next_excluded(o, &flipped, &skip) {
+                excluded = next;
+            }
         }
     }
     if let Some(ref_iv) = &want.intervals {
-        let got_iv = Tensor::from_fn(&[3], |s| got.stages.get(s).map_or(f32::NAN, |o| o.interval));
-        let worst = got_iv
-            .data()
-            .iter()
-            .zip(ref_iv.data())
-            .map(|(&a, &b)| {
-                (
-                    (a as f64 - b as f64).abs(),
-                    (a as f64 - b as f64).abs() / (b as f64).abs(),
-                )
-            })
-            .fold((0.0f64, 0.0f64), |acc, (d, r)| {
-                (
-                    acc.0.max(d),
-                    acc.1.max(if r.is_nan() { f64::INFINITY } else { r }),
-                )
-            });
-        rows.push(Row {
-            name: format!("{tag}_intervals"),
-            group: None,
-            max_abs: worst.0,
-            rel: worst.1,
-            criterion: Criterion::Rel(tol.interval_rel as f64),
-            ok: worst.1 <= tol.interval_rel as f64,
-            note: format!("rust {:?}, ref {:?}", got_iv.data(), ref_iv.data()),
-        });
+        rows.push(interval_row(tag, got, ref_iv, tol));
     }
     if let Some(ref_loss) = want.loss {
-        let criterion = Criterion::Rel(tol.loss_rel as f64);
-        rows.push(match got.loss {
-            None => Row {
-                name: format!("{tag}_loss"),
-                group: None,
-                max_abs: f64::INFINITY,
-                rel: f64::INFINITY,
-                criterion,
-                ok: false,
-                note: "no loss computed (the case lacks ground truth?)".into(),
-            },
-            Some(l) => {
-                let d = (l as f64 - ref_loss as f64).abs();
-                let rel = if d == 0.0 {
-                    0.0
-                } else {
-                    d / (ref_loss as f64).abs()
-                };
-                let mut note = format!("rust {l:.8}, ref {ref_loss:.8}");
-                if tie_flips > 0 {
-                    note.push_str(&format!("; {tie_flips} near-tie depth px differ upstream"));
-                }
-                Row {
-                    name: format!("{tag}_loss"),
-                    group: None,
-                    max_abs: d,
-                    rel,
-                    criterion,
-                    ok: rel <= tol.loss_rel as f64,
-                    note,
-                }
-            }
-        });
+        rows.push(loss_row(tag, got.loss, ref_loss, tie_flips, tol));
     }
     tie_flips
+}
+
+/// The pixels of one stage skipped because they lie downstream of an earlier
+/// stage's near-tie, and the note that says how many.
+struct Skipped<'a> {
+    excluded: Option<&'a [bool]>,
+    plane: usize,
+    note: String,
+}
+
+impl<'a> Skipped<'a> {
+    fn new(excluded: Option<&'a [bool]>, plane: usize) -> Self {
+        let mut skip = Skipped {
+            excluded,
+            plane,
+            note: String::new(),
+        };
+        let n = (0..plane).filter(|&px| skip.pixel(px)).count();
+        if n > 0 {
+            skip.note = format!("{n} px skipped (downstream of a near-tie)");
+        }
+        skip
+    }
+
+    fn pixel(&self, px: usize) -> bool {
+        self.excluded
+            .is_some_and(|e| e.get(px).copied().unwrap_or(false))
+    }
+}
+
+/// The depth row of one stage: exact (up to the hypotheses' rounding) except
+/// at the reference's near-ties. Marks the differing pixels in `flipped` and
+/// returns the row with the number that differ at near-ties.
+fn depth_row(
+    name: String,
+    o: &StageTensors,
+    r: &ReferenceStage,
+    ref_depth: &Tensor,
+    tol: &Tolerances,
+    skip: &Skipped,
+    flipped: &mut [bool],
+) -> (Row, usize) {
+    let criterion = Criterion::SameHypothesis {
+        abs: tol.hypotheses_abs as f64,
+        tie_gap: tol.tie_gap as f64,
+    };
+    if o.depth.shape() != ref_depth.shape() {
+        return (
+            shape_row(name, o.depth.shape(), ref_depth.shape(), criterion),
+            0,
+        );
+    }
+    let ties = r.prob_volume.as_ref().map(|p| near_ties(p, tol.tie_gap));
+    let is_excluded = |px: usize| skip.pixel(px);
+    let st = stats(
+        o.depth.data(),
+        ref_depth.data(),
+        tol.hypotheses_abs as f64,
+        is_excluded,
+    );
+    let (mut at_ties, mut not_ties) = (Vec::new(), Vec::new());
+    for (px, (&a, &b)) in o.depth.data().iter().zip(ref_depth.data()).enumerate() {
+        let same = (a as f64 - b as f64).abs() <= tol.hypotheses_abs as f64;
+        if is_excluded(px) || same || (a.is_nan() && b.is_nan()) {
+            continue;
+        }
+        flipped[px] = true;
+        if ties.as_ref().is_some_and(|t| t[px]) {
+            at_ties.push(px);
+        } else {
+            not_ties.push((px, a, b));
+        }
+    }
+    let n_ties = ties
+        .as_ref()
+        .map_or(0, |t| t.iter().filter(|&&t| t).count());
+    let (h, w) = (ref_depth.shape()[1], ref_depth.shape()[2]);
+    let tie_places: Vec<String> = at_ties
+        .iter()
+        .take(3)
+        .map(|&px| format!("(y {}, x {})", (px / w) % h, px % w))
+        .collect();
+    let mut note = format!(
+        "{} of {} px pick another hypothesis ({} at near-ties{}; {n_ties} near-ties)",
+        at_ties.len() + not_ties.len(),
+        st.compared,
+        at_ties.len(),
+        if tie_places.is_empty() {
+            String::new()
+        } else {
+            format!(": {}", tie_places.join(", "))
+        }
+    );
+    if !not_ties.is_empty() {
+        let bad = not_ties.len();
+        not_ties.truncate(3);
+        note = format!(
+            "{note}; not at a tie: {}",
+            mismatch_note(&not_ties, bad, ref_depth.shape())
+        );
+    }
+    if !skip.note.is_empty() {
+        note = format!("{}; {note}", skip.note);
+    }
+    let row = Row {
+        name,
+        group: None,
+        max_abs: st.max_abs,
+        rel: rel_of(st.diff_sq, st.ref_sq),
+        criterion,
+        ok: not_ties.is_empty(),
+        note,
+    };
+    (row, at_ties.len())
+}
+
+/// Confidence, probability volume and hypotheses of one stage, each within
+/// its absolute tolerance, skipping the excluded pixels.
+fn value_rows(
+    rows: &mut Vec<Row>,
+    name: &dyn Fn(&str) -> String,
+    o: &StageTensors,
+    r: &ReferenceStage,
+    tol: &Tolerances,
+    skip: &Skipped,
+) {
+    let plane = skip.plane;
+    if let Some(ref_conf) = &r.confidence {
+        rows.push(abs_row(
+            name("confidence"),
+            &o.confidence,
+            ref_conf,
+            tol.confidence_abs,
+            |px| skip.pixel(px),
+            &skip.note,
+        ));
+    }
+    if let Some(ref_prob) = &r.prob_volume {
+        rows.push(abs_row(
+            name("prob_volume"),
+            &o.prob_volume,
+            ref_prob,
+            tol.prob_abs,
+            |i| skip.pixel(i % plane),
+            &skip.note,
+        ));
+    }
+    if let Some(ref_hyp) = &r.hypotheses {
+        rows.push(abs_row(
+            name("hypotheses"),
+            &o.hypotheses,
+            ref_hyp,
+            tol.hypotheses_abs,
+            |i| skip.pixel(i % plane),
+            &skip.note,
+        ));
+    }
+}
+
+/// What the next stage skips: the pixels this stage's differing or skipped
+/// pixels feed (`Some(None)`: nothing), or `None` if this stage's depth is
+/// not `[1, h, w]` (the exclusion is then left as it was).
+fn next_excluded(o: &StageTensors, flipped: &[bool], skip: &Skipped) -> Option<Option<Vec<bool>>> {
+    let &[_, h, w] = o.depth.shape() else {
+        return None;
+    };
+    let marked: Vec<bool> = (0..skip.plane)
+        .map(|px| flipped[px] || skip.pixel(px))
+        .collect();
+    Some(
+        marked
+            .iter()
+            .any(|&m| m)
+            .then(|| downstream(&marked, h, w, COST_RECEPTIVE_RADIUS)),
+    )
+}
+
+/// The three stages' hypothesis intervals, within a relative tolerance.
+fn interval_row(tag: &str, got: &PassOutputs, ref_iv: &Tensor, tol: &Tolerances) -> Row {
+    let got_iv = Tensor::from_fn(&[3], |s| got.stages.get(s).map_or(f32::NAN, |o| o.interval));
+    let worst = got_iv
+        .data()
+        .iter()
+        .zip(ref_iv.data())
+        .map(|(&a, &b)| {
+            (
+                (a as f64 - b as f64).abs(),
+                (a as f64 - b as f64).abs() / (b as f64).abs(),
+            )
+        })
+        .fold((0.0f64, 0.0f64), |acc, (d, r)| {
+            (
+                acc.0.max(d),
+                acc.1.max(if r.is_nan() { f64::INFINITY } else { r }),
+            )
+        });
+    Row {
+        name: format!("{tag}_intervals"),
+        group: None,
+        max_abs: worst.0,
+        rel: worst.1,
+        criterion: Criterion::Rel(tol.interval_rel as f64),
+        ok: worst.1 <= tol.interval_rel as f64,
+        note: format!("rust {:?}, ref {:?}", got_iv.data(), ref_iv.data()),
+    }
+}
+
+/// The total loss, within a relative tolerance (a missing loss fails).
+fn loss_row(tag: &str, got: Option<f32>, ref_loss: f32, tie_flips: usize, tol: &Tolerances) -> Row {
+    let criterion = Criterion::Rel(tol.loss_rel as f64);
+    let Some(l) = got else {
+        return Row {
+            name: format!("{tag}_loss"),
+            group: None,
+            max_abs: f64::INFINITY,
+            rel: f64::INFINITY,
+            criterion,
+            ok: false,
+            note: "no loss computed (the case lacks ground truth?)".into(),
+        };
+    };
+    let d = (l as f64 - ref_loss as f64).abs();
+    let rel = if d == 0.0 {
+        0.0
+    } else {
+        d / (ref_loss as f64).abs()
+    };
+    let mut note = format!("rust {l:.8}, ref {ref_loss:.8}");
+    if tie_flips > 0 {
+        note.push_str(&format!("; {tie_flips} near-tie depth px differ upstream"));
+    }
+    Row {
+        name: format!("{tag}_loss"),
+        group: None,
+        max_abs: d,
+        rel,
+        criterion,
+        ok: rel <= tol.loss_rel as f64,
+        note,
+    }
 }
 
 /// Every parameter gradient against a reference gradient file; rows are
@@ -854,62 +762,6 @@ fn int_values(array: &Array) -> Vec<i64> {
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn near_ties_find_close_top_two_and_close_passes() {
-        // [Q=2, D=3, h=1, w=3]: pixel 0 clear winner; pixel 1 tie inside the
-        // winning pass; pixel 2 two passes with nearly equal maxima.
-        let p = Tensor::from_vec(
-            &[2, 3, 1, 3],
-            vec![
-                0.8,
-                0.5,
-                0.6, //
-                0.1,
-                0.5 - 5e-6,
-                0.2, //
-                0.1,
-                0.0,
-                0.2, //
-                0.1,
-                0.1,
-                0.6 - 5e-6, //
-                0.1,
-                0.1,
-                0.2, //
-                0.3,
-                0.3,
-                0.2,
-            ],
-        )
-        .unwrap();
-        assert_eq!(near_ties(&p, 1e-5), vec![false, true, true]);
-        assert_eq!(near_ties(&p, 1e-7), vec![false, false, false]);
-    }
-
-    #[test]
-    fn downstream_covers_the_bilinear_footprint_and_the_receptive_field() {
-        // 2×2 input, pixel (0, 1) marked → output rows 0..2, columns 1..3.
-        let out = downstream(&[false, true, false, false], 2, 2, 0);
-        let marked: Vec<(usize, usize)> = (0..16)
-            .filter(|&i| out[i])
-            .map(|i| (i / 4, i % 4))
-            .collect();
-        let footprint: Vec<(usize, usize)> =
-            (0..3).flat_map(|y| (1..4).map(move |x| (y, x))).collect();
-        assert_eq!(marked, footprint);
-        // 4×4 input, pixel (3, 0) marked, radius 2 → rows 3..7, columns 0..4 of 8×8.
-        let mut input = vec![false; 16];
-        input[12] = true;
-        let out = downstream(&input, 4, 4, 2);
-        let marked: Vec<(usize, usize)> = (0..64)
-            .filter(|&i| out[i])
-            .map(|i| (i / 8, i % 8))
-            .collect();
-        let window: Vec<(usize, usize)> =
-            (3..8).flat_map(|y| (0..5).map(move |x| (y, x))).collect();
-        assert_eq!(marked, window);
-    }
 
     #[test]
     fn abs_row_reports_the_first_mismatch_and_skips() {

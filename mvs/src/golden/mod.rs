@@ -21,6 +21,8 @@
 
 mod case;
 mod compare;
+mod stats;
+mod ties;
 
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};

@@ -102,6 +102,8 @@ pub fn pairwise_cost<T: Element>(
     };
     match path {
         CostPath::Fused => {
+            // The kernel's warp is `homography_grid`'s, so the sample points
+            // are those of the composed path.
             let weight = vars.get(&g.weight_name())?; // [1, C, 3, 3, 3]
             Ok(ref_feat.cost_volume(src_feat, poses, hyp, weight)?) // [B, 1, D, h, w]
         }

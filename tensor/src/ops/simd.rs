@@ -83,19 +83,33 @@ const LANES: usize = 16;
 simd_dispatch!(fma: fma_chains => fma_chains_body(iters: usize, out: &mut T));
 
 /// `iters` rounds of `v = v·a + b` on every lane of [`CHAINS`] × [`LANES`]
-/// registers; writes their sum to `out` so nothing is optimised away.
+/// accumulators; writes their sum to `out` so nothing is optimised away.
+/// The accumulators are named locals (as in the cost kernels) so they stay
+/// in registers: one vector FMA per chain and round.
 #[inline(always)]
 fn fma_chains_body<T: Element>(iters: usize, out: &mut T) {
-    let mut acc = [[T::one(); LANES]; CHAINS];
     let (a, b) = (T::of(0.999_999), T::of(1e-6));
+    let one = [T::one(); LANES];
+    let [mut c0, mut c1, mut c2, mut c3, mut c4, mut c5] = [one; 6];
+    let [mut c6, mut c7, mut c8, mut c9, mut c10, mut c11] = [one; 6];
     for _ in 0..iters {
-        for chain in acc.iter_mut() {
-            for v in chain.iter_mut() {
-                *v = v.mul_add(a, b);
-            }
+        for i in 0..LANES {
+            c0[i] = c0[i].mul_add(a, b);
+            c1[i] = c1[i].mul_add(a, b);
+            c2[i] = c2[i].mul_add(a, b);
+            c3[i] = c3[i].mul_add(a, b);
+            c4[i] = c4[i].mul_add(a, b);
+            c5[i] = c5[i].mul_add(a, b);
+            c6[i] = c6[i].mul_add(a, b);
+            c7[i] = c7[i].mul_add(a, b);
+            c8[i] = c8[i].mul_add(a, b);
+            c9[i] = c9[i].mul_add(a, b);
+            c10[i] = c10[i].mul_add(a, b);
+            c11[i] = c11[i].mul_add(a, b);
         }
     }
-    *out = acc.iter().flatten().fold(T::zero(), |s, &v| s + v);
+    let all = [c0, c1, c2, c3, c4, c5, c6, c7, c8, c9, c10, c11];
+    *out = all.iter().flatten().fold(T::zero(), |s, &v| s + v);
 }
 
 /// The machine's measured `f32` multiply-add peak in GFLOP/s (an FMA counts

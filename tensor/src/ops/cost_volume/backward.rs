@@ -31,14 +31,7 @@ pub fn cost_volume_backward<T: Element>(
     d_out: &Tensor<T>,
 ) -> Result<(Tensor<T>, Tensor<T>, Tensor<T>)> {
     let op = "cost_volume_backward";
-    let d = check_inputs(
-        op,
-        ref_feat.shape(),
-        src_feat.shape(),
-        homographies,
-        hypotheses.shape(),
-        weight.shape(),
-    )?;
+    let d = check_inputs(op, ref_feat, src_feat, homographies, hypotheses, weight)?;
     check_d_out(op, &d, d_out.shape())?;
     let (channels, plane) = (d.channels, d.plane());
     let image = channels * plane;

@@ -28,11 +28,11 @@ pub fn cost_volume<T: Element>(
 ) -> Result<Tensor<T>> {
     let d = check_inputs(
         "cost_volume",
-        ref_feat.shape(),
-        src_feat.shape(),
+        ref_feat,
+        src_feat,
         homographies,
-        hypotheses.shape(),
-        weight.shape(),
+        hypotheses,
+        weight,
     )?;
     let mut out = vec![T::zero(); d.batch * d.depth * d.plane()];
     if d.channels > 0 && d.depth > 0 {

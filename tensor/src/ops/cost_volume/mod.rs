@@ -79,7 +79,9 @@ pub use coords::homography_grid;
 pub use forward::cost_volume;
 pub use naive::{naive_cost_volume, naive_cost_volume_backward};
 
+use crate::element::Element;
 use crate::error::{Result, TensorError};
+use crate::Tensor;
 
 /// The relative projection `T = M_src · M_ref⁻¹` of one batch element, split
 /// as `R' = T[0:3, 0:3]` and `t' = T[0:3, 3]` (SPEC §4.2), in `f64`; it is
@@ -148,14 +150,16 @@ fn check_hypotheses(
     Ok((b, d, h, w))
 }
 
-fn check_inputs(
+fn check_inputs<T: Element>(
     op: &'static str,
-    ref_feat: &[usize],
-    src_feat: &[usize],
+    ref_feat: &Tensor<T>,
+    src_feat: &Tensor<T>,
     homographies: &[Homography],
-    hyp: &[usize],
-    weight: &[usize],
+    hypotheses: &Tensor<T>,
+    weight: &Tensor<T>,
 ) -> Result<Dims> {
+    let (ref_feat, src_feat) = (ref_feat.shape(), src_feat.shape());
+    let (hyp, weight) = (hypotheses.shape(), weight.shape());
     let (b, d, h, w) = check_hypotheses(op, homographies, hyp)?;
     if ref_feat.len() != 4 {
         return Err(TensorError::BadRank {

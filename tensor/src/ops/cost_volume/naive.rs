@@ -51,11 +51,11 @@ pub fn naive_cost_volume<T: Element>(
 ) -> Result<Tensor<T>> {
     let d = check_inputs(
         "naive_cost_volume",
-        ref_feat.shape(),
-        src_feat.shape(),
+        ref_feat,
+        src_feat,
         homographies,
-        hypotheses.shape(),
-        weight.shape(),
+        hypotheses,
+        weight,
     )?;
     let parts = unfused(&d, ref_feat, src_feat, homographies, hypotheses)?;
     conv3d(&parts.product, weight, None, &Conv3dParams::uniform(1, 1))
@@ -72,14 +72,7 @@ pub fn naive_cost_volume_backward<T: Element>(
     d_out: &Tensor<T>,
 ) -> Result<(Tensor<T>, Tensor<T>, Tensor<T>)> {
     let op = "naive_cost_volume_backward";
-    let d = check_inputs(
-        op,
-        ref_feat.shape(),
-        src_feat.shape(),
-        homographies,
-        hypotheses.shape(),
-        weight.shape(),
-    )?;
+    let d = check_inputs(op, ref_feat, src_feat, homographies, hypotheses, weight)?;
     check_d_out(op, &d, d_out.shape())?;
     let parts = unfused(&d, ref_feat, src_feat, homographies, hypotheses)?;
     let params = Conv3dParams::uniform(1, 1);
