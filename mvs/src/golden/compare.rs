@@ -121,6 +121,27 @@ pub struct Row {
     pub note: String,
 }
 
+impl Row {
+    /// A comparison that could not run (missing or mis-shaped tensor): fails,
+    /// with infinite differences.
+    fn failed(
+        name: String,
+        group: Option<&'static str>,
+        criterion: Criterion,
+        note: String,
+    ) -> Self {
+        Row {
+            name,
+            group,
+            max_abs: f64::INFINITY,
+            rel: f64::INFINITY,
+            criterion,
+            ok: false,
+            note,
+        }
+    }
+}
+
 /// All comparisons of one case.
 #[derive(Debug, Clone, Default)]
 pub struct Report {
@@ -237,15 +258,12 @@ impl fmt::Display for Report {
 }
 
 fn shape_row(name: String, got: &[usize], want: &[usize], criterion: Criterion) -> Row {
-    Row {
+    Row::failed(
         name,
-        group: None,
-        max_abs: f64::INFINITY,
-        rel: f64::INFINITY,
+        None,
         criterion,
-        ok: false,
-        note: format!("shape {got:?}, reference {want:?}"),
-    }
+        format!("shape {got:?}, reference {want:?}"),
+    )
 }
 
 /// A tensor within `tol` abs, skipping elements `skip(i)`.
@@ -535,15 +553,8 @@ fn interval_row(tag: &str, got: &PassOutputs, ref_iv: &Tensor, tol: &Tolerances)
 fn loss_row(tag: &str, got: Option<f32>, ref_loss: f32, tie_flips: usize, tol: &Tolerances) -> Row {
     let criterion = Criterion::Rel(tol.loss_rel as f64);
     let Some(l) = got else {
-        return Row {
-            name: format!("{tag}_loss"),
-            group: None,
-            max_abs: f64::INFINITY,
-            rel: f64::INFINITY,
-            criterion,
-            ok: false,
-            note: "no loss computed (the case lacks ground truth?)".into(),
-        };
+        let note = "no loss computed (the case lacks ground truth?)".into();
+        return Row::failed(format!("{tag}_loss"), None, criterion, note);
     };
     let d = (l as f64 - ref_loss as f64).abs();
     let rel = if d == 0.0 {
@@ -576,14 +587,8 @@ pub(crate) fn compare_grads(
     (prefix, group, file): (&str, &'static str, &str),
 ) {
     let criterion = limit.map_or(Criterion::Info, Criterion::RelNorm);
-    let failed = |name: &str, note: String| Row {
-        name: format!("{prefix} {name}"),
-        group: Some(group),
-        max_abs: f64::INFINITY,
-        rel: f64::INFINITY,
-        criterion,
-        ok: false,
-        note,
+    let failed = |name: &str, note: String| {
+        Row::failed(format!("{prefix} {name}"), Some(group), criterion, note)
     };
     for (key, array) in &want.tensors {
         let Some(g) = got.grads.get(key) else {
@@ -666,14 +671,13 @@ pub(crate) fn compare_bn(
     tol: &Tolerances,
 ) {
     let find = |name: &str| got.bn.iter().find(|(n, _)| n == name).map(|(_, a)| a);
-    let failed = |name: &str, criterion: Criterion, note: String| Row {
-        name: format!("bn {name}"),
-        group: Some("train BN buffers"),
-        max_abs: f64::INFINITY,
-        rel: f64::INFINITY,
-        criterion,
-        ok: false,
-        note,
+    let failed = |name: &str, criterion: Criterion, note: String| {
+        Row::failed(
+            format!("bn {name}"),
+            Some("train BN buffers"),
+            criterion,
+            note,
+        )
     };
     for (key, array) in &want.tensors {
         let int = array.is_int();

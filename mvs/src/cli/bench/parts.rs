@@ -87,7 +87,7 @@ impl PartFlops {
     }
 }
 
-/// One row of the parts table: name, seconds, FLOPs.
+/// The per-part rows of the table: (name, seconds, FLOPs).
 fn rows(times: &PartTimes, flops: &PartFlops) -> Vec<(String, f64, f64)> {
     let mut rows = vec![("featurenet".to_string(), times.featurenet, flops.featurenet)];
     for s in 0..3 {
