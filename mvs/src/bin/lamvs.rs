@@ -87,6 +87,8 @@ enum Command {
     /// cameras (to the MVSNet test layout), or an official PyTorch checkpoint
     /// (to safetensors).
     Import(mvs::cli::import::ImportArgs),
+    /// Analyses of trained models: the preservation ratio of late vs early aggregation.
+    Analyze(mvs::cli::analyze::AnalyzeArgs),
 }
 
 #[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
@@ -338,6 +340,7 @@ fn main() -> ExitCode {
         Command::Eval(args) => mvs::cli::eval::run(&args),
         Command::Render(args) => mvs::cli::render::run(&args),
         Command::Import(args) => mvs::cli::import::run(&args),
+        Command::Analyze(args) => mvs::cli::analyze::run(&args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -58,6 +58,10 @@ pub struct InferArgs {
     /// [default: 5 (dtu), 9 (tanks)].
     #[arg(long)]
     pub train_views: Option<usize>,
+    /// The weights are the variance (early-aggregation) baseline of `lamvs train
+    /// --variance-baseline` (SPEC §1.3) instead of LAMVSNet.
+    #[arg(long)]
+    pub variance_baseline: bool,
     /// Depth hypotheses per stage D1,D2,D3 (multiples of 8) [default:
     /// 48,32,8 (dtu), 96,64,16 (tanks)].
     #[arg(long, value_delimiter = ',')]
@@ -115,6 +119,9 @@ pub fn settings_from_args(args: &InferArgs) -> Result<InferSettings> {
     let mut network = preset.network();
     if let Some(n) = args.train_views {
         network.train_views = n;
+    }
+    if args.variance_baseline {
+        network.aggregation = crate::model::Aggregation::Variance;
     }
     if let Some(d) = &args.ndepths {
         network.ndepths = d.as_slice().try_into().map_err(|_| {

@@ -110,7 +110,8 @@ pub struct TrainArgs {
     #[arg(long)]
     pub variance_baseline: bool,
     /// View shuffle of the selected sources per sample (SPEC §5.3): on or off.
-    #[arg(long, default_value = "on", value_parser = parse_on_off)]
+    // `Set`: a `bool` field is otherwise a value-less flag, and `off` is refused.
+    #[arg(long, default_value = "on", value_parser = parse_on_off, action = clap::ArgAction::Set)]
     pub shuffle_views: bool,
     /// DTU lighting indices per reference view (comma-separated, 0..=6).
     #[arg(long, value_delimiter = ',', default_value = "0,1,2,3,4,5,6")]

@@ -195,6 +195,14 @@ pub struct Intermediates<T: Element = f32> {
     pub features: Vec<Tensor<T>>,
     pub cost: Vec<Tensor<T>>,
     pub logits: Vec<Tensor<T>>,
+    /// Per stage, every source's own pairwise cost `[(N−1)·B, 1, D, h, w]`
+    /// (source-major, before the §5.4 view adaptation), larger = better match:
+    /// late aggregation keeps `c_i = g_s(F_0 ⊙ warp(F_i))` (the regulariser's
+    /// input channels); the variance baseline has no per-source cost, so it is
+    /// defined as `−Σ_c V_var(F_0, F_i)` — [`variance_cost`] of the pair
+    /// (reference, source `i`) alone, `((F_0 − F_i)/2)²` per channel, summed
+    /// over channels and negated (the analysis in `crate::analyze`).
+    pub pairwise: Vec<Tensor<T>>,
 }
 
 /// The network's results: three stages, coarse → fine.
@@ -390,10 +398,17 @@ impl<T: Element> LamvsNet<T> {
                         )?;
                         costs.push(c); // [B, 1, D, h, w]
                     }
+                    if let Some(col) = collect.as_deref_mut() {
+                        let vals: Vec<&Tensor<T>> = costs.iter().map(|c| c.value()).collect();
+                        col.pairwise.push(concat(&vals, 0)?); // [(N−1)·B, 1, D, h, w]
+                    }
                     fit_views(&costs, self.config.train_views - 1)? // Q × [B, N_t − 1, D, h, w]
                 }
                 None => {
                     let srcs: Vec<Var<T>> = features[1..].iter().map(|f| f[s].clone()).collect();
+                    if let Some(col) = collect.as_deref_mut() {
+                        col.pairwise.push(pairwise_variance(ref_feat, &srcs, &poses, &hyp)?); // [(N−1)·B, 1, D, h, w]
+                    }
                     vec![variance_cost(ref_feat, &srcs, &poses, &hyp)?] // [B, C, D, h, w]
                 }
             };
@@ -491,4 +506,22 @@ fn source_poses(
     (0..n - 1)
         .map(|i| (0..b).map(|bi| per_batch[bi][i]).collect())
         .collect()
+}
+
+/// The variance baseline's per-source pairwise cost (see
+/// [`Intermediates::pairwise`]): `−Σ_c variance_cost(F_0, [F_i])`, source-major
+/// `[(N−1)·B, 1, D, h, w]`. The model's own [`variance_cost`] on each pair.
+fn pairwise_variance<T: Element>(
+    ref_feat: &Var<T>,
+    srcs: &[Var<T>],
+    poses: &[Vec<RelativeProjection>],
+    hyp: &Tensor<T>,
+) -> Result<Tensor<T>> {
+    let mut per_source = Vec::with_capacity(srcs.len());
+    for (src, pose) in srcs.iter().zip(poses) {
+        let pair = variance_cost(ref_feat, std::slice::from_ref(src), std::slice::from_ref(pose), hyp)?; // [B, C, D, h, w]
+        let summed = tensor::ops::reduce::sum(pair.value(), &[1], true)?; // [B, 1, D, h, w]
+        per_source.push(summed.map(|v| -v)); // [B, 1, D, h, w]
+    }
+    Ok(concat(&per_source.iter().collect::<Vec<_>>(), 0)?) // [(N−1)·B, 1, D, h, w]
 }
