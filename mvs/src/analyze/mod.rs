@@ -159,7 +159,10 @@ mod tests {
         let classes = SampleClasses {
             scene: "s".into(),
             ref_id: 0,
-            stages: vec![((1, 1), vec![Lost]), ((2, 2), vec![Preserved, Invalid, Invalid, Invalid])],
+            stages: vec![
+                ((1, 1), vec![Lost]),
+                ((2, 2), vec![Preserved, Invalid, Invalid, Invalid]),
+            ],
         };
         let p = class_picture(&classes).unwrap();
         assert_eq!((p.height, p.width), (2, 2 + 4 + 2));

@@ -130,7 +130,10 @@ pub fn run_preservation(args: &PreservationArgs) -> Result<()> {
         .unwrap_or_default();
     let samples: usize = datasets.iter().map(crate::data::MvsDataset::len).sum();
     if samples == 0 {
-        return Err(MvsError::invalid("data", "the scenes have no reference view with sources"));
+        return Err(MvsError::invalid(
+            "data",
+            "the scenes have no reference view with sources",
+        ));
     }
     std::fs::create_dir_all(&args.out)
         .map_err(|e| MvsError::io(&args.out, "create the output folder", e))?;
@@ -222,7 +225,11 @@ pub fn run_preservation(args: &PreservationArgs) -> Result<()> {
         samples,
         json_path.display(),
         png.display(),
-        pictures.iter().map(|(n, _)| *n).collect::<Vec<_>>().join(", ")
+        pictures
+            .iter()
+            .map(|(n, _)| *n)
+            .collect::<Vec<_>>()
+            .join(", ")
     );
     Ok(())
 }

@@ -407,7 +407,9 @@ impl<T: Element> LamvsNet<T> {
                 None => {
                     let srcs: Vec<Var<T>> = features[1..].iter().map(|f| f[s].clone()).collect();
                     if let Some(col) = collect.as_deref_mut() {
-                        col.pairwise.push(pairwise_variance(ref_feat, &srcs, &poses, &hyp)?); // [(N−1)·B, 1, D, h, w]
+                        col.pairwise
+                            .push(pairwise_variance(ref_feat, &srcs, &poses, &hyp)?);
+                        // [(N−1)·B, 1, D, h, w]
                     }
                     vec![variance_cost(ref_feat, &srcs, &poses, &hyp)?] // [B, C, D, h, w]
                 }
@@ -519,7 +521,12 @@ fn pairwise_variance<T: Element>(
 ) -> Result<Tensor<T>> {
     let mut per_source = Vec::with_capacity(srcs.len());
     for (src, pose) in srcs.iter().zip(poses) {
-        let pair = variance_cost(ref_feat, std::slice::from_ref(src), std::slice::from_ref(pose), hyp)?; // [B, C, D, h, w]
+        let pair = variance_cost(
+            ref_feat,
+            std::slice::from_ref(src),
+            std::slice::from_ref(pose),
+            hyp,
+        )?; // [B, C, D, h, w]
         let summed = tensor::ops::reduce::sum(pair.value(), &[1], true)?; // [B, 1, D, h, w]
         per_source.push(summed.map(|v| -v)); // [B, 1, D, h, w]
     }
