@@ -36,6 +36,7 @@ test_scenes=${TEST_SCENES:-3}
 test_views=${TEST_VIEWS:-10}   # cameras per test scene (N' = 9 needs 8 sources + the reference)
 until=${UNTIL:-all}            # "train": stop after training
 models=${MODELS:-a b c}        # models to train in this invocation (the others must exist)
+only=${ONLY:-}                 # e.g. "a c": score only these models' rows now, no table (the rest later)
 mkdir -p "$out"
 cpu="$out/cpu.tsv"             # user s, system s, wall s, label per command
 timed() { local label=$1; shift; /usr/bin/time -a -o "$cpu" -f "%U	%S	%e	$label" "$@"; }
@@ -61,7 +62,7 @@ train a --variance-baseline &
 train b --shuffle-views off &
 train c &                         # --shuffle-views on is the default
 wait
-for m in a b c; do [ -f "$out/train/$m/model.safetensors" ] || { echo "training $m failed: $out/train_$m.txt"; exit 1; }; done
+for m in ${only:-a b c}; do [ -f "$out/train/$m/model.safetensors" ] || { echo "training $m failed: $out/train_$m.txt"; exit 1; }; done
 [ "$until" = train ] && { echo "stopped after training (UNTIL=train)"; exit 0; }
 
 # ---- held-out test scenes: seeds never used in training ----
@@ -109,7 +110,10 @@ cloud_mean() { # folder, tag, jq path
     local f="$dir/$(basename "$sd").$tag.eval.json"
     [ -f "$f" ] && files+=("$f")
   done
-  if [ ${#files[@]} -eq 0 ]; then echo "–"; else cat "${files[@]}" | jq -s "map(.$path) | add / length"; fi
+  # A cloud too small to score has null distances: it counts as no cloud.
+  if [ ${#files[@]} -eq 0 ]; then echo "–"; else
+    cat "${files[@]}" | jq -rs "[.[] | .$path | select(. != null)] | if length == 0 then \"–\" else add / length end"
+  fi
 }
 points() { # folder, tag: points of all test scenes' clouds (the PLY header's vertex count)
   local dir=$1 tag=$2 total=0
@@ -142,9 +146,14 @@ pipeline() { # model, N': infer, depth scores, the fusions the tables need
   touch "$d/done"
 }
 # Side by side: on a loaded machine each process gets a share; the CPU time is the same.
-pipeline a 5 & pipeline b 5 & pipeline c 5 & pipeline c 3 & pipeline c 7 & pipeline c 9 &
-analyze c a & analyze b &
+want() { case " ${only:-a b c} " in *" $1 "*) return 0 ;; *) return 1 ;; esac; }
+want a && pipeline a 5 &
+want b && pipeline b 5 &
+want c && { pipeline c 5 & pipeline c 3 & pipeline c 7 & pipeline c 9 & }
+want a && want c && analyze c a &
+want b && analyze b &
 wait
+[ -n "$only" ] && { echo "scored ${only} (ONLY); run again without ONLY for the rest and the table"; exit 0; }
 for m in "a 5" "b 5" "c 5" "c 3" "c 7" "c 9"; do
   set -- $m; [ -f "$out/infer/$1/n$2/done" ] || { echo "inference of model $1 with N' = $2 failed"; exit 1; }
 done
