@@ -351,3 +351,26 @@ pub fn run(args: &TrainArgs) -> Result<()> {
     }
     Ok(())
 }
+
+#[cfg(test)]
+mod tests {
+    use clap::Parser;
+
+    #[derive(Parser)]
+    struct Cli {
+        #[command(flatten)]
+        args: super::TrainArgs,
+    }
+
+    #[test]
+    fn shuffle_views_takes_on_and_off() {
+        let parse = |extra: &[&str]| {
+            let argv = [&["lamvs", "--layout", "synth", "--out", "run"][..], extra].concat();
+            Cli::try_parse_from(argv).map(|c| c.args.shuffle_views)
+        };
+        assert_eq!(parse(&[]).ok(), Some(true));
+        assert_eq!(parse(&["--shuffle-views", "off"]).ok(), Some(false));
+        assert_eq!(parse(&["--shuffle-views", "on"]).ok(), Some(true));
+        assert!(parse(&["--shuffle-views", "maybe"]).is_err());
+    }
+}
