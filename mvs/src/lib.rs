@@ -17,6 +17,7 @@
 
 #![forbid(unsafe_code)]
 
+pub mod analyze;
 #[cfg(feature = "cli")]
 pub mod cli;
 pub mod data;

@@ -110,7 +110,8 @@ pub struct TrainArgs {
     #[arg(long)]
     pub variance_baseline: bool,
     /// View shuffle of the selected sources per sample (SPEC §5.3): on or off.
-    #[arg(long, default_value = "on", value_parser = parse_on_off)]
+    // `Set`: a `bool` field is otherwise a value-less flag, and `off` is refused.
+    #[arg(long, default_value = "on", value_parser = parse_on_off, action = clap::ArgAction::Set)]
     pub shuffle_views: bool,
     /// DTU lighting indices per reference view (comma-separated, 0..=6).
     #[arg(long, value_delimiter = ',', default_value = "0,1,2,3,4,5,6")]
@@ -350,4 +351,27 @@ pub fn run(args: &TrainArgs) -> Result<()> {
         );
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use clap::Parser;
+
+    #[derive(Parser)]
+    struct Cli {
+        #[command(flatten)]
+        args: super::TrainArgs,
+    }
+
+    #[test]
+    fn shuffle_views_takes_on_and_off() {
+        let parse = |extra: &[&str]| {
+            let argv = [&["lamvs", "--layout", "synth", "--out", "run"][..], extra].concat();
+            Cli::try_parse_from(argv).map(|c| c.args.shuffle_views)
+        };
+        assert_eq!(parse(&[]).ok(), Some(true));
+        assert_eq!(parse(&["--shuffle-views", "off"]).ok(), Some(false));
+        assert_eq!(parse(&["--shuffle-views", "on"]).ok(), Some(true));
+        assert!(parse(&["--shuffle-views", "maybe"]).is_err());
+    }
 }
