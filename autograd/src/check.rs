@@ -162,6 +162,7 @@ fn scan<T: Element>(t: &Tensor<T>) -> Option<(usize, usize, usize)> {
 }
 
 /// What a hook site says about the op, asked for only on a hit.
+#[derive(Clone)]
 pub(crate) struct Site {
     pub op: &'static str,
     pub node: Option<NodeId>,

@@ -83,7 +83,7 @@ pub(crate) fn format_node<T: Element>(id: NodeId, node: &Node<T>) -> String {
         .collect();
     let shape: Vec<String> = node.shape.iter().map(|n| n.to_string()).collect();
     let mut line = format!("{id} {}", node.op.name());
-    if !matches!(node.op, Op::Leaf { .. }) {
+    if !node.op.is_leaf() {
         line.push_str(&format!("({})", inputs.join(",")));
     }
     line.push_str(&format!(" [{}]", shape.join(",")));

@@ -3,7 +3,7 @@
 
 use crate::check::{self, Phase, Site};
 use crate::error::{AutogradError, OpFailure, Operand, Result};
-use crate::op::Op;
+use crate::op::{Op, State};
 use crate::tape::{current_tape, is_recording, live_tape, NodeId, TapeRef};
 use std::cell::{Cell, RefCell};
 use std::rc::Rc;
@@ -274,11 +274,6 @@ impl<T: Element> OpCtx<T> {
         self.ids[i]
     }
 
-    /// All input ids, in order.
-    pub(crate) fn ids(&self) -> &[Option<NodeId>] {
-        &self.ids
-    }
-
     /// `true` if the result will be recorded.
     pub(crate) fn recording(&self) -> bool {
         self.tape.is_some()
@@ -298,11 +293,16 @@ impl<T: Element> OpCtx<T> {
         result.map_err(|e| self.fail(e))
     }
 
-    /// The result `Var`: recorded with the op built by `make_op` (called only
-    /// when recording, so nothing is saved otherwise), or a constant.
+    /// The result `Var`: recorded with the saved state built by `save`
+    /// (called only when recording, so nothing is saved otherwise) under this
+    /// op's name and inputs, or a constant.
     /// Under [`check_finite`](crate::check_finite) the value is scanned for
     /// NaN and infinities here, where every op's result passes.
-    pub(crate) fn finish(self, value: Rc<Tensor<T>>, make_op: impl FnOnce() -> Op<T>) -> Var<T> {
+    pub(crate) fn finish<S: Into<State<T>>>(
+        self,
+        value: Rc<Tensor<T>>,
+        save: impl FnOnce() -> S,
+    ) -> Var<T> {
         match self.tape {
             None => {
                 check::observe(Phase::Forward, &value, || {
@@ -328,7 +328,8 @@ impl<T: Element> OpCtx<T> {
                 Var::from_parts(value, Origin::Constant)
             }
             Some(tape) => {
-                let id = tape.borrow_mut().push(make_op(), value.shape().to_vec());
+                let op = Op::new(self.op, self.ids.clone(), save().into());
+                let id = tape.borrow_mut().push(op, value.shape().to_vec());
                 check::observe(Phase::Forward, &value, || Site {
                     op: self.op,
                     node: Some(id),
@@ -364,7 +365,7 @@ fn register_leaf<T: Element>(
             return id;
         }
     }
-    let id = tape.push(Op::Leaf { leaf: leaf.clone() }, shape.to_vec());
+    let id = tape.push(Op::leaf(leaf.clone()), shape.to_vec());
     leaf.on_tape.set(Some((tape.serial, id)));
     id
 }

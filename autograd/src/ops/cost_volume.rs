@@ -9,9 +9,8 @@
 //! hypotheses — the backward kernel recomputes the sampled volume from them
 //! rather than keeping a `[B, C, D, H, W]` tensor.
 
-use crate::backward::InputGrads;
 use crate::error::Result;
-use crate::op::{Input, Op, Saved};
+use crate::op::{Backward, Grads, Input, Saved};
 use crate::var::{OpCtx, Var};
 use std::rc::Rc;
 use tensor::ops::cost_volume::{self as kernel, Homography};
@@ -42,11 +41,7 @@ impl<T: Element> Var<T> {
             weight.value(),
         );
         let out = Rc::new(ctx.check(out)?);
-        let (ref_id, src_id, weight_id) = (ctx.id(0), ctx.id(1), ctx.id(2));
-        Ok(ctx.finish(out, || Op::CostVolume {
-            ref_feat: ref_id,
-            src_feat: src_id,
-            weight: weight_id,
+        Ok(ctx.finish(out, || CostVolume {
             ref_value: self.shared_value().clone(),
             src_value: src_feat.shared_value().clone(),
             weight_value: weight.shared_value().clone(),
@@ -56,30 +51,34 @@ impl<T: Element> Var<T> {
     }
 }
 
-/// `(d_ref_feat, d_src_feat, d_weight)` by the fused backward kernel.
-#[allow(clippy::too_many_arguments)]
-pub(crate) fn cost_volume_vjp<T: Element>(
-    inputs: [Input; 3],
-    ref_value: &Tensor<T>,
-    src_value: &Tensor<T>,
-    weight_value: &Saved<T>,
-    homographies: &[Homography],
-    hypotheses: &Tensor<T>,
-    d_out: Tensor<T>,
-) -> tensor::Result<InputGrads<T>> {
-    let (d_ref, d_src, d_weight) = kernel::cost_volume_backward(
-        ref_value,
-        src_value,
-        homographies,
-        hypotheses,
-        weight_value,
-        &d_out,
-    )?;
-    Ok(inputs
-        .into_iter()
-        .zip([d_ref, d_src, d_weight])
-        .filter_map(|(id, g)| id.map(|id| (id, g)))
-        .collect())
+/// The fused cost, inputs `[ref_feat, src_feat, weight]`: saves the three
+/// and the warp (homographies and hypotheses), from which the fused backward
+/// kernel recomputes the sampled volume and gives `(d_ref_feat, d_src_feat,
+/// d_weight)`.
+pub(crate) struct CostVolume<T: Element> {
+    ref_value: Saved<T>,
+    src_value: Saved<T>,
+    weight_value: Saved<T>,
+    homographies: Vec<Homography>,
+    hypotheses: Tensor<T>,
+}
+
+impl<T: Element> Backward<T> for CostVolume<T> {
+    fn attributes(&self) -> String {
+        String::new()
+    }
+
+    fn vjp(self, _: &[Input], d_out: Tensor<T>) -> tensor::Result<Grads<T>> {
+        let (d_ref, d_src, d_weight) = kernel::cost_volume_backward(
+            &self.ref_value,
+            &self.src_value,
+            &self.homographies,
+            &self.hypotheses,
+            &self.weight_value,
+            &d_out,
+        )?;
+        Ok(vec![Some(d_ref), Some(d_src), Some(d_weight)])
+    }
 }
 
 #[cfg(test)]

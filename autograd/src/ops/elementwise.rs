@@ -1,12 +1,12 @@
 //! Elementwise ops: `add`/`sub`/`mul`/`div` with NumPy broadcasting, the
-//! unary maps, `clamp`, scalar ops, `where_` and `broadcast_to`.
+//! unary maps, `clamp`, scalar ops, `where_` and `broadcast_to`. Each op's
+//! forward is followed by its saved state and its VJP.
 //!
 //! Broadcasting in backward: an operand that was broadcast receives the sum of
 //! the gradient over the broadcast axes (`sum_to_shape`).
 
-use crate::backward::{one, InputGrads};
 use crate::error::Result;
-use crate::op::{Input, Op};
+use crate::op::{Backward, Grads, Input, Saved, State};
 use crate::var::{OpCtx, Var};
 use std::rc::Rc;
 use tensor::ops::elementwise::{self as kernel, BinaryOp, ScalarOp, UnaryOp};
@@ -19,23 +19,6 @@ fn reduce_to<T: Element>(g: Tensor<T>, shape: &[usize]) -> tensor::Result<Tensor
     } else {
         kernel::sum_to_shape(&g, shape)
     }
-}
-
-/// `(id, g)` pairs for whichever of two inputs need a gradient.
-fn two<T: Element>(
-    a: Input,
-    d_a: Option<Tensor<T>>,
-    b: Input,
-    d_b: Option<Tensor<T>>,
-) -> InputGrads<T> {
-    let mut grads = Vec::with_capacity(2);
-    if let (Some(id), Some(g)) = (a, d_a) {
-        grads.push((id, g));
-    }
-    if let (Some(id), Some(g)) = (b, d_b) {
-        grads.push((id, g));
-    }
-    grads
 }
 
 impl<T: Element> Var<T> {
@@ -66,159 +49,351 @@ impl<T: Element> Var<T> {
         let a_shape = self.shape().to_vec();
         let b_shape = other.shape().to_vec();
         let saved_out = out.clone();
-        Ok(ctx.finish(out, || match op {
-            BinaryOp::Add => Op::Add {
-                a,
-                b,
-                a_shape,
-                b_shape,
-            },
-            BinaryOp::Sub => Op::Sub {
-                a,
-                b,
-                a_shape,
-                b_shape,
-            },
-            BinaryOp::Mul => Op::Mul {
-                a,
-                b,
-                a_shape,
-                b_shape,
-                a_value: b.map(|_| self.shared_value().clone()),
-                b_value: a.map(|_| other.shared_value().clone()),
-            },
-            BinaryOp::Div => Op::Div {
-                a,
-                b,
-                a_shape,
-                b_shape,
-                b_value: other.shared_value().clone(),
-                out: b.map(|_| saved_out),
-            },
+        Ok(ctx.finish(out, || -> State<T> {
+            match op {
+                BinaryOp::Add | BinaryOp::Sub => AddSub {
+                    a_shape,
+                    b_shape,
+                    negate_b: op == BinaryOp::Sub,
+                }
+                .into(),
+                BinaryOp::Mul => Mul {
+                    a_shape,
+                    b_shape,
+                    a_value: b.map(|_| self.shared_value().clone()),
+                    b_value: a.map(|_| other.shared_value().clone()),
+                }
+                .into(),
+                BinaryOp::Div => Div {
+                    a_shape,
+                    b_shape,
+                    b_value: other.shared_value().clone(),
+                    out: b.map(|_| saved_out),
+                }
+                .into(),
+            }
         }))
     }
+}
 
+/// `a ± b` (broadcast) saves only the shapes, to undo broadcasting:
+/// `d_a = Σ_bcast d_out`, `d_b = ±Σ_bcast d_out` (`negate_b` for `sub`).
+pub(crate) struct AddSub {
+    a_shape: Vec<usize>,
+    b_shape: Vec<usize>,
+    negate_b: bool,
+}
+
+impl<T: Element> Backward<T> for AddSub {
+    fn attributes(&self) -> String {
+        String::new()
+    }
+
+    fn vjp(self, inputs: &[Input], d_out: Tensor<T>) -> tensor::Result<Grads<T>> {
+        // `d_out` itself goes to `a`; `b` gets a copy only if `a` needs it too.
+        let (needs_a, needs_b) = (inputs[0].is_some(), inputs[1].is_some());
+        let mut d_out = Some(d_out);
+        let d_b = match (needs_a, needs_b) {
+            (_, false) => None,
+            (true, true) => d_out.clone(),
+            (false, true) => d_out.take(),
+        };
+        let d_b = d_b
+            .map(|g| {
+                let g = reduce_to(g, &self.b_shape)?;
+                Ok(if self.negate_b {
+                    kernel::unary(UnaryOp::Neg, &g)
+                } else {
+                    g
+                })
+            })
+            .transpose()?;
+        let d_a = d_out.filter(|_| needs_a);
+        Ok(vec![
+            d_a.map(|g| reduce_to(g, &self.a_shape)).transpose()?,
+            d_b,
+        ])
+    }
+}
+
+/// `a · b` (broadcast): `a_value` is saved only if `b` needs a gradient and
+/// `b_value` only if `a` does. `d_a = Σ_bcast d_out · b`, `d_b = Σ_bcast d_out · a`.
+pub(crate) struct Mul<T: Element> {
+    a_shape: Vec<usize>,
+    b_shape: Vec<usize>,
+    a_value: Option<Saved<T>>,
+    b_value: Option<Saved<T>>,
+}
+
+impl<T: Element> Backward<T> for Mul<T> {
+    fn attributes(&self) -> String {
+        String::new()
+    }
+
+    fn vjp(self, _: &[Input], d_out: Tensor<T>) -> tensor::Result<Grads<T>> {
+        let times =
+            |other: Saved<T>, shape: &[usize]| reduce_to(kernel::mul(&d_out, &other)?, shape);
+        let d_a = self.b_value.map(|b| times(b, &self.a_shape)).transpose()?;
+        let d_b = self.a_value.map(|a| times(a, &self.b_shape)).transpose()?;
+        Ok(vec![d_a, d_b])
+    }
+}
+
+/// `a / b` (broadcast) saves `b` always and the output only if `b` needs a
+/// gradient. With `q = d_out / b`: `d_a = Σ_bcast q`, `d_b = -Σ_bcast q · out`
+/// (since `∂(a/b)/∂b = -a/b² = -out/b`).
+pub(crate) struct Div<T: Element> {
+    a_shape: Vec<usize>,
+    b_shape: Vec<usize>,
+    b_value: Saved<T>,
+    out: Option<Saved<T>>,
+}
+
+impl<T: Element> Backward<T> for Div<T> {
+    fn attributes(&self) -> String {
+        String::new()
+    }
+
+    fn vjp(self, inputs: &[Input], d_out: Tensor<T>) -> tensor::Result<Grads<T>> {
+        let q = kernel::div(&d_out, &self.b_value)?;
+        drop(d_out);
+        let d_b = match self.out {
+            Some(out) => {
+                let q_out = kernel::mul(&q, &out)?;
+                Some(kernel::unary(
+                    UnaryOp::Neg,
+                    &reduce_to(q_out, &self.b_shape)?,
+                ))
+            }
+            None => None,
+        };
+        let d_a = match inputs[0] {
+            Some(_) => Some(reduce_to(q, &self.a_shape)?),
+            None => None,
+        };
+        Ok(vec![d_a, d_b])
+    }
+}
+
+impl<T: Element> Var<T> {
     /// `-self`. PyTorch: `torch.neg(x)`.
     pub fn neg(&self) -> Result<Var<T>> {
-        let ctx = OpCtx::new("neg", &[self])?;
-        let out = Rc::new(kernel::unary(UnaryOp::Neg, self.value()));
-        let x = ctx.id(0);
-        Ok(ctx.finish(out, || Op::Neg { x }))
+        self.unary("neg", UnaryOp::Neg)
     }
 
     /// `e^self`. PyTorch: `torch.exp(x)`.
     pub fn exp(&self) -> Result<Var<T>> {
-        let ctx = OpCtx::new("exp", &[self])?;
-        let out = Rc::new(kernel::unary(UnaryOp::Exp, self.value()));
-        let (x, saved) = (ctx.id(0), out.clone());
-        Ok(ctx.finish(out, || Op::Exp { x, out: saved }))
+        self.unary("exp", UnaryOp::Exp)
     }
 
     /// Natural logarithm. PyTorch: `torch.log(x)`.
     pub fn log(&self) -> Result<Var<T>> {
-        let ctx = OpCtx::new("log", &[self])?;
-        let out = Rc::new(kernel::unary(UnaryOp::Log, self.value()));
-        let x = ctx.id(0);
-        Ok(ctx.finish(out, || Op::Log {
-            x,
-            input: self.shared_value().clone(),
-        }))
+        self.unary("log", UnaryOp::Log)
     }
 
     /// Square root. PyTorch: `torch.sqrt(x)`.
     pub fn sqrt(&self) -> Result<Var<T>> {
-        let ctx = OpCtx::new("sqrt", &[self])?;
-        let out = Rc::new(kernel::unary(UnaryOp::Sqrt, self.value()));
-        let (x, saved) = (ctx.id(0), out.clone());
-        Ok(ctx.finish(out, || Op::Sqrt { x, out: saved }))
+        self.unary("sqrt", UnaryOp::Sqrt)
     }
 
     /// `max(self, 0)`; the gradient is 0 where `self <= 0`.
     /// PyTorch: `torch.relu(x)`.
     pub fn relu(&self) -> Result<Var<T>> {
-        let ctx = OpCtx::new("relu", &[self])?;
-        let out = Rc::new(kernel::unary(UnaryOp::Relu, self.value()));
-        let (x, saved) = (ctx.id(0), out.clone());
-        Ok(ctx.finish(out, || Op::Relu { x, out: saved }))
+        self.unary("relu", UnaryOp::Relu)
     }
 
     /// `|self|`; the gradient is `sign(x)` (0 at 0). PyTorch: `torch.abs(x)`.
     pub fn abs(&self) -> Result<Var<T>> {
-        let ctx = OpCtx::new("abs", &[self])?;
-        let out = Rc::new(kernel::unary(UnaryOp::Abs, self.value()));
-        let x = ctx.id(0);
-        Ok(ctx.finish(out, || Op::Abs {
-            x,
-            input: self.shared_value().clone(),
-        }))
+        self.unary("abs", UnaryOp::Abs)
     }
 
+    fn unary(&self, name: &'static str, op: UnaryOp) -> Result<Var<T>> {
+        let ctx = OpCtx::new(name, &[self])?;
+        let out = Rc::new(kernel::unary(op, self.value()));
+        let (input, output) = (self.shared_value().clone(), out.clone());
+        Ok(ctx.finish(out, || match op {
+            UnaryOp::Neg => Unary::Neg,
+            UnaryOp::Exp => Unary::Exp { out: output },
+            UnaryOp::Log => Unary::Log { input },
+            UnaryOp::Sqrt => Unary::Sqrt { out: output },
+            UnaryOp::Relu => Unary::Relu { out: output },
+            UnaryOp::Abs => Unary::Abs { input },
+        }))
+    }
+}
+
+/// A unary map, saving the one tensor its derivative needs (none for `neg`).
+pub(crate) enum Unary<T: Element> {
+    /// `d_x = -d_out`.
+    Neg,
+    /// `d_x = d_out · out` (`out = e^x`).
+    Exp { out: Saved<T> },
+    /// `d_x = d_out / x`.
+    Log { input: Saved<T> },
+    /// `d_x = d_out / (2 · out)` (`out = √x`).
+    Sqrt { out: Saved<T> },
+    /// `d_x = d_out` where `out > 0`, else 0 (`out = relu(x)` is positive
+    /// exactly where `x` is, so the output serves as the mask).
+    Relu { out: Saved<T> },
+    /// `d_x = d_out · sign(x)` (0 at 0, as PyTorch).
+    Abs { input: Saved<T> },
+}
+
+impl<T: Element> Backward<T> for Unary<T> {
+    fn attributes(&self) -> String {
+        String::new()
+    }
+
+    fn vjp(self, _: &[Input], d_out: Tensor<T>) -> tensor::Result<Grads<T>> {
+        let d_x = match self {
+            Unary::Neg => kernel::unary(UnaryOp::Neg, &d_out),
+            Unary::Exp { out } => kernel::mul(&d_out, &out)?,
+            Unary::Log { input } => kernel::div(&d_out, &input)?,
+            Unary::Sqrt { out } => {
+                let twice_out = kernel::scalar(ScalarOp::Mul, &out, T::of(2.0));
+                kernel::div(&d_out, &twice_out)?
+            }
+            Unary::Relu { out } => kernel::where_(&out, &d_out, &Tensor::scalar(T::zero()))?,
+            Unary::Abs { input } => {
+                let out = kernel::unary(UnaryOp::Abs, &input);
+                kernel::unary_backward(UnaryOp::Abs, &input, &out, &d_out)?
+            }
+        };
+        Ok(vec![Some(d_x)])
+    }
+}
+
+impl<T: Element> Var<T> {
     /// `min(max(self, min), max)` with either bound optional; the gradient is
     /// 1 inside `[min, max]` and 0 outside. PyTorch: `torch.clamp(x, min, max)`.
     pub fn clamp(&self, min: Option<T>, max: Option<T>) -> Result<Var<T>> {
         let ctx = OpCtx::new("clamp", &[self])?;
         let out = Rc::new(ctx.check(kernel::clamp(self.value(), min, max))?);
-        let x = ctx.id(0);
-        Ok(ctx.finish(out, || Op::Clamp {
-            x,
+        Ok(ctx.finish(out, || Clamp {
             input: self.shared_value().clone(),
             min,
             max,
         }))
     }
+}
 
+/// `clamp(x, min, max)` saves the input, to know which entries were inside:
+/// `d_x = d_out` where `min <= x <= max`, else 0.
+pub(crate) struct Clamp<T: Element> {
+    input: Saved<T>,
+    min: Option<T>,
+    max: Option<T>,
+}
+
+impl<T: Element> Backward<T> for Clamp<T> {
+    fn attributes(&self) -> String {
+        format!("min={:?} max={:?}", self.min, self.max)
+    }
+
+    fn vjp(self, _: &[Input], d_out: Tensor<T>) -> tensor::Result<Grads<T>> {
+        let d_x = kernel::clamp_backward(&self.input, self.min, self.max, &d_out)?;
+        Ok(vec![Some(d_x)])
+    }
+}
+
+impl<T: Element> Var<T> {
     /// `self + s`. PyTorch: `x + s`.
     pub fn add_scalar(&self, s: T) -> Result<Var<T>> {
-        let ctx = OpCtx::new("add_scalar", &[self])?;
-        let out = Rc::new(kernel::scalar(ScalarOp::Add, self.value(), s));
-        let x = ctx.id(0);
-        Ok(ctx.finish(out, || Op::AddScalar { x, s }))
+        self.scalar("add_scalar", ScalarOp::Add, s)
     }
 
     /// `self · s`. PyTorch: `x * s`.
     pub fn mul_scalar(&self, s: T) -> Result<Var<T>> {
-        let ctx = OpCtx::new("mul_scalar", &[self])?;
-        let out = Rc::new(kernel::scalar(ScalarOp::Mul, self.value(), s));
-        let x = ctx.id(0);
-        Ok(ctx.finish(out, || Op::MulScalar { x, s }))
+        self.scalar("mul_scalar", ScalarOp::Mul, s)
     }
 
     /// `self^s` (elementwise power, real exponent). PyTorch: `torch.pow(x, s)`.
     pub fn pow_scalar(&self, s: T) -> Result<Var<T>> {
-        let ctx = OpCtx::new("pow_scalar", &[self])?;
-        let out = Rc::new(kernel::scalar(ScalarOp::Pow, self.value(), s));
-        let x = ctx.id(0);
-        Ok(ctx.finish(out, || Op::PowScalar {
-            x,
-            input: self.shared_value().clone(),
-            s,
-        }))
+        self.scalar("pow_scalar", ScalarOp::Pow, s)
     }
 
+    fn scalar(&self, name: &'static str, op: ScalarOp, s: T) -> Result<Var<T>> {
+        let ctx = OpCtx::new(name, &[self])?;
+        let out = Rc::new(kernel::scalar(op, self.value(), s));
+        Ok(ctx.finish(out, || match op {
+            ScalarOp::Add => Scalar::Add { s },
+            ScalarOp::Mul => Scalar::Mul { s },
+            ScalarOp::Pow => Scalar::Pow {
+                input: self.shared_value().clone(),
+                s,
+            },
+        }))
+    }
+}
+
+/// `x ∘ s` with a scalar `s` (kept for the dump; `pow` also saves the input).
+pub(crate) enum Scalar<T: Element> {
+    /// `d_x = d_out`.
+    Add { s: T },
+    /// `d_x = s · d_out`.
+    Mul { s: T },
+    /// `d_x = d_out · s · x^(s-1)`.
+    Pow { input: Saved<T>, s: T },
+}
+
+impl<T: Element> Backward<T> for Scalar<T> {
+    fn attributes(&self) -> String {
+        let (Scalar::Add { s } | Scalar::Mul { s } | Scalar::Pow { s, .. }) = self;
+        format!("s={s}")
+    }
+
+    fn vjp(self, _: &[Input], d_out: Tensor<T>) -> tensor::Result<Grads<T>> {
+        let d_x = match self {
+            Scalar::Add { .. } => d_out,
+            Scalar::Mul { s } => kernel::scalar(ScalarOp::Mul, &d_out, s),
+            Scalar::Pow { input, s } => kernel::scalar_backward(ScalarOp::Pow, &input, s, &d_out)?,
+        };
+        Ok(vec![Some(d_x)])
+    }
+}
+
+impl<T: Element> Var<T> {
     /// `mask ? a : b` elementwise (`mask` nonzero = true), all three broadcast
     /// together. No gradient flows into `mask`. PyTorch:
     /// `torch.where(mask.bool(), a, b)`.
     pub fn where_(mask: &Var<T>, a: &Var<T>, b: &Var<T>) -> Result<Var<T>> {
         let ctx = OpCtx::new("where", &[&mask.detach(), a, b])?;
         let out = Rc::new(ctx.check(kernel::where_(mask.value(), a.value(), b.value()))?);
-        let (a_id, b_id) = (ctx.id(1), ctx.id(2));
-        Ok(ctx.finish(out, || Op::Where {
+        Ok(ctx.finish(out, || Where {
             mask: mask.shared_value().clone(),
-            a: a_id,
-            b: b_id,
             a_shape: a.shape().to_vec(),
             b_shape: b.shape().to_vec(),
         }))
     }
+}
 
+/// `where(mask, a, b)` saves the mask and the operand shapes:
+/// `d_a = Σ_bcast (mask ? d_out : 0)`, `d_b = Σ_bcast (mask ? 0 : d_out)`;
+/// the mask (input 0) is a constant.
+pub(crate) struct Where<T: Element> {
+    mask: Saved<T>,
+    a_shape: Vec<usize>,
+    b_shape: Vec<usize>,
+}
+
+impl<T: Element> Backward<T> for Where<T> {
+    fn attributes(&self) -> String {
+        String::new()
+    }
+
+    fn vjp(self, _: &[Input], d_out: Tensor<T>) -> tensor::Result<Grads<T>> {
+        let (d_a, d_b) = kernel::where_backward(&self.mask, &self.a_shape, &self.b_shape, &d_out)?;
+        Ok(vec![None, Some(d_a), Some(d_b)])
+    }
+}
+
+impl<T: Element> Var<T> {
     /// Broadcasts to `shape` (NumPy rules), copying. PyTorch:
     /// `x.expand(shape)` / `torch.broadcast_to(x, shape)`.
     pub fn broadcast_to(&self, shape: &[usize]) -> Result<Var<T>> {
         let ctx = OpCtx::new("broadcast_to", &[self])?;
         let out = Rc::new(ctx.check(kernel::broadcast_to(self.value(), shape))?);
-        let x = ctx.id(0);
-        Ok(ctx.finish(out, || Op::BroadcastTo {
-            x,
+        Ok(ctx.finish(out, || BroadcastTo {
             x_shape: self.shape().to_vec(),
         }))
     }
@@ -229,204 +404,18 @@ impl<T: Element> Var<T> {
     }
 }
 
-/// `d_out` for `b` (a copy only if `a` needs it too): the gradient of `b`
-/// before undoing broadcasting.
-fn share_for_b<T: Element>(a: Input, b: Input, d_out: &mut Option<Tensor<T>>) -> Option<Tensor<T>> {
-    match (a, b) {
-        (_, None) => None,
-        (Some(_), Some(_)) => d_out.clone(),
-        (None, Some(_)) => d_out.take(),
-    }
-}
-
-/// `d_a = Σ_bcast d_out`, `d_b = Σ_bcast d_out`.
-pub(crate) fn add_vjp<T: Element>(
-    a: Input,
-    b: Input,
-    a_shape: &[usize],
-    b_shape: &[usize],
-    d_out: Tensor<T>,
-) -> tensor::Result<InputGrads<T>> {
-    let mut d_out = Some(d_out);
-    let d_b = share_for_b(a, b, &mut d_out)
-        .map(|g| reduce_to(g, b_shape))
-        .transpose()?;
-    let d_a = a.and(d_out).map(|g| reduce_to(g, a_shape)).transpose()?;
-    Ok(two(a, d_a, b, d_b))
-}
-
-/// `d_a = Σ_bcast d_out`, `d_b = -Σ_bcast d_out`.
-pub(crate) fn sub_vjp<T: Element>(
-    a: Input,
-    b: Input,
-    a_shape: &[usize],
-    b_shape: &[usize],
-    d_out: Tensor<T>,
-) -> tensor::Result<InputGrads<T>> {
-    let mut d_out = Some(d_out);
-    let d_b = share_for_b(a, b, &mut d_out)
-        .map(|g| reduce_to(g, b_shape).map(|g| kernel::unary(UnaryOp::Neg, &g)))
-        .transpose()?;
-    let d_a = a.and(d_out).map(|g| reduce_to(g, a_shape)).transpose()?;
-    Ok(two(a, d_a, b, d_b))
-}
-
-/// `d_a = Σ_bcast d_out · b`, `d_b = Σ_bcast d_out · a`.
-pub(crate) fn mul_vjp<T: Element>(
-    a: Input,
-    b: Input,
-    a_shape: &[usize],
-    b_shape: &[usize],
-    a_value: Option<Rc<Tensor<T>>>,
-    b_value: Option<Rc<Tensor<T>>>,
-    d_out: Tensor<T>,
-) -> tensor::Result<InputGrads<T>> {
-    let d_a = match b_value {
-        Some(b_value) => Some(reduce_to(kernel::mul(&d_out, &b_value)?, a_shape)?),
-        None => None,
-    };
-    let d_b = match a_value {
-        Some(a_value) => Some(reduce_to(kernel::mul(&d_out, &a_value)?, b_shape)?),
-        None => None,
-    };
-    Ok(two(a, d_a, b, d_b))
-}
-
-/// With `q = d_out / b`: `d_a = Σ_bcast q`, `d_b = -Σ_bcast q · out`
-/// (since `∂(a/b)/∂b = -a/b² = -out/b`).
-pub(crate) fn div_vjp<T: Element>(
-    a: Input,
-    b: Input,
-    a_shape: &[usize],
-    b_shape: &[usize],
-    b_value: &Tensor<T>,
-    out: Option<Rc<Tensor<T>>>,
-    d_out: Tensor<T>,
-) -> tensor::Result<InputGrads<T>> {
-    let q = kernel::div(&d_out, b_value)?;
-    drop(d_out);
-    let d_b = match out {
-        Some(out) => {
-            let q_out = kernel::mul(&q, &out)?;
-            Some(kernel::unary(UnaryOp::Neg, &reduce_to(q_out, b_shape)?))
-        }
-        None => None,
-    };
-    let d_a = match a {
-        Some(_) => Some(reduce_to(q, a_shape)?),
-        None => None,
-    };
-    Ok(two(a, d_a, b, d_b))
-}
-
-/// `d_x = -d_out`.
-pub(crate) fn neg_vjp<T: Element>(x: Input, d_out: Tensor<T>) -> tensor::Result<InputGrads<T>> {
-    Ok(one(x, kernel::unary(UnaryOp::Neg, &d_out)))
-}
-
-/// `d_x = d_out · out` (`out = e^x`).
-pub(crate) fn exp_vjp<T: Element>(
-    x: Input,
-    out: &Tensor<T>,
-    d_out: Tensor<T>,
-) -> tensor::Result<InputGrads<T>> {
-    Ok(one(x, kernel::mul(&d_out, out)?))
-}
-
-/// `d_x = d_out / x`.
-pub(crate) fn log_vjp<T: Element>(
-    x: Input,
-    input: &Tensor<T>,
-    d_out: Tensor<T>,
-) -> tensor::Result<InputGrads<T>> {
-    Ok(one(x, kernel::div(&d_out, input)?))
-}
-
-/// `d_x = d_out / (2 · out)` (`out = √x`).
-pub(crate) fn sqrt_vjp<T: Element>(
-    x: Input,
-    out: &Tensor<T>,
-    d_out: Tensor<T>,
-) -> tensor::Result<InputGrads<T>> {
-    let twice_out = kernel::scalar(ScalarOp::Mul, out, T::of(2.0));
-    Ok(one(x, kernel::div(&d_out, &twice_out)?))
-}
-
-/// `d_x = d_out` where `out > 0`, else 0 (`out = relu(x)` is positive exactly
-/// where `x` is, so the output serves as the mask).
-pub(crate) fn relu_vjp<T: Element>(
-    x: Input,
-    out: &Tensor<T>,
-    d_out: Tensor<T>,
-) -> tensor::Result<InputGrads<T>> {
-    let zero = Tensor::scalar(T::zero());
-    Ok(one(x, kernel::where_(out, &d_out, &zero)?))
-}
-
-/// `d_x = d_out · sign(x)` (0 at 0, as PyTorch).
-pub(crate) fn abs_vjp<T: Element>(
-    x: Input,
-    input: &Tensor<T>,
-    d_out: Tensor<T>,
-) -> tensor::Result<InputGrads<T>> {
-    let out = kernel::unary(UnaryOp::Abs, input);
-    Ok(one(
-        x,
-        kernel::unary_backward(UnaryOp::Abs, input, &out, &d_out)?,
-    ))
-}
-
-/// `d_x = d_out` where `min <= x <= max`, else 0.
-pub(crate) fn clamp_vjp<T: Element>(
-    x: Input,
-    input: &Tensor<T>,
-    min: Option<T>,
-    max: Option<T>,
-    d_out: Tensor<T>,
-) -> tensor::Result<InputGrads<T>> {
-    Ok(one(x, kernel::clamp_backward(input, min, max, &d_out)?))
-}
-
-/// `d_x = s · d_out`.
-pub(crate) fn mul_scalar_vjp<T: Element>(
-    x: Input,
-    s: T,
-    d_out: Tensor<T>,
-) -> tensor::Result<InputGrads<T>> {
-    Ok(one(x, kernel::scalar(ScalarOp::Mul, &d_out, s)))
-}
-
-/// `d_x = d_out · s · x^(s-1)`.
-pub(crate) fn pow_scalar_vjp<T: Element>(
-    x: Input,
-    input: &Tensor<T>,
-    s: T,
-    d_out: Tensor<T>,
-) -> tensor::Result<InputGrads<T>> {
-    Ok(one(
-        x,
-        kernel::scalar_backward(ScalarOp::Pow, input, s, &d_out)?,
-    ))
-}
-
-/// `d_a = Σ_bcast (mask ? d_out : 0)`, `d_b = Σ_bcast (mask ? 0 : d_out)`.
-pub(crate) fn where_vjp<T: Element>(
-    mask: &Tensor<T>,
-    a: Input,
-    b: Input,
-    a_shape: &[usize],
-    b_shape: &[usize],
-    d_out: Tensor<T>,
-) -> tensor::Result<InputGrads<T>> {
-    let (d_a, d_b) = kernel::where_backward(mask, a_shape, b_shape, &d_out)?;
-    Ok(two(a, Some(d_a), b, Some(d_b)))
-}
-
+/// `broadcast_to(x, shape)` (= `expand`) saves the input shape:
 /// `d_x = Σ_bcast d_out`.
-pub(crate) fn broadcast_to_vjp<T: Element>(
-    x: Input,
-    x_shape: &[usize],
-    d_out: Tensor<T>,
-) -> tensor::Result<InputGrads<T>> {
-    Ok(one(x, reduce_to(d_out, x_shape)?))
+pub(crate) struct BroadcastTo {
+    x_shape: Vec<usize>,
+}
+
+impl<T: Element> Backward<T> for BroadcastTo {
+    fn attributes(&self) -> String {
+        String::new()
+    }
+
+    fn vjp(self, _: &[Input], d_out: Tensor<T>) -> tensor::Result<Grads<T>> {
+        Ok(vec![Some(reduce_to(d_out, &self.x_shape)?)])
+    }
 }

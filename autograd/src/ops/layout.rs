@@ -1,9 +1,8 @@
 //! Layout ops: `reshape`, `permute`, `concat`, `narrow`, `repeat`. None saves a
 //! tensor: each backward needs only shapes and arguments.
 
-use crate::backward::{one, InputGrads};
 use crate::error::Result;
-use crate::op::{Input, Op};
+use crate::op::{Backward, Grads, Input};
 use crate::var::{OpCtx, Var};
 use std::rc::Rc;
 use tensor::ops::layout as kernel;
@@ -15,9 +14,7 @@ impl<T: Element> Var<T> {
     pub fn reshape(&self, shape: &[usize]) -> Result<Var<T>> {
         let ctx = OpCtx::new("reshape", &[self])?;
         let out = Rc::new(ctx.check(self.value().clone().reshape(shape))?);
-        let x = ctx.id(0);
-        Ok(ctx.finish(out, || Op::Reshape {
-            x,
+        Ok(ctx.finish(out, || Reshape {
             x_shape: self.shape().to_vec(),
         }))
     }
@@ -31,116 +28,149 @@ impl<T: Element> Var<T> {
         let (value, _) = self.into_parts();
         let value = Rc::try_unwrap(value).unwrap_or_else(|shared| (*shared).clone());
         let out = Rc::new(ctx.check(value.reshape(shape))?);
-        let x = ctx.id(0);
-        Ok(ctx.finish(out, || Op::Reshape { x, x_shape }))
+        Ok(ctx.finish(out, || Reshape { x_shape }))
+    }
+}
+
+/// `reshape(x, shape)` saves the input shape: `d_x = reshape(d_out,
+/// x_shape)` (moves the buffer, no copy).
+pub(crate) struct Reshape {
+    x_shape: Vec<usize>,
+}
+
+impl<T: Element> Backward<T> for Reshape {
+    fn attributes(&self) -> String {
+        String::new()
     }
 
+    fn vjp(self, _: &[Input], d_out: Tensor<T>) -> tensor::Result<Grads<T>> {
+        Ok(vec![Some(d_out.reshape(&self.x_shape)?)])
+    }
+}
+
+impl<T: Element> Var<T> {
     /// Reorders axes: output axis `i` is input axis `perm[i]`.
     /// PyTorch: `x.permute(perm)`.
     pub fn permute(&self, perm: &[usize]) -> Result<Var<T>> {
         let ctx = OpCtx::new("permute", &[self])?;
         let out = Rc::new(ctx.check(kernel::permute(self.value(), perm))?);
-        let x = ctx.id(0);
-        Ok(ctx.finish(out, || Op::Permute {
-            x,
+        Ok(ctx.finish(out, || Permute {
             perm: perm.to_vec(),
         }))
     }
+}
 
+/// `permute(x, perm)` saves the permutation: `d_x = permute(d_out, perm⁻¹)`.
+pub(crate) struct Permute {
+    perm: Vec<usize>,
+}
+
+impl<T: Element> Backward<T> for Permute {
+    fn attributes(&self) -> String {
+        format!("perm={:?}", self.perm)
+    }
+
+    fn vjp(self, _: &[Input], d_out: Tensor<T>) -> tensor::Result<Grads<T>> {
+        Ok(vec![Some(kernel::permute_backward(&self.perm, &d_out)?)])
+    }
+}
+
+impl<T: Element> Var<T> {
     /// Joins `xs` along `axis` (all other sizes equal). PyTorch: `torch.cat(xs, dim=axis)`.
     pub fn concat(xs: &[&Var<T>], axis: isize) -> Result<Var<T>> {
         let ctx = OpCtx::new("concat", xs)?;
         let values: Vec<&Tensor<T>> = xs.iter().map(|x| x.value()).collect();
         let out = Rc::new(ctx.check(kernel::concat(&values, axis))?);
-        let ids = ctx.ids().to_vec();
-        Ok(ctx.finish(out, || Op::Concat {
-            xs: ids,
+        Ok(ctx.finish(out, || Concat {
             shapes: xs.iter().map(|x| x.shape().to_vec()).collect(),
             axis,
         }))
     }
+}
 
+/// `concat(xs, axis)` saves every input's shape: `d_xs[i]` = the slice of
+/// `d_out` that `xs[i]` filled.
+pub(crate) struct Concat {
+    shapes: Vec<Vec<usize>>,
+    axis: isize,
+}
+
+impl<T: Element> Backward<T> for Concat {
+    fn attributes(&self) -> String {
+        format!("axis={}", self.axis)
+    }
+
+    fn vjp(self, _: &[Input], d_out: Tensor<T>) -> tensor::Result<Grads<T>> {
+        let pieces = kernel::concat_backward(&self.shapes, self.axis, &d_out)?;
+        Ok(pieces.into_iter().map(Some).collect())
+    }
+}
+
+impl<T: Element> Var<T> {
     /// The window `start..start + len` of `axis`. PyTorch: `torch.narrow(x, axis, start, len)`.
     pub fn narrow(&self, axis: isize, start: usize, len: usize) -> Result<Var<T>> {
         let ctx = OpCtx::new("narrow", &[self])?;
         let out = Rc::new(ctx.check(kernel::narrow(self.value(), axis, start, len))?);
-        let x = ctx.id(0);
-        Ok(ctx.finish(out, || Op::Narrow {
-            x,
+        Ok(ctx.finish(out, || Narrow {
             x_shape: self.shape().to_vec(),
             axis,
             start,
             len,
         }))
     }
+}
 
+/// `narrow(x, axis, start, len)` saves the input shape and the window:
+/// `d_x` = zeros with `d_out` written into the window.
+pub(crate) struct Narrow {
+    x_shape: Vec<usize>,
+    axis: isize,
+    start: usize,
+    /// For the dump only (`d_out` has the window's length).
+    len: usize,
+}
+
+impl<T: Element> Backward<T> for Narrow {
+    fn attributes(&self) -> String {
+        let Narrow {
+            axis, start, len, ..
+        } = self;
+        format!("axis={axis} start={start} len={len}")
+    }
+
+    fn vjp(self, _: &[Input], d_out: Tensor<T>) -> tensor::Result<Grads<T>> {
+        let d_x = kernel::narrow_backward(&self.x_shape, self.axis, self.start, &d_out)?;
+        Ok(vec![Some(d_x)])
+    }
+}
+
+impl<T: Element> Var<T> {
     /// Tiles the tensor `reps[i]` times along axis `i` (`reps` may be longer
     /// than the rank, adding leading axes). PyTorch: `x.repeat(reps)`.
     pub fn repeat(&self, reps: &[usize]) -> Result<Var<T>> {
         let ctx = OpCtx::new("repeat", &[self])?;
         let out = Rc::new(ctx.check(kernel::repeat(self.value(), reps))?);
-        let x = ctx.id(0);
-        Ok(ctx.finish(out, || Op::Repeat {
-            x,
+        Ok(ctx.finish(out, || Repeat {
             x_shape: self.shape().to_vec(),
             reps: reps.to_vec(),
         }))
     }
 }
 
-/// `d_x = reshape(d_out, x_shape)` (moves the buffer, no copy).
-pub(crate) fn reshape_vjp<T: Element>(
-    x: Input,
-    x_shape: &[usize],
-    d_out: Tensor<T>,
-) -> tensor::Result<InputGrads<T>> {
-    Ok(one(x, d_out.reshape(x_shape)?))
+/// `repeat(x, reps)` saves the input shape and the repetitions: `d_x` = the
+/// sum of `d_out` over all tiles.
+pub(crate) struct Repeat {
+    x_shape: Vec<usize>,
+    reps: Vec<usize>,
 }
 
-/// `d_x = permute(d_out, perm⁻¹)`.
-pub(crate) fn permute_vjp<T: Element>(
-    x: Input,
-    perm: &[usize],
-    d_out: Tensor<T>,
-) -> tensor::Result<InputGrads<T>> {
-    Ok(one(x, kernel::permute_backward(perm, &d_out)?))
-}
+impl<T: Element> Backward<T> for Repeat {
+    fn attributes(&self) -> String {
+        format!("reps={:?}", self.reps)
+    }
 
-/// `d_xs[i]` = the slice of `d_out` that `xs[i]` filled.
-pub(crate) fn concat_vjp<T: Element>(
-    xs: &[Input],
-    shapes: &[Vec<usize>],
-    axis: isize,
-    d_out: Tensor<T>,
-) -> tensor::Result<InputGrads<T>> {
-    let pieces = kernel::concat_backward(shapes, axis, &d_out)?;
-    Ok(xs
-        .iter()
-        .zip(pieces)
-        .filter_map(|(x, d_x)| x.map(|id| (id, d_x)))
-        .collect())
-}
-
-/// `d_x` = zeros with `d_out` written into the window.
-pub(crate) fn narrow_vjp<T: Element>(
-    x: Input,
-    x_shape: &[usize],
-    axis: isize,
-    start: usize,
-    d_out: Tensor<T>,
-) -> tensor::Result<InputGrads<T>> {
-    Ok(one(
-        x,
-        kernel::narrow_backward(x_shape, axis, start, &d_out)?,
-    ))
-}
-
-/// `d_x` = the sum of `d_out` over all tiles.
-pub(crate) fn repeat_vjp<T: Element>(
-    x: Input,
-    x_shape: &[usize],
-    reps: &[usize],
-    d_out: Tensor<T>,
-) -> tensor::Result<InputGrads<T>> {
-    Ok(one(x, kernel::repeat_backward(x_shape, reps, &d_out)?))
+    fn vjp(self, _: &[Input], d_out: Tensor<T>) -> tensor::Result<Grads<T>> {
+        let d_x = kernel::repeat_backward(&self.x_shape, &self.reps, &d_out)?;
+        Ok(vec![Some(d_x)])
+    }
 }

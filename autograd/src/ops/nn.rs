@@ -7,10 +7,10 @@
 //! and the weight only if `x` does (`d_bias = Σ d_out` needs neither); batch
 //! norm keeps `x`, `γ` and its `[C]` statistics; `grid_sample` keeps the grid,
 //! and the input only if the grid needs a gradient; resizes keep only shapes.
+//! Each op's forward is followed by its saved state and its VJP.
 
-use crate::backward::{one, InputGrads};
 use crate::error::Result;
-use crate::op::{Input, Op, Saved};
+use crate::op::{Backward, Grads, Input, Saved};
 use crate::var::{OpCtx, Var};
 use std::rc::Rc;
 use tensor::ops::batch_norm as bn;
@@ -128,17 +128,9 @@ impl<T: Element> Var<T> {
         let ctx = OpCtx::new(kind.name(), &inputs)?;
         let out = kind.forward(self.value(), weight.value(), bias.map(|b| b.value()));
         let out = Rc::new(ctx.check(out)?);
-        let (x, w, b) = (
-            ctx.id(0),
-            ctx.id(1),
-            if bias.is_some() { ctx.id(2) } else { None },
-        );
-        Ok(ctx.finish(out, || Op::Conv {
+        let (x, w) = (ctx.id(0), ctx.id(1));
+        Ok(ctx.finish(out, || Conv {
             kind,
-            x,
-            weight: w,
-            has_bias: bias.is_some(),
-            bias: b,
             x_shape: self.shape().to_vec(),
             weight_shape: weight.shape().to_vec(),
             x_value: w.map(|_| self.shared_value().clone()),
@@ -190,7 +182,53 @@ impl<T: Element> Var<T> {
     ) -> Result<Var<T>> {
         self.convolution(ConvKind::ConvTranspose3d(*params), weight, bias)
     }
+}
 
+/// A (transposed) convolution, inputs `[x, weight]` or `[x, weight, bias]`:
+/// `x_value` is saved iff the weight needs a gradient, `weight_value` iff `x`
+/// does (`d_bias = Σ d_out` needs neither). `d_x` comes from the
+/// input-gradient kernel (needs the weight), `d_weight` and `d_bias` from the
+/// weight-gradient kernel (needs `x`); `d_bias = Σ d_out` over every axis but
+/// the channel when the weight needs no gradient.
+pub(crate) struct Conv<T: Element> {
+    kind: ConvKind,
+    x_shape: Vec<usize>,
+    weight_shape: Vec<usize>,
+    x_value: Option<Saved<T>>,
+    weight_value: Option<Saved<T>>,
+}
+
+impl<T: Element> Backward<T> for Conv<T> {
+    fn attributes(&self) -> String {
+        self.kind.attributes()
+    }
+
+    fn vjp(self, inputs: &[Input], d_out: Tensor<T>) -> tensor::Result<Grads<T>> {
+        let d_x = match &self.weight_value {
+            Some(w) => Some(self.kind.backward_input(&self.x_shape, w, &d_out)?),
+            None => None,
+        };
+        drop(self.weight_value);
+        let (d_weight, d_bias) = match &self.x_value {
+            Some(xv) => {
+                let (d_w, d_b) = self.kind.backward_weight(xv, &self.weight_shape, &d_out)?;
+                (Some(d_w), Some(d_b))
+            }
+            None => (None, None),
+        };
+        let d_bias = match (inputs.get(2).copied().flatten(), d_bias) {
+            (None, _) => None,
+            (Some(_), Some(d_b)) => Some(d_b),
+            (Some(_), None) => {
+                let axes: Vec<isize> = (0..d_out.rank() as isize).filter(|&a| a != 1).collect();
+                Some(reduce::sum(&d_out, &axes, false)?)
+            }
+        };
+        Ok(vec![d_x, d_weight, d_bias])
+    }
+}
+
+impl<T: Element> Var<T> {
     /// Train-mode batch norm over `x [B, C, …]` with the batch statistics:
     /// `y = γ·(x − μ)/√(σ² + eps) + β` (biased σ²). Also returns the batch
     /// mean and unbiased variance as plain tensors for the running update.
@@ -214,12 +252,8 @@ impl<T: Element> Var<T> {
             bias.value(),
             eps,
         ))?;
-        let (x, w, b) = (ctx.id(0), ctx.id(1), ctx.id(2));
         let saved_mean = ctx.recording().then(|| mean.clone());
-        let y = ctx.finish(Rc::new(out), || Op::BatchNormTrain {
-            x,
-            weight: w,
-            bias: b,
+        let y = ctx.finish(Rc::new(out), || BatchNormTrain {
             x_value: self.shared_value().clone(),
             weight_value: weight.shared_value().clone(),
             mean: saved_mean.expect("saved when recording"),
@@ -227,7 +261,30 @@ impl<T: Element> Var<T> {
         });
         Ok((y, BatchStats { mean, var_unbiased }))
     }
+}
 
+/// Train-mode batch norm, inputs `[x, γ, β]`: saves `x`, `γ`, the batch mean
+/// and `1/√(σ² + eps)`, from which the kernel gives `(d_x, d_γ, d_β)`.
+pub(crate) struct BatchNormTrain<T: Element> {
+    x_value: Saved<T>,
+    weight_value: Saved<T>,
+    mean: Tensor<T>,
+    inv_std: Tensor<T>,
+}
+
+impl<T: Element> Backward<T> for BatchNormTrain<T> {
+    fn attributes(&self) -> String {
+        String::new()
+    }
+
+    fn vjp(self, _: &[Input], d_out: Tensor<T>) -> tensor::Result<Grads<T>> {
+        let (x, w) = (&self.x_value, &self.weight_value);
+        let grads = bn::batch_norm_train_backward(x, w, &self.mean, &self.inv_std, &d_out)?;
+        Ok(all_three(grads))
+    }
+}
+
+impl<T: Element> Var<T> {
     /// Eval-mode batch norm with running statistics (constants):
     /// `y = γ·(x − running_mean)/√(running_var + eps) + β`. PyTorch:
     /// `F.batch_norm(x, running_mean, running_var, weight, bias, training=False, eps=eps)`.
@@ -249,11 +306,7 @@ impl<T: Element> Var<T> {
             eps,
         );
         let out = Rc::new(ctx.check(out)?);
-        let (x, w, b) = (ctx.id(0), ctx.id(1), ctx.id(2));
-        Ok(ctx.finish(out, || Op::BatchNormEval {
-            x,
-            weight: w,
-            bias: b,
+        Ok(ctx.finish(out, || BatchNormEval {
             x_value: self.shared_value().clone(),
             weight_value: weight.shared_value().clone(),
             running_mean: running_mean.clone(),
@@ -261,33 +314,119 @@ impl<T: Element> Var<T> {
             eps,
         }))
     }
+}
 
+/// Eval-mode batch norm, inputs `[x, γ, β]`: saves `x`, `γ` and the running
+/// statistics, constants in the kernel's `(d_x, d_γ, d_β)`.
+pub(crate) struct BatchNormEval<T: Element> {
+    x_value: Saved<T>,
+    weight_value: Saved<T>,
+    running_mean: Tensor<T>,
+    running_var: Tensor<T>,
+    eps: f64,
+}
+
+impl<T: Element> Backward<T> for BatchNormEval<T> {
+    fn attributes(&self) -> String {
+        format!("eps={}", self.eps)
+    }
+
+    fn vjp(self, _: &[Input], d_out: Tensor<T>) -> tensor::Result<Grads<T>> {
+        let grads = bn::batch_norm_eval_backward(
+            &self.x_value,
+            &self.running_mean,
+            &self.running_var,
+            &self.weight_value,
+            self.eps,
+            &d_out,
+        )?;
+        Ok(all_three(grads))
+    }
+}
+
+/// A kernel's `(d_x, d_γ, d_β)` by position.
+fn all_three<T: Element>((d_x, d_w, d_b): (Tensor<T>, Tensor<T>, Tensor<T>)) -> Grads<T> {
+    vec![Some(d_x), Some(d_w), Some(d_b)]
+}
+
+impl<T: Element> Var<T> {
     /// Bilinear sampling of `self [B, C, H_in, W_in]` at `grid [B, H_out, W_out, 2]`
     /// (x then y in `[-1, 1]`), zero padding. PyTorch: `F.grid_sample(input,
     /// grid, mode="bilinear", padding_mode="zeros", align_corners=align_corners)`.
     pub fn grid_sample(&self, grid: &Var<T>, align_corners: bool) -> Result<Var<T>> {
         let ctx = OpCtx::new("grid_sample", &[self, grid])?;
         let out = Rc::new(ctx.check(gs::grid_sample(self.value(), grid.value(), align_corners))?);
-        let (input, g) = (ctx.id(0), ctx.id(1));
-        Ok(ctx.finish(out, || Op::GridSample {
-            input,
-            grid: g,
+        let g = ctx.id(1);
+        Ok(ctx.finish(out, || GridSample {
             input_shape: self.shape().to_vec(),
             input_value: g.map(|_| self.shared_value().clone()),
             grid_value: grid.shared_value().clone(),
             align_corners,
         }))
     }
+}
 
+/// Bilinear `grid_sample`, inputs `[input, grid]`: saves the grid, and the
+/// input iff the grid needs a gradient. `d_input` by scatter (needs the
+/// grid), `d_grid` by the sampling derivatives (needs input and grid).
+pub(crate) struct GridSample<T: Element> {
+    input_shape: Vec<usize>,
+    input_value: Option<Saved<T>>,
+    grid_value: Saved<T>,
+    align_corners: bool,
+}
+
+impl<T: Element> Backward<T> for GridSample<T> {
+    fn attributes(&self) -> String {
+        format!("align_corners={}", self.align_corners)
+    }
+
+    fn vjp(self, inputs: &[Input], d_out: Tensor<T>) -> tensor::Result<Grads<T>> {
+        let (grid, corners) = (&self.grid_value, self.align_corners);
+        let d_input = match inputs[0] {
+            Some(_) => Some(gs::grid_sample_backward_input(
+                &self.input_shape,
+                grid,
+                corners,
+                &d_out,
+            )?),
+            None => None,
+        };
+        let d_grid = match &self.input_value {
+            Some(input) => Some(gs::grid_sample_backward_grid(input, grid, corners, &d_out)?),
+            None => None,
+        };
+        Ok(vec![d_input, d_grid])
+    }
+}
+
+impl<T: Element> Var<T> {
     /// Nearest-neighbour ×2 upsampling, `[B, C, H, W] → [B, C, 2H, 2W]`.
     /// PyTorch: `F.interpolate(x, scale_factor=2, mode="nearest")`.
     pub fn upsample_nearest2x(&self) -> Result<Var<T>> {
         let ctx = OpCtx::new("upsample_nearest2x", &[self])?;
         let out = Rc::new(ctx.check(interpolate::upsample_nearest2x(self.value()))?);
-        let x = ctx.id(0);
-        Ok(ctx.finish(out, || Op::UpsampleNearest2x { x }))
+        Ok(ctx.finish(out, || UpsampleNearest2x))
+    }
+}
+
+/// Nearest ×2 upsampling saves nothing: `d_x[y, x] = Σ` of its 2×2 block of
+/// `d_out`.
+pub(crate) struct UpsampleNearest2x;
+
+impl<T: Element> Backward<T> for UpsampleNearest2x {
+    fn attributes(&self) -> String {
+        String::new()
     }
 
+    fn vjp(self, _: &[Input], d_out: Tensor<T>) -> tensor::Result<Grads<T>> {
+        Ok(vec![Some(interpolate::upsample_nearest2x_backward(
+            &d_out,
+        )?)])
+    }
+}
+
+impl<T: Element> Var<T> {
     /// Bilinear resize to `[B, C, out_h, out_w]`. PyTorch: `F.interpolate(x,
     /// size=(out_h, out_w), mode="bilinear", align_corners=align_corners)`.
     pub fn resize_bilinear(
@@ -299,142 +438,28 @@ impl<T: Element> Var<T> {
         let ctx = OpCtx::new("resize_bilinear", &[self])?;
         let out = interpolate::resize_bilinear(self.value(), out_h, out_w, align_corners);
         let out = Rc::new(ctx.check(out)?);
-        let x = ctx.id(0);
-        Ok(ctx.finish(out, || Op::ResizeBilinear {
-            x,
+        Ok(ctx.finish(out, || ResizeBilinear {
             x_shape: self.shape().to_vec(),
             align_corners,
         }))
     }
 }
 
-/// `d_x` by the input-gradient kernel (needs the weight), `d_weight` and
-/// `d_bias` by the weight-gradient kernel (needs `x`); `d_bias = Σ d_out` over
-/// every axis but the channel when the weight needs no gradient.
-#[allow(clippy::too_many_arguments)]
-pub(crate) fn conv_vjp<T: Element>(
-    kind: ConvKind,
-    x: Input,
-    weight: Input,
-    bias: Input,
-    x_shape: &[usize],
-    weight_shape: &[usize],
-    x_value: Option<Saved<T>>,
-    weight_value: Option<Saved<T>>,
-    d_out: Tensor<T>,
-) -> tensor::Result<InputGrads<T>> {
-    let mut grads = Vec::with_capacity(3);
-    if let (Some(id), Some(w)) = (x, &weight_value) {
-        grads.push((id, kind.backward_input(x_shape, w, &d_out)?));
-    }
-    drop(weight_value);
-    let mut d_bias = None;
-    if let (Some(id), Some(xv)) = (weight, &x_value) {
-        let (d_w, d_b) = kind.backward_weight(xv, weight_shape, &d_out)?;
-        grads.push((id, d_w));
-        d_bias = Some(d_b);
-    }
-    if let Some(id) = bias {
-        let d_b = match d_bias {
-            Some(d_b) => d_b,
-            None => {
-                let axes: Vec<isize> = (0..d_out.rank() as isize).filter(|&a| a != 1).collect();
-                reduce::sum(&d_out, &axes, false)?
-            }
-        };
-        grads.push((id, d_b));
-    }
-    Ok(grads)
-}
-
-/// `(d_x, d_γ, d_β)` from the saved batch statistics.
-pub(crate) fn batch_norm_train_vjp<T: Element>(
-    inputs: [Input; 3],
-    x_value: &Tensor<T>,
-    weight_value: &Tensor<T>,
-    mean: &Tensor<T>,
-    inv_std: &Tensor<T>,
-    d_out: Tensor<T>,
-) -> tensor::Result<InputGrads<T>> {
-    let grads = bn::batch_norm_train_backward(x_value, weight_value, mean, inv_std, &d_out)?;
-    Ok(three(inputs, grads))
-}
-
-/// `(d_x, d_γ, d_β)` with the running statistics as constants.
-#[allow(clippy::too_many_arguments)]
-pub(crate) fn batch_norm_eval_vjp<T: Element>(
-    inputs: [Input; 3],
-    x_value: &Tensor<T>,
-    weight_value: &Tensor<T>,
-    running_mean: &Tensor<T>,
-    running_var: &Tensor<T>,
-    eps: f64,
-    d_out: Tensor<T>,
-) -> tensor::Result<InputGrads<T>> {
-    let grads = bn::batch_norm_eval_backward(
-        x_value,
-        running_mean,
-        running_var,
-        weight_value,
-        eps,
-        &d_out,
-    )?;
-    Ok(three(inputs, grads))
-}
-
-fn three<T: Element>(
-    inputs: [Input; 3],
-    (a, b, c): (Tensor<T>, Tensor<T>, Tensor<T>),
-) -> InputGrads<T> {
-    inputs
-        .into_iter()
-        .zip([a, b, c])
-        .filter_map(|(id, g)| id.map(|id| (id, g)))
-        .collect()
-}
-
-/// `d_input` by scatter (needs the grid), `d_grid` by the sampling
-/// derivatives (needs input and grid).
-pub(crate) fn grid_sample_vjp<T: Element>(
-    input: Input,
-    grid: Input,
-    input_shape: &[usize],
-    input_value: Option<Saved<T>>,
-    grid_value: &Tensor<T>,
+/// Bilinear resize saves the input shape: `d_out` is scattered back with the
+/// forward's bilinear weights.
+pub(crate) struct ResizeBilinear {
+    x_shape: Vec<usize>,
     align_corners: bool,
-    d_out: Tensor<T>,
-) -> tensor::Result<InputGrads<T>> {
-    let mut grads = Vec::with_capacity(2);
-    if let Some(id) = input {
-        let d_input =
-            gs::grid_sample_backward_input(input_shape, grid_value, align_corners, &d_out)?;
-        grads.push((id, d_input));
-    }
-    if let (Some(id), Some(input_value)) = (grid, input_value) {
-        let d_grid =
-            gs::grid_sample_backward_grid(&input_value, grid_value, align_corners, &d_out)?;
-        grads.push((id, d_grid));
-    }
-    Ok(grads)
 }
 
-/// `d_x[y, x] = Σ` of its 2×2 block of `d_out`.
-pub(crate) fn upsample_nearest2x_vjp<T: Element>(
-    x: Input,
-    d_out: Tensor<T>,
-) -> tensor::Result<InputGrads<T>> {
-    Ok(one(x, interpolate::upsample_nearest2x_backward(&d_out)?))
-}
+impl<T: Element> Backward<T> for ResizeBilinear {
+    fn attributes(&self) -> String {
+        format!("align_corners={}", self.align_corners)
+    }
 
-/// `d_out` scattered back with the forward's bilinear weights.
-pub(crate) fn resize_bilinear_vjp<T: Element>(
-    x: Input,
-    x_shape: &[usize],
-    align_corners: bool,
-    d_out: Tensor<T>,
-) -> tensor::Result<InputGrads<T>> {
-    Ok(one(
-        x,
-        interpolate::resize_bilinear_backward(x_shape, align_corners, &d_out)?,
-    ))
+    fn vjp(self, _: &[Input], d_out: Tensor<T>) -> tensor::Result<Grads<T>> {
+        let (shape, corners) = (&self.x_shape, self.align_corners);
+        let d_x = interpolate::resize_bilinear_backward(shape, corners, &d_out)?;
+        Ok(vec![Some(d_x)])
+    }
 }
