@@ -22,9 +22,11 @@
 //! - **[`no_grad`]** records nothing (inference); [`Var::detach`] cuts the
 //!   graph (between cascade stages).
 //! - **Ops** ([`ops`]): methods on `Var` returning `Result<Var, AutogradError>`.
-//!   Each records a variant of the closed `Op` enum, holding its inputs' ids and
-//!   exactly what its vector-Jacobian product needs; `backward.rs` dispatches
-//!   with one exhaustive `match`.
+//!   Each records its name, its inputs' ids and its saved state — a named
+//!   struct beside the forward holding exactly what the op's vector-Jacobian
+//!   product needs, with that VJP and the op's dump attributes (trait
+//!   `op::Backward`). `op.rs` lists the closed set of ops, one line each, and
+//!   the dispatch over it is generated from that list.
 //! - **`backward`** consumes the tape and frees each node's saved tensors right
 //!   after its VJP; leaves accumulate their gradient across calls
 //!   ([`Var::grad`], [`Var::zero_grad`]).

@@ -106,13 +106,13 @@ pub(crate) struct Leaf<T: Element> {
 }
 
 impl<T: Element> Backward<T> for Leaf<T> {
-    fn attributes(&self) -> String {
-        String::new()
-    }
-
     fn vjp(self, _: &[Input], d_out: Tensor<T>) -> tensor::Result<Grads<T>> {
         accumulate_leaf(&self.leaf.grad, d_out)?;
         Ok(Vec::new())
+    }
+
+    fn attributes(&self) -> String {
+        String::new()
     }
 }
 

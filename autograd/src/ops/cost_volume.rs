@@ -64,10 +64,6 @@ pub(crate) struct CostVolume<T: Element> {
 }
 
 impl<T: Element> Backward<T> for CostVolume<T> {
-    fn attributes(&self) -> String {
-        String::new()
-    }
-
     fn vjp(self, _: &[Input], d_out: Tensor<T>) -> tensor::Result<Grads<T>> {
         let (d_ref, d_src, d_weight) = kernel::cost_volume_backward(
             &self.ref_value,
@@ -78,6 +74,10 @@ impl<T: Element> Backward<T> for CostVolume<T> {
             &d_out,
         )?;
         Ok(vec![Some(d_ref), Some(d_src), Some(d_weight)])
+    }
+
+    fn attributes(&self) -> String {
+        String::new()
     }
 }
 

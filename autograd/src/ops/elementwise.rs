@@ -85,10 +85,6 @@ pub(crate) struct AddSub {
 }
 
 impl<T: Element> Backward<T> for AddSub {
-    fn attributes(&self) -> String {
-        String::new()
-    }
-
     fn vjp(self, inputs: &[Input], d_out: Tensor<T>) -> tensor::Result<Grads<T>> {
         // `d_out` itself goes to `a`; `b` gets a copy only if `a` needs it too.
         let (needs_a, needs_b) = (inputs[0].is_some(), inputs[1].is_some());
@@ -114,28 +110,32 @@ impl<T: Element> Backward<T> for AddSub {
             d_b,
         ])
     }
+
+    fn attributes(&self) -> String {
+        String::new()
+    }
 }
 
 /// `a · b` (broadcast): `a_value` is saved only if `b` needs a gradient and
 /// `b_value` only if `a` does. `d_a = Σ_bcast d_out · b`, `d_b = Σ_bcast d_out · a`.
 pub(crate) struct Mul<T: Element> {
-    a_shape: Vec<usize>,
-    b_shape: Vec<usize>,
     a_value: Option<Saved<T>>,
     b_value: Option<Saved<T>>,
+    a_shape: Vec<usize>,
+    b_shape: Vec<usize>,
 }
 
 impl<T: Element> Backward<T> for Mul<T> {
-    fn attributes(&self) -> String {
-        String::new()
-    }
-
     fn vjp(self, _: &[Input], d_out: Tensor<T>) -> tensor::Result<Grads<T>> {
         let times =
             |other: Saved<T>, shape: &[usize]| reduce_to(kernel::mul(&d_out, &other)?, shape);
         let d_a = self.b_value.map(|b| times(b, &self.a_shape)).transpose()?;
         let d_b = self.a_value.map(|a| times(a, &self.b_shape)).transpose()?;
         Ok(vec![d_a, d_b])
+    }
+
+    fn attributes(&self) -> String {
+        String::new()
     }
 }
 
@@ -150,10 +150,6 @@ pub(crate) struct Div<T: Element> {
 }
 
 impl<T: Element> Backward<T> for Div<T> {
-    fn attributes(&self) -> String {
-        String::new()
-    }
-
     fn vjp(self, inputs: &[Input], d_out: Tensor<T>) -> tensor::Result<Grads<T>> {
         let q = kernel::div(&d_out, &self.b_value)?;
         drop(d_out);
@@ -172,6 +168,10 @@ impl<T: Element> Backward<T> for Div<T> {
             None => None,
         };
         Ok(vec![d_a, d_b])
+    }
+
+    fn attributes(&self) -> String {
+        String::new()
     }
 }
 
@@ -240,10 +240,6 @@ pub(crate) enum Unary<T: Element> {
 }
 
 impl<T: Element> Backward<T> for Unary<T> {
-    fn attributes(&self) -> String {
-        String::new()
-    }
-
     fn vjp(self, _: &[Input], d_out: Tensor<T>) -> tensor::Result<Grads<T>> {
         let d_x = match self {
             Unary::Neg => kernel::unary(UnaryOp::Neg, &d_out),
@@ -260,6 +256,10 @@ impl<T: Element> Backward<T> for Unary<T> {
             }
         };
         Ok(vec![Some(d_x)])
+    }
+
+    fn attributes(&self) -> String {
+        String::new()
     }
 }
 
@@ -286,13 +286,13 @@ pub(crate) struct Clamp<T: Element> {
 }
 
 impl<T: Element> Backward<T> for Clamp<T> {
-    fn attributes(&self) -> String {
-        format!("min={:?} max={:?}", self.min, self.max)
-    }
-
     fn vjp(self, _: &[Input], d_out: Tensor<T>) -> tensor::Result<Grads<T>> {
         let d_x = kernel::clamp_backward(&self.input, self.min, self.max, &d_out)?;
         Ok(vec![Some(d_x)])
+    }
+
+    fn attributes(&self) -> String {
+        format!("min={:?} max={:?}", self.min, self.max)
     }
 }
 
@@ -337,11 +337,6 @@ pub(crate) enum Scalar<T: Element> {
 }
 
 impl<T: Element> Backward<T> for Scalar<T> {
-    fn attributes(&self) -> String {
-        let (Scalar::Add { s } | Scalar::Mul { s } | Scalar::Pow { s, .. }) = self;
-        format!("s={s}")
-    }
-
     fn vjp(self, _: &[Input], d_out: Tensor<T>) -> tensor::Result<Grads<T>> {
         let d_x = match self {
             Scalar::Add { .. } => d_out,
@@ -349,6 +344,11 @@ impl<T: Element> Backward<T> for Scalar<T> {
             Scalar::Pow { input, s } => kernel::scalar_backward(ScalarOp::Pow, &input, s, &d_out)?,
         };
         Ok(vec![Some(d_x)])
+    }
+
+    fn attributes(&self) -> String {
+        let (Scalar::Add { s } | Scalar::Mul { s } | Scalar::Pow { s, .. }) = self;
+        format!("s={s}")
     }
 }
 
@@ -377,13 +377,13 @@ pub(crate) struct Where<T: Element> {
 }
 
 impl<T: Element> Backward<T> for Where<T> {
-    fn attributes(&self) -> String {
-        String::new()
-    }
-
     fn vjp(self, _: &[Input], d_out: Tensor<T>) -> tensor::Result<Grads<T>> {
         let (d_a, d_b) = kernel::where_backward(&self.mask, &self.a_shape, &self.b_shape, &d_out)?;
         Ok(vec![None, Some(d_a), Some(d_b)])
+    }
+
+    fn attributes(&self) -> String {
+        String::new()
     }
 }
 
@@ -411,11 +411,11 @@ pub(crate) struct BroadcastTo {
 }
 
 impl<T: Element> Backward<T> for BroadcastTo {
-    fn attributes(&self) -> String {
-        String::new()
-    }
-
     fn vjp(self, _: &[Input], d_out: Tensor<T>) -> tensor::Result<Grads<T>> {
         Ok(vec![Some(reduce_to(d_out, &self.x_shape)?)])
+    }
+
+    fn attributes(&self) -> String {
+        String::new()
     }
 }

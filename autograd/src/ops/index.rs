@@ -55,21 +55,17 @@ pub(crate) struct Index {
 }
 
 impl<T: Element> Backward<T> for Index {
-    fn attributes(&self) -> String {
-        format!("axis={}", self.axis)
+    fn vjp(self, _: &[Input], d_out: Tensor<T>) -> tensor::Result<Grads<T>> {
+        let (x_shape, axis, index) = (&self.x_shape, self.axis, &self.index);
+        let d_x = if self.gather {
+            kernel::gather_backward(x_shape, axis, index, &d_out)?
+        } else {
+            kernel::index_select_backward(x_shape, axis, index, &d_out)?
+        };
+        Ok(vec![Some(d_x)])
     }
 
-    fn vjp(self, _: &[Input], d_out: Tensor<T>) -> tensor::Result<Grads<T>> {
-        let backward = if self.gather {
-            kernel::gather_backward
-        } else {
-            kernel::index_select_backward
-        };
-        Ok(vec![Some(backward(
-            &self.x_shape,
-            self.axis,
-            &self.index,
-            &d_out,
-        )?)])
+    fn attributes(&self) -> String {
+        format!("axis={}", self.axis)
     }
 }

@@ -39,12 +39,12 @@ pub(crate) struct Reshape {
 }
 
 impl<T: Element> Backward<T> for Reshape {
-    fn attributes(&self) -> String {
-        String::new()
-    }
-
     fn vjp(self, _: &[Input], d_out: Tensor<T>) -> tensor::Result<Grads<T>> {
         Ok(vec![Some(d_out.reshape(&self.x_shape)?)])
+    }
+
+    fn attributes(&self) -> String {
+        String::new()
     }
 }
 
@@ -66,12 +66,12 @@ pub(crate) struct Permute {
 }
 
 impl<T: Element> Backward<T> for Permute {
-    fn attributes(&self) -> String {
-        format!("perm={:?}", self.perm)
-    }
-
     fn vjp(self, _: &[Input], d_out: Tensor<T>) -> tensor::Result<Grads<T>> {
         Ok(vec![Some(kernel::permute_backward(&self.perm, &d_out)?)])
+    }
+
+    fn attributes(&self) -> String {
+        format!("perm={:?}", self.perm)
     }
 }
 
@@ -96,13 +96,13 @@ pub(crate) struct Concat {
 }
 
 impl<T: Element> Backward<T> for Concat {
-    fn attributes(&self) -> String {
-        format!("axis={}", self.axis)
-    }
-
     fn vjp(self, _: &[Input], d_out: Tensor<T>) -> tensor::Result<Grads<T>> {
         let pieces = kernel::concat_backward(&self.shapes, self.axis, &d_out)?;
         Ok(pieces.into_iter().map(Some).collect())
+    }
+
+    fn attributes(&self) -> String {
+        format!("axis={}", self.axis)
     }
 }
 
@@ -131,16 +131,16 @@ pub(crate) struct Narrow {
 }
 
 impl<T: Element> Backward<T> for Narrow {
+    fn vjp(self, _: &[Input], d_out: Tensor<T>) -> tensor::Result<Grads<T>> {
+        let d_x = kernel::narrow_backward(&self.x_shape, self.axis, self.start, &d_out)?;
+        Ok(vec![Some(d_x)])
+    }
+
     fn attributes(&self) -> String {
         let Narrow {
             axis, start, len, ..
         } = self;
         format!("axis={axis} start={start} len={len}")
-    }
-
-    fn vjp(self, _: &[Input], d_out: Tensor<T>) -> tensor::Result<Grads<T>> {
-        let d_x = kernel::narrow_backward(&self.x_shape, self.axis, self.start, &d_out)?;
-        Ok(vec![Some(d_x)])
     }
 }
 
@@ -165,12 +165,12 @@ pub(crate) struct Repeat {
 }
 
 impl<T: Element> Backward<T> for Repeat {
-    fn attributes(&self) -> String {
-        format!("reps={:?}", self.reps)
-    }
-
     fn vjp(self, _: &[Input], d_out: Tensor<T>) -> tensor::Result<Grads<T>> {
         let d_x = kernel::repeat_backward(&self.x_shape, &self.reps, &d_out)?;
         Ok(vec![Some(d_x)])
+    }
+
+    fn attributes(&self) -> String {
+        format!("reps={:?}", self.reps)
     }
 }

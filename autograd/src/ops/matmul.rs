@@ -45,20 +45,11 @@ pub(crate) struct Matmul<T: Element> {
 }
 
 impl<T: Element> Backward<T> for Matmul<T> {
-    fn attributes(&self) -> String {
-        String::new()
-    }
-
     fn vjp(self, _: &[Input], d_out: Tensor<T>) -> tensor::Result<Grads<T>> {
-        let product = if self.batched {
-            kernel::bmm
+        let (product, backward): (Product<T>, ProductBackward<T>) = if self.batched {
+            (kernel::bmm, kernel::bmm_backward)
         } else {
-            kernel::matmul
-        };
-        let backward = if self.batched {
-            kernel::bmm_backward
-        } else {
-            kernel::matmul_backward
+            (kernel::matmul, kernel::matmul_backward)
         };
         match (self.a_value, self.b_value) {
             (Some(a_value), Some(b_value)) => {
@@ -76,7 +67,18 @@ impl<T: Element> Backward<T> for Matmul<T> {
             (None, None) => Ok(Vec::new()),
         }
     }
+
+    fn attributes(&self) -> String {
+        String::new()
+    }
 }
+
+/// A product kernel: `(a, b) → a · b`.
+type Product<T> = fn(&Tensor<T>, &Tensor<T>) -> tensor::Result<Tensor<T>>;
+
+/// A fused backward kernel: `(a, b, d_out) → (d_a, d_b)`.
+type ProductBackward<T> =
+    fn(&Tensor<T>, &Tensor<T>, &Tensor<T>) -> tensor::Result<(Tensor<T>, Tensor<T>)>;
 
 /// The last two axes swapped (`[.., M, K] → [.., K, M]`).
 fn transpose_last<T: Element>(x: &Tensor<T>) -> tensor::Result<Tensor<T>> {

@@ -199,10 +199,6 @@ pub(crate) struct Conv<T: Element> {
 }
 
 impl<T: Element> Backward<T> for Conv<T> {
-    fn attributes(&self) -> String {
-        self.kind.attributes()
-    }
-
     fn vjp(self, inputs: &[Input], d_out: Tensor<T>) -> tensor::Result<Grads<T>> {
         let d_x = match &self.weight_value {
             Some(w) => Some(self.kind.backward_input(&self.x_shape, w, &d_out)?),
@@ -225,6 +221,10 @@ impl<T: Element> Backward<T> for Conv<T> {
             }
         };
         Ok(vec![d_x, d_weight, d_bias])
+    }
+
+    fn attributes(&self) -> String {
+        self.kind.attributes()
     }
 }
 
@@ -273,14 +273,14 @@ pub(crate) struct BatchNormTrain<T: Element> {
 }
 
 impl<T: Element> Backward<T> for BatchNormTrain<T> {
-    fn attributes(&self) -> String {
-        String::new()
-    }
-
     fn vjp(self, _: &[Input], d_out: Tensor<T>) -> tensor::Result<Grads<T>> {
         let (x, w) = (&self.x_value, &self.weight_value);
         let grads = bn::batch_norm_train_backward(x, w, &self.mean, &self.inv_std, &d_out)?;
         Ok(all_three(grads))
+    }
+
+    fn attributes(&self) -> String {
+        String::new()
     }
 }
 
@@ -327,10 +327,6 @@ pub(crate) struct BatchNormEval<T: Element> {
 }
 
 impl<T: Element> Backward<T> for BatchNormEval<T> {
-    fn attributes(&self) -> String {
-        format!("eps={}", self.eps)
-    }
-
     fn vjp(self, _: &[Input], d_out: Tensor<T>) -> tensor::Result<Grads<T>> {
         let grads = bn::batch_norm_eval_backward(
             &self.x_value,
@@ -341,6 +337,10 @@ impl<T: Element> Backward<T> for BatchNormEval<T> {
             &d_out,
         )?;
         Ok(all_three(grads))
+    }
+
+    fn attributes(&self) -> String {
+        format!("eps={}", self.eps)
     }
 }
 
@@ -377,10 +377,6 @@ pub(crate) struct GridSample<T: Element> {
 }
 
 impl<T: Element> Backward<T> for GridSample<T> {
-    fn attributes(&self) -> String {
-        format!("align_corners={}", self.align_corners)
-    }
-
     fn vjp(self, inputs: &[Input], d_out: Tensor<T>) -> tensor::Result<Grads<T>> {
         let (grid, corners) = (&self.grid_value, self.align_corners);
         let d_input = match inputs[0] {
@@ -397,6 +393,10 @@ impl<T: Element> Backward<T> for GridSample<T> {
             None => None,
         };
         Ok(vec![d_input, d_grid])
+    }
+
+    fn attributes(&self) -> String {
+        format!("align_corners={}", self.align_corners)
     }
 }
 
@@ -415,14 +415,14 @@ impl<T: Element> Var<T> {
 pub(crate) struct UpsampleNearest2x;
 
 impl<T: Element> Backward<T> for UpsampleNearest2x {
-    fn attributes(&self) -> String {
-        String::new()
-    }
-
     fn vjp(self, _: &[Input], d_out: Tensor<T>) -> tensor::Result<Grads<T>> {
         Ok(vec![Some(interpolate::upsample_nearest2x_backward(
             &d_out,
         )?)])
+    }
+
+    fn attributes(&self) -> String {
+        String::new()
     }
 }
 
@@ -453,13 +453,13 @@ pub(crate) struct ResizeBilinear {
 }
 
 impl<T: Element> Backward<T> for ResizeBilinear {
-    fn attributes(&self) -> String {
-        format!("align_corners={}", self.align_corners)
-    }
-
     fn vjp(self, _: &[Input], d_out: Tensor<T>) -> tensor::Result<Grads<T>> {
         let (shape, corners) = (&self.x_shape, self.align_corners);
         let d_x = interpolate::resize_bilinear_backward(shape, corners, &d_out)?;
         Ok(vec![Some(d_x)])
+    }
+
+    fn attributes(&self) -> String {
+        format!("align_corners={}", self.align_corners)
     }
 }

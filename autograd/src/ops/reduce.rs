@@ -65,10 +65,6 @@ pub(crate) struct Sum {
 }
 
 impl<T: Element> Backward<T> for Sum {
-    fn attributes(&self) -> String {
-        format!("axes={:?} keepdim={}", self.axes, self.keepdim)
-    }
-
     fn vjp(self, _: &[Input], d_out: Tensor<T>) -> tensor::Result<Grads<T>> {
         let backward = if self.mean {
             kernel::mean_backward
@@ -77,6 +73,10 @@ impl<T: Element> Backward<T> for Sum {
         };
         let d_x = backward(&self.x_shape, &self.axes, self.keepdim, &d_out)?;
         Ok(vec![Some(d_x)])
+    }
+
+    fn attributes(&self) -> String {
+        format!("axes={:?} keepdim={}", self.axes, self.keepdim)
     }
 }
 
@@ -113,13 +113,13 @@ pub(crate) struct Max {
 }
 
 impl<T: Element> Backward<T> for Max {
-    fn attributes(&self) -> String {
-        format!("axis={} keepdim={}", self.axis, self.keepdim)
-    }
-
     fn vjp(self, _: &[Input], d_out: Tensor<T>) -> tensor::Result<Grads<T>> {
         let d_x =
             kernel::max_backward(&self.x_shape, self.axis, self.keepdim, &self.argmax, &d_out)?;
         Ok(vec![Some(d_x)])
+    }
+
+    fn attributes(&self) -> String {
+        format!("axis={} keepdim={}", self.axis, self.keepdim)
     }
 }

@@ -47,10 +47,6 @@ pub(crate) struct Softmax<T: Element> {
 }
 
 impl<T: Element> Backward<T> for Softmax<T> {
-    fn attributes(&self) -> String {
-        format!("axis={}", self.axis)
-    }
-
     fn vjp(self, _: &[Input], d_out: Tensor<T>) -> tensor::Result<Grads<T>> {
         let backward = if self.log {
             kernel::log_softmax_backward
@@ -58,5 +54,9 @@ impl<T: Element> Backward<T> for Softmax<T> {
             kernel::softmax_backward
         };
         Ok(vec![Some(backward(&self.out, self.axis, &d_out)?)])
+    }
+
+    fn attributes(&self) -> String {
+        format!("axis={}", self.axis)
     }
 }
