@@ -32,14 +32,14 @@ pub(crate) type InputGrads<T> = Vec<(NodeId, Tensor<T>)>;
 
 /// What every op's saved state provides.
 pub(crate) trait Backward<T: Element> {
-    /// The non-tensor arguments as the dump prints them (`axes=[1]
-    /// keepdim=true`); empty when there are none.
-    fn attributes(&self) -> String;
-
     /// `d_out` → the gradient of each input (`inputs`: the node's inputs in
     /// order; a VJP computes only the gradients of the `Some` ones). Consumes
     /// the state so its saved tensors are released on return.
     fn vjp(self, inputs: &[Input], d_out: Tensor<T>) -> tensor::Result<Grads<T>>;
+
+    /// The non-tensor arguments as the dump prints them (`axes=[1]
+    /// keepdim=true`); empty when there are none.
+    fn attributes(&self) -> String;
 }
 
 /// One recorded op. `name` is the name its forward gave `OpCtx` (the dump's
