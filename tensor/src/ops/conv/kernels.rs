@@ -95,13 +95,13 @@ impl Geometry {
     }
 
     /// The input index along `axis` touched by output `o` and kernel tap `k`, if inside.
-    fn input_index(&self, axis: usize, o: usize, k: usize) -> Option<usize> {
+    pub(super) fn input_index(&self, axis: usize, o: usize, k: usize) -> Option<usize> {
         let i = (o * self.stride[axis] + k).checked_sub(self.padding[axis])?;
         (i < self.input[axis]).then_some(i)
     }
 
     /// The output columns `lo..hi` whose tap `kw` lands inside the input row.
-    fn valid_columns(&self, kw: usize) -> (usize, usize) {
+    pub(super) fn valid_columns(&self, kw: usize) -> (usize, usize) {
         let (s, p, n_in, n_out) = (
             self.stride[2],
             self.padding[2],
@@ -121,11 +121,11 @@ impl Geometry {
 /// A raw pointer that rayon tasks may share; every use writes a region no
 /// other task touches (stated at each use).
 #[derive(Clone, Copy)]
-struct SharedMut<T>(*mut T);
+pub(super) struct SharedMut<T>(pub(super) *mut T);
 unsafe impl<T: Send> Send for SharedMut<T> {}
 unsafe impl<T: Send> Sync for SharedMut<T> {}
 impl<T> SharedMut<T> {
-    fn get(self) -> *mut T {
+    pub(super) fn get(self) -> *mut T {
         self.0
     }
 }
@@ -134,7 +134,7 @@ impl<T> SharedMut<T> {
 /// reads. A phase-split row stores the samples `iw ≡ 0 (mod s)` first, then
 /// `iw ≡ 1`, …, so the taps of a strided conv read contiguous runs (a plain
 /// copy instead of a strided gather). For stride 1 it is the row itself.
-fn phase_start(g: &Geometry, kw: usize, lo: usize) -> usize {
+pub(super) fn phase_start(g: &Geometry, kw: usize, lo: usize) -> usize {
     let (s, w_in) = (g.stride[2], g.input[2]);
     let iw = lo * s + kw - g.padding[2];
     let phase = iw % s;
@@ -145,7 +145,7 @@ fn phase_start(g: &Geometry, kw: usize, lo: usize) -> usize {
 
 /// Rewrites every row of length `w` of `x` in phase-split order (see
 /// [`phase_start`]).
-fn split_rows<T: Element>(x: &[T], w: usize, s: usize) -> Vec<T> {
+pub(super) fn split_rows<T: Element>(x: &[T], w: usize, s: usize) -> Vec<T> {
     let mut out = vec![T::zero(); x.len()];
     out.par_chunks_mut(w)
         .zip(x.par_chunks(w))
@@ -273,10 +273,19 @@ fn add_assign<T: Element>(dst: &mut [T], src: &[T]) {
 
 /// `y [B, c_out, output] = conv(x [B, c_in, input], w [c_out, c_in, kernel])`,
 /// bias not included. `y` is fully overwritten.
-pub(super) fn conv_forward<T: Element>(g: &Geometry, x: &[T], w: &[T], y: &mut [T]) {
+/// `simd` allows the AVX-512 direct kernel (`simd.rs`) for f32 when the CPU
+/// has it; `false` forces the portable kernels (its twin, for tests and benches).
+pub(super) fn conv_forward<T: Element>(g: &Geometry, x: &[T], w: &[T], y: &mut [T], simd: bool) {
     if use_direct(g, g.batch * g.c_out * g.output[0]) {
         return direct_forward(g, x, w, y);
     }
+    #[cfg(target_arch = "x86_64")]
+    if simd && g.c_out >= super::simd::MIN_C_OUT && super::simd::available() {
+        if let (Some(x), Some(w), Some(y)) = (as_f32(x), as_f32(w), as_f32_mut(y)) {
+            return super::simd::forward_f32(g, x, w, y);
+        }
+    }
+    let _ = simd;
     let k_vol = g.kernel_volume();
     let col_rows = g.c_in * k_vol;
     let rows = g.rows_per_tile(col_rows);
@@ -325,6 +334,20 @@ pub(super) fn conv_forward<T: Element>(g: &Geometry, x: &[T], w: &[T], y: &mut [
             }
         },
     );
+}
+
+/// `x` viewed as `f32` when `T` is `f32`.
+fn as_f32<T: Element>(x: &[T]) -> Option<&[f32]> {
+    (std::any::TypeId::of::<T>() == std::any::TypeId::of::<f32>())
+        // SAFETY: T is f32 (same type), so the layout and length are the same.
+        .then(|| unsafe { std::slice::from_raw_parts(x.as_ptr() as *const f32, x.len()) })
+}
+
+/// `y` viewed as `f32` when `T` is `f32`.
+fn as_f32_mut<T: Element>(y: &mut [T]) -> Option<&mut [f32]> {
+    (std::any::TypeId::of::<T>() == std::any::TypeId::of::<f32>())
+        // SAFETY: T is f32 (same type), so the layout and length are the same.
+        .then(|| unsafe { std::slice::from_raw_parts_mut(y.as_mut_ptr() as *mut f32, y.len()) })
 }
 
 /// `dx [B, c_in, input] = convᵀ(dy [B, c_out, output], w)`: the input gradient

@@ -44,11 +44,19 @@
 //! rewrite each input row phase by phase (`x[0], x[s], …, x[1], x[1+s], …`)
 //! so every tap reads a contiguous run.
 //!
+//! On x86-64 CPUs with AVX-512F, f32 convolutions with at least 8 output
+//! channels run forward on a direct register-blocked kernel instead (`simd.rs`:
+//! 8 output channels × 48 columns of accumulators, masked loads for the
+//! padding, no column buffer); [`ConvImpl::Portable`] forces the portable
+//! path above, its twin.
+//!
 //! The `naive_*` functions are direct loops straight from the formulas above;
 //! they are the oracle of the tests.
 
 mod kernels;
 mod naive;
+#[cfg(target_arch = "x86_64")]
+mod simd;
 #[cfg(test)]
 mod tests;
 
@@ -103,6 +111,18 @@ impl<const N: usize> ConvParams<N> {
         self.output_padding = output_padding;
         self
     }
+}
+
+/// Which forward kernel family a convolution may use.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
+pub enum ConvImpl {
+    /// The fastest kernel for the shape, type and CPU (AVX-512 direct kernel
+    /// for f32 when available, else the portable kernels).
+    #[default]
+    Auto,
+    /// Only the portable kernels (im2col + GEMM, row-AXPY): the twin of the
+    /// SIMD kernels, for tests and same-process benchmarks.
+    Portable,
 }
 
 fn invalid(op: &'static str, message: String) -> TensorError {
@@ -331,11 +351,12 @@ fn conv_nd<T: Element, const N: usize>(
     weight: &Tensor<T>,
     bias: Option<&Tensor<T>>,
     p: &ConvParams<N>,
+    imp: ConvImpl,
 ) -> Result<Tensor<T>> {
     let g = conv_geometry(op, x.shape(), weight.shape(), p)?;
     check_bias(op, bias, g.c_out)?;
     let mut out = vec![T::zero(); g.batch * g.c_out * g.out_plane()];
-    kernels::conv_forward(&g, x.data(), weight.data(), &mut out);
+    kernels::conv_forward(&g, x.data(), weight.data(), &mut out, imp == ConvImpl::Auto);
     if let Some(b) = bias {
         kernels::add_bias(&mut out, b.data(), g.out_plane());
     }
@@ -415,7 +436,7 @@ fn conv_transpose_nd_backward_input<T: Element, const N: usize>(
         &shape_of::<N>(g.batch, g.c_in, g.input),
     )?;
     let mut d_x = vec![T::zero(); g.batch * g.c_out * g.out_plane()];
-    kernels::conv_forward(&g, d_out.data(), weight.data(), &mut d_x);
+    kernels::conv_forward(&g, d_out.data(), weight.data(), &mut d_x, true);
     Tensor::from_vec(x_shape, d_x)
 }
 
@@ -445,7 +466,7 @@ fn conv_transpose_nd_backward_weight<T: Element, const N: usize>(
 macro_rules! conv_family {
     (
         $n:literal, $params:ident,
-        $fwd:ident, $bwd:ident, $bwd_in:ident, $bwd_w:ident,
+        $fwd:ident, $fwd_with:ident, $bwd:ident, $bwd_in:ident, $bwd_w:ident,
         $tfwd:ident, $tbwd:ident, $tbwd_in:ident, $tbwd_w:ident,
         $torch:literal, $torch_t:literal, $x:literal, $w:literal, $wt:literal
     ) => {
@@ -461,7 +482,18 @@ macro_rules! conv_family {
             bias: Option<&Tensor<T>>,
             params: &$params,
         ) -> Result<Tensor<T>> {
-            conv_nd::<T, $n>(stringify!($fwd), x, weight, bias, params)
+            conv_nd::<T, $n>(stringify!($fwd), x, weight, bias, params, ConvImpl::Auto)
+        }
+
+        #[doc = concat!("[`", stringify!($fwd), "`] on the chosen kernel family ([`ConvImpl::Portable`]: the portable twin).")]
+        pub fn $fwd_with<T: Element>(
+            x: &Tensor<T>,
+            weight: &Tensor<T>,
+            bias: Option<&Tensor<T>>,
+            params: &$params,
+            imp: ConvImpl,
+        ) -> Result<Tensor<T>> {
+            conv_nd::<T, $n>(stringify!($fwd), x, weight, bias, params, imp)
         }
 
         #[doc = concat!("Backward of [`", stringify!($fwd), "`]: returns `(d_x, d_weight, d_bias)`.")]
@@ -552,6 +584,7 @@ conv_family!(
     2,
     Conv2dParams,
     conv2d,
+    conv2d_with,
     conv2d_backward,
     conv2d_backward_input,
     conv2d_backward_weight,
@@ -570,6 +603,7 @@ conv_family!(
     3,
     Conv3dParams,
     conv3d,
+    conv3d_with,
     conv3d_backward,
     conv3d_backward_input,
     conv3d_backward_weight,

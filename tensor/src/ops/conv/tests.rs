@@ -281,3 +281,60 @@ fn bad_arguments_are_errors() {
     .is_err());
     assert!(conv2d(&x, &Tensor::zeros(&[0, 2, 3, 3]), None, &p).is_err());
 }
+
+/// The AVX-512 direct kernel (`simd.rs`, taken for f32 with c_out ≥ 8 on a CPU
+/// with AVX-512F) against the f64 oracle and against its portable twin: 2-D and
+/// 3-D, partial channel blocks (12, 19), widths below, at and across the
+/// 16-lane vector and the 48-column tile (1, 5, 16, 17, 33, 50, 70), strides 1
+/// and 2 (also only along one axis), padding 0–2, kernels 1, 3, 5 and
+/// non-cubic, batch 2 (tiles that span rows and images).
+#[test]
+fn simd_forward_matches_naive_and_portable() {
+    #[cfg(target_arch = "x86_64")]
+    if !super::simd::available() {
+        eprintln!("no AVX-512F: Auto runs the portable path; the comparison still runs");
+    }
+    // (x [B, C, D, H, W], c_out, kernel, stride, padding)
+    let cases: Vec<([usize; 5], usize, [usize; 3], [usize; 3], [usize; 3])> = vec![
+        ([1, 3, 1, 9, 17], 8, [1, 3, 3], [1, 1, 1], [0, 1, 1]),
+        ([2, 8, 1, 7, 50], 16, [1, 3, 3], [1, 1, 1], [0, 1, 1]),
+        ([1, 4, 1, 11, 33], 12, [1, 5, 5], [1, 2, 2], [0, 2, 2]),
+        ([2, 5, 1, 6, 70], 19, [1, 3, 3], [1, 1, 2], [0, 0, 1]),
+        ([1, 2, 1, 5, 1], 8, [1, 3, 3], [1, 1, 1], [0, 1, 1]),
+        ([2, 3, 1, 4, 5], 8, [1, 3, 3], [1, 2, 1], [0, 1, 0]),
+        ([1, 6, 1, 8, 16], 32, [1, 1, 1], [1, 1, 1], [0, 0, 0]),
+        ([1, 16, 1, 13, 48], 8, [1, 3, 3], [1, 1, 1], [0, 2, 2]),
+        ([2, 4, 5, 6, 20], 8, [3, 3, 3], [1, 1, 1], [1, 1, 1]),
+        ([1, 8, 5, 7, 21], 16, [3, 3, 3], [2, 2, 2], [1, 1, 1]),
+        ([1, 3, 4, 5, 10], 9, [3, 1, 3], [1, 1, 2], [1, 0, 1]),
+        ([2, 2, 3, 3, 17], 24, [2, 3, 1], [1, 1, 1], [0, 1, 0]),
+    ];
+    for (i, &(shape, c_out, kernel, stride, padding)) in cases.iter().enumerate() {
+        let x = random(&shape, 200 + i as u64, -1.0, 1.0);
+        let w = random(
+            &[c_out, shape[1], kernel[0], kernel[1], kernel[2]],
+            300 + i as u64,
+            -0.5,
+            0.5,
+        );
+        let b = random(&[c_out], 400 + i as u64, -1.0, 1.0);
+        let p = Conv3dParams::new(stride, padding);
+        let expected = naive_conv3d(&x, &w, Some(&b), &p).unwrap();
+        let (x32, w32, b32) = (x.cast::<f32>(), w.cast::<f32>(), b.cast::<f32>());
+        let fast = conv3d_with(&x32, &w32, Some(&b32), &p, ConvImpl::Auto).unwrap();
+        let twin = conv3d_with(&x32, &w32, Some(&b32), &p, ConvImpl::Portable).unwrap();
+        let name = format!("case {i} {shape:?} c_out {c_out} k {kernel:?} s {stride:?} p {padding:?}");
+        assert_close(&format!("simd vs f64, {name}"), &fast.cast::<f64>(), &expected, 1e-5);
+        assert_close(&format!("simd vs portable, {name}"), &fast, &twin, 1e-5);
+        if shape[2] == 1 && kernel[0] == 1 && stride[0] == 1 && padding[0] == 0 {
+            // the same case through the 2-D entry point
+            let sq = |t: &Tensor<f32>| {
+                let s = t.shape();
+                t.clone().reshape(&[s[0], s[1], s[3], s[4]]).unwrap()
+            };
+            let p2 = Conv2dParams::new([stride[1], stride[2]], [padding[1], padding[2]]);
+            let y2 = conv2d(&sq(&x32), &sq(&w32), Some(&b32), &p2).unwrap();
+            assert_eq!(y2.data(), fast.data(), "conv2d vs conv3d, {name}");
+        }
+    }
+}
