@@ -354,8 +354,46 @@ fn as_f32_mut<T: Element>(y: &mut [T]) -> Option<&mut [f32]> {
 /// of [`conv_forward`], and the transposed convolution's forward. `dx` must
 /// come in zeroed (a fresh `vec![0; n]`): the scatter accumulates into it.
 /// Parallel over `(b, input channel)` planes, so the col2im scatter never races.
-pub(super) fn conv_adjoint<T: Element>(g: &Geometry, dy: &[T], w: &[T], dx: &mut [T]) {
+///
+/// With `simd`, a stride-1 adjoint with at least 8 input channels runs on the
+/// AVX-512 forward kernel as the convolution it equals: `dx = conv(dy, w̃)`
+/// with `w̃[ci, o, κ] = w[o, ci, k − 1 − κ]` (flipped, channels swapped) and
+/// padding `k − 1 − p`.
+pub(super) fn conv_adjoint<T: Element>(g: &Geometry, dy: &[T], w: &[T], dx: &mut [T], simd: bool) {
     debug_assert!(dx.iter().all(|v| *v == T::zero()), "dx must be zeroed");
+    #[cfg(target_arch = "x86_64")]
+    if simd
+        && g.stride == [1; 3]
+        && (0..3).all(|a| g.padding[a] < g.kernel[a])
+        && g.c_in >= super::simd::MIN_C_OUT
+        && super::simd::available()
+    {
+        if let (Some(dy), Some(w), Some(dx)) = (as_f32(dy), as_f32(w), as_f32_mut(dx)) {
+            let k_vol = g.kernel_volume();
+            let mut flipped = vec![0.0f32; w.len()];
+            for o in 0..g.c_out {
+                for ci in 0..g.c_in {
+                    let src = &w[(o * g.c_in + ci) * k_vol..][..k_vol];
+                    let dst = &mut flipped[(ci * g.c_out + o) * k_vol..][..k_vol];
+                    for (d, s) in dst.iter_mut().zip(src.iter().rev()) {
+                        *d = *s;
+                    }
+                }
+            }
+            let adjoint = Geometry {
+                batch: g.batch,
+                c_in: g.c_out,
+                c_out: g.c_in,
+                input: g.output,
+                kernel: g.kernel,
+                stride: [1; 3],
+                padding: std::array::from_fn(|a| g.kernel[a] - 1 - g.padding[a]),
+                output: g.input,
+            };
+            return super::simd::forward_f32(&adjoint, dy, &flipped, dx);
+        }
+    }
+    let _ = simd;
     if g.c_out <= DIRECT_MAX_C_OUT {
         // same (b, c_in) parallelism as the GEMM path, so always direct
         return direct_adjoint(g, dy, w, dx);

@@ -48,7 +48,9 @@
 //! channels run forward on a direct register-blocked kernel instead (`simd.rs`:
 //! 8 output channels × 48 columns of accumulators, masked loads for the
 //! padding, no column buffer); [`ConvImpl::Portable`] forces the portable
-//! path above, its twin.
+//! path above, its twin. Stride-1 input gradients (and stride-1 transposed
+//! convs) with at least 8 input channels run on the same kernel, as the
+//! convolution of `dy` with the flipped, channel-swapped weight.
 //!
 //! The `naive_*` functions are direct loops straight from the formulas above;
 //! they are the oracle of the tests.
@@ -369,6 +371,7 @@ fn conv_nd_backward_input<T: Element, const N: usize>(
     weight: &Tensor<T>,
     p: &ConvParams<N>,
     d_out: &Tensor<T>,
+    imp: ConvImpl,
 ) -> Result<Tensor<T>> {
     let g = conv_geometry(op, x_shape, weight.shape(), p)?;
     check_same(
@@ -378,7 +381,13 @@ fn conv_nd_backward_input<T: Element, const N: usize>(
         &shape_of::<N>(g.batch, g.c_out, g.output),
     )?;
     let mut d_x = vec![T::zero(); g.batch * g.c_in * g.in_plane()];
-    kernels::conv_adjoint(&g, d_out.data(), weight.data(), &mut d_x);
+    kernels::conv_adjoint(
+        &g,
+        d_out.data(),
+        weight.data(),
+        &mut d_x,
+        imp == ConvImpl::Auto,
+    );
     Tensor::from_vec(x_shape, d_x)
 }
 
@@ -414,7 +423,7 @@ fn conv_transpose_nd<T: Element, const N: usize>(
     let g = conv_transpose_geometry(op, x.shape(), weight.shape(), p)?;
     check_bias(op, bias, g.c_in)?;
     let mut out = vec![T::zero(); g.batch * g.c_in * g.in_plane()];
-    kernels::conv_adjoint(&g, x.data(), weight.data(), &mut out);
+    kernels::conv_adjoint(&g, x.data(), weight.data(), &mut out, true);
     if let Some(b) = bias {
         kernels::add_bias(&mut out, b.data(), g.in_plane());
     }
@@ -466,7 +475,7 @@ fn conv_transpose_nd_backward_weight<T: Element, const N: usize>(
 macro_rules! conv_family {
     (
         $n:literal, $params:ident,
-        $fwd:ident, $fwd_with:ident, $bwd:ident, $bwd_in:ident, $bwd_w:ident,
+        $fwd:ident, $fwd_with:ident, $bwd:ident, $bwd_in:ident, $bwd_in_with:ident, $bwd_w:ident,
         $tfwd:ident, $tbwd:ident, $tbwd_in:ident, $tbwd_w:ident,
         $torch:literal, $torch_t:literal, $x:literal, $w:literal, $wt:literal
     ) => {
@@ -517,7 +526,18 @@ macro_rules! conv_family {
             params: &$params,
             d_out: &Tensor<T>,
         ) -> Result<Tensor<T>> {
-            conv_nd_backward_input::<T, $n>(stringify!($bwd_in), x_shape, weight, params, d_out)
+            conv_nd_backward_input::<T, $n>(stringify!($bwd_in), x_shape, weight, params, d_out, ConvImpl::Auto)
+        }
+
+        #[doc = concat!("[`", stringify!($bwd_in), "`] on the chosen kernel family ([`ConvImpl::Portable`]: the portable twin).")]
+        pub fn $bwd_in_with<T: Element>(
+            x_shape: &[usize],
+            weight: &Tensor<T>,
+            params: &$params,
+            d_out: &Tensor<T>,
+            imp: ConvImpl,
+        ) -> Result<Tensor<T>> {
+            conv_nd_backward_input::<T, $n>(stringify!($bwd_in), x_shape, weight, params, d_out, imp)
         }
 
         #[doc = concat!("Weight and bias gradients of [`", stringify!($fwd), "`]: `(dW = Σ dY·colᵀ, d_bias = Σ dY)`.")]
@@ -587,6 +607,7 @@ conv_family!(
     conv2d_with,
     conv2d_backward,
     conv2d_backward_input,
+    conv2d_backward_input_with,
     conv2d_backward_weight,
     conv_transpose2d,
     conv_transpose2d_backward,
@@ -606,6 +627,7 @@ conv_family!(
     conv3d_with,
     conv3d_backward,
     conv3d_backward_input,
+    conv3d_backward_input_with,
     conv3d_backward_weight,
     conv_transpose3d,
     conv_transpose3d_backward,

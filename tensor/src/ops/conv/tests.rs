@@ -309,6 +309,7 @@ fn simd_forward_matches_naive_and_portable() {
         ([1, 3, 4, 5, 10], 9, [3, 1, 3], [1, 1, 2], [1, 0, 1]),
         ([2, 2, 3, 3, 17], 24, [2, 3, 1], [1, 1, 1], [0, 1, 0]),
     ];
+    let mut differ = 0;
     for (i, &(shape, c_out, kernel, stride, padding)) in cases.iter().enumerate() {
         let x = random(&shape, 200 + i as u64, -1.0, 1.0);
         let w = random(
@@ -323,9 +324,16 @@ fn simd_forward_matches_naive_and_portable() {
         let (x32, w32, b32) = (x.cast::<f32>(), w.cast::<f32>(), b.cast::<f32>());
         let fast = conv3d_with(&x32, &w32, Some(&b32), &p, ConvImpl::Auto).unwrap();
         let twin = conv3d_with(&x32, &w32, Some(&b32), &p, ConvImpl::Portable).unwrap();
-        let name = format!("case {i} {shape:?} c_out {c_out} k {kernel:?} s {stride:?} p {padding:?}");
-        assert_close(&format!("simd vs f64, {name}"), &fast.cast::<f64>(), &expected, 1e-5);
+        let name =
+            format!("case {i} {shape:?} c_out {c_out} k {kernel:?} s {stride:?} p {padding:?}");
+        assert_close(
+            &format!("simd vs f64, {name}"),
+            &fast.cast::<f64>(),
+            &expected,
+            1e-5,
+        );
         assert_close(&format!("simd vs portable, {name}"), &fast, &twin, 1e-5);
+        differ += usize::from(fast.data() != twin.data());
         if shape[2] == 1 && kernel[0] == 1 && stride[0] == 1 && padding[0] == 0 {
             // the same case through the 2-D entry point
             let sq = |t: &Tensor<f32>| {
@@ -336,5 +344,78 @@ fn simd_forward_matches_naive_and_portable() {
             let y2 = conv2d(&sq(&x32), &sq(&w32), Some(&b32), &p2).unwrap();
             assert_eq!(y2.data(), fast.data(), "conv2d vs conv3d, {name}");
         }
+    }
+    // FMA rounding differs from the portable path's: proof that Auto took the SIMD kernel
+    #[cfg(target_arch = "x86_64")]
+    if super::simd::available() {
+        assert!(
+            differ > cases.len() / 2,
+            "Auto matched Portable bitwise in {} of {} cases",
+            cases.len() - differ,
+            cases.len()
+        );
+    }
+}
+
+/// Stride-1 input gradients and transposed convs with ≥ 8 input channels run
+/// on the SIMD forward kernel with the flipped, channel-swapped weight: against
+/// the f64 oracle and the portable twin (odd widths, padding 0–2, non-cubic
+/// kernels, partial channel blocks).
+#[test]
+fn simd_adjoint_matches_naive_and_portable() {
+    // (x [B, C_in, D, H, W], c_out, kernel, padding); stride 1
+    let cases: Vec<([usize; 5], usize, [usize; 3], [usize; 3])> = vec![
+        ([1, 8, 1, 9, 17], 8, [1, 3, 3], [0, 1, 1]),
+        ([2, 12, 1, 7, 50], 16, [1, 3, 3], [0, 0, 1]),
+        ([1, 19, 1, 11, 33], 4, [1, 5, 5], [0, 2, 2]),
+        ([2, 8, 4, 6, 20], 8, [3, 3, 3], [1, 1, 1]),
+        ([1, 16, 3, 5, 9], 32, [3, 1, 3], [1, 0, 2]),
+        ([1, 9, 2, 4, 5], 3, [2, 3, 1], [0, 1, 0]),
+    ];
+    let mut differ = 0;
+    for (i, &(shape, c_out, kernel, padding)) in cases.iter().enumerate() {
+        let p = Conv3dParams::new([1; 3], padding);
+        let x = random(&shape, 500 + i as u64, -1.0, 1.0);
+        let w = random(
+            &[c_out, shape[1], kernel[0], kernel[1], kernel[2]],
+            600 + i as u64,
+            -0.5,
+            0.5,
+        );
+        let y_shape = naive_conv3d(&x, &w, None, &p).unwrap().shape().to_vec();
+        let d_out = random(&y_shape, 700 + i as u64, -1.0, 1.0);
+        let (expected, _, _) = naive_conv3d_backward(&x, &w, &p, &d_out).unwrap();
+        let (w32, d32) = (w.cast::<f32>(), d_out.cast::<f32>());
+        let fast = conv3d_backward_input_with(&shape, &w32, &p, &d32, ConvImpl::Auto).unwrap();
+        let twin = conv3d_backward_input_with(&shape, &w32, &p, &d32, ConvImpl::Portable).unwrap();
+        let name = format!("case {i} {shape:?} c_out {c_out} k {kernel:?} p {padding:?}");
+        assert_close(
+            &format!("simd d_x vs f64, {name}"),
+            &fast.cast::<f64>(),
+            &expected,
+            1e-5,
+        );
+        assert_close(&format!("simd d_x vs portable, {name}"), &fast, &twin, 1e-5);
+        differ += usize::from(fast.data() != twin.data());
+        // the transposed conv with the same weight memory is the same adjoint
+        let wt = w32.clone();
+        let yt = conv_transpose3d(&d32, &wt, None, &p).unwrap();
+        assert_eq!(yt.data(), fast.data(), "conv_transpose3d vs d_x, {name}");
+        let expected_t = naive_conv_transpose3d(&d_out, &w, None, &p).unwrap();
+        assert_close(
+            &format!("simd transpose vs f64, {name}"),
+            &yt.cast::<f64>(),
+            &expected_t,
+            1e-5,
+        );
+    }
+    #[cfg(target_arch = "x86_64")]
+    if super::simd::available() {
+        assert!(
+            differ > cases.len() / 2,
+            "Auto matched Portable bitwise in {} of {} cases",
+            cases.len() - differ,
+            cases.len()
+        );
     }
 }
