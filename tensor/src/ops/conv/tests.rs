@@ -309,7 +309,6 @@ fn simd_forward_matches_naive_and_portable() {
         ([1, 3, 4, 5, 10], 9, [3, 1, 3], [1, 1, 2], [1, 0, 1]),
         ([2, 2, 3, 3, 17], 24, [2, 3, 1], [1, 1, 1], [0, 1, 0]),
     ];
-    let mut differ = 0;
     for (i, &(shape, c_out, kernel, stride, padding)) in cases.iter().enumerate() {
         let x = random(&shape, 200 + i as u64, -1.0, 1.0);
         let w = random(
@@ -333,7 +332,18 @@ fn simd_forward_matches_naive_and_portable() {
             1e-5,
         );
         assert_close(&format!("simd vs portable, {name}"), &fast, &twin, 1e-5);
-        differ += usize::from(fast.data() != twin.data());
+        // the kernel itself (Auto may legitimately match the portable GEMM
+        // bitwise: both are FMA chains in (ci, tap) order when k ≤ GEMM's k-block)
+        #[cfg(target_arch = "x86_64")]
+        if super::simd::available() {
+            let g = conv_geometry("simd", x32.shape(), w32.shape(), &p).unwrap();
+            let mut direct = vec![f32::NAN; fast.data().len()];
+            super::simd::forward_f32(&g, x32.data(), w32.data(), &mut direct);
+            let direct = Tensor::from_vec(fast.shape(), direct).unwrap();
+            let expected_nb = naive_conv3d(&x, &w, None, &p).unwrap();
+            let name = format!("simd kernel vs f64, {name}");
+            assert_close(&name, &direct.cast::<f64>(), &expected_nb, 1e-5);
+        }
         if shape[2] == 1 && kernel[0] == 1 && stride[0] == 1 && padding[0] == 0 {
             // the same case through the 2-D entry point
             let sq = |t: &Tensor<f32>| {
@@ -344,16 +354,6 @@ fn simd_forward_matches_naive_and_portable() {
             let y2 = conv2d(&sq(&x32), &sq(&w32), Some(&b32), &p2).unwrap();
             assert_eq!(y2.data(), fast.data(), "conv2d vs conv3d, {name}");
         }
-    }
-    // FMA rounding differs from the portable path's: proof that Auto took the SIMD kernel
-    #[cfg(target_arch = "x86_64")]
-    if super::simd::available() {
-        assert!(
-            differ > cases.len() / 2,
-            "Auto matched Portable bitwise in {} of {} cases",
-            cases.len() - differ,
-            cases.len()
-        );
     }
 }
 
