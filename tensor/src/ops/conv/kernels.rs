@@ -280,7 +280,13 @@ pub(super) fn conv_forward<T: Element>(g: &Geometry, x: &[T], w: &[T], y: &mut [
         return direct_forward(g, x, w, y);
     }
     #[cfg(target_arch = "x86_64")]
-    if simd && g.c_out >= super::simd::MIN_C_OUT && super::simd::available() {
+    // A 1×1 conv is a plain GEMM (no im2col) that matrixmultiply packs once;
+    // the direct kernel reuses nothing across taps there and measured slower.
+    if simd
+        && g.c_out >= super::simd::MIN_C_OUT
+        && g.kernel_volume() > 1
+        && super::simd::available()
+    {
         if let (Some(x), Some(w), Some(y)) = (as_f32(x), as_f32(w), as_f32_mut(y)) {
             return super::simd::forward_f32(g, x, w, y);
         }
@@ -364,6 +370,7 @@ pub(super) fn conv_adjoint<T: Element>(g: &Geometry, dy: &[T], w: &[T], dx: &mut
     #[cfg(target_arch = "x86_64")]
     if simd
         && g.stride == [1; 3]
+        && g.kernel_volume() > 1
         && (0..3).all(|a| g.padding[a] < g.kernel[a])
         && g.c_in >= super::simd::MIN_C_OUT
         && super::simd::available()

@@ -45,7 +45,7 @@
 //! so every tap reads a contiguous run.
 //!
 //! On x86-64 CPUs with AVX-512F, f32 convolutions with at least 8 output
-//! channels run forward on a direct register-blocked kernel instead (`simd.rs`:
+//! channels and more than one tap run forward on a direct register-blocked kernel instead (`simd.rs`:
 //! 8 output channels × 48 columns of accumulators, masked loads for the
 //! padding, no column buffer); [`ConvImpl::Portable`] forces the portable
 //! path above, its twin. Stride-1 input gradients (and stride-1 transposed
