@@ -232,6 +232,7 @@ unsafe fn tile_kernel(
         for t in taps {
             let wt = wc.add(t.tap * COB);
             let mut xv = [_mm512_setzero_ps(); NV];
+            #[allow(clippy::needless_range_loop)] // v indexes three arrays
             for v in 0..NV {
                 // masked-out lanes are not accessed, so the address may lie
                 // outside `x` for them (wrapping arithmetic, never dereferenced)

@@ -282,6 +282,11 @@ fn bad_arguments_are_errors() {
     assert!(conv2d(&x, &Tensor::zeros(&[0, 2, 3, 3]), None, &p).is_err());
 }
 
+/// (x [B, C, D, H, W], c_out, kernel, stride, padding)
+type SimdCase = ([usize; 5], usize, [usize; 3], [usize; 3], [usize; 3]);
+/// (x [B, C_in, D, H, W], c_out, kernel, padding), stride 1
+type AdjointCase = ([usize; 5], usize, [usize; 3], [usize; 3]);
+
 /// The AVX-512 direct kernel (`simd.rs`, taken for f32 with c_out ≥ 8 on a CPU
 /// with AVX-512F) against the f64 oracle and against its portable twin: 2-D and
 /// 3-D, partial channel blocks (12, 19), widths below, at and across the
@@ -295,7 +300,7 @@ fn simd_forward_matches_naive_and_portable() {
         eprintln!("no AVX-512F: Auto runs the portable path; the comparison still runs");
     }
     // (x [B, C, D, H, W], c_out, kernel, stride, padding)
-    let cases: Vec<([usize; 5], usize, [usize; 3], [usize; 3], [usize; 3])> = vec![
+    let cases: Vec<SimdCase> = vec![
         ([1, 3, 1, 9, 17], 8, [1, 3, 3], [1, 1, 1], [0, 1, 1]),
         ([2, 8, 1, 7, 50], 16, [1, 3, 3], [1, 1, 1], [0, 1, 1]),
         ([1, 4, 1, 11, 33], 12, [1, 5, 5], [1, 2, 2], [0, 2, 2]),
@@ -364,7 +369,7 @@ fn simd_forward_matches_naive_and_portable() {
 #[test]
 fn simd_adjoint_matches_naive_and_portable() {
     // (x [B, C_in, D, H, W], c_out, kernel, padding); stride 1
-    let cases: Vec<([usize; 5], usize, [usize; 3], [usize; 3])> = vec![
+    let cases: Vec<AdjointCase> = vec![
         ([1, 8, 1, 9, 17], 8, [1, 3, 3], [0, 1, 1]),
         ([2, 12, 1, 7, 50], 16, [1, 3, 3], [0, 0, 1]),
         ([1, 19, 1, 11, 33], 4, [1, 5, 5], [0, 2, 2]),
