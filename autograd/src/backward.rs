@@ -80,6 +80,7 @@ impl<T: Element> Var<T> {
                         continue; // does not lead to the output
                     };
                     let op_name = node.op.name();
+                    crate::tape::audit_backward(op_name, node_id, &d_out);
                     let wrap = |source: TensorError| AutogradError::Backward {
                         op: op_name,
                         node: Some(node_id),

@@ -29,7 +29,10 @@
 //!   after its VJP; leaves accumulate their gradient across calls
 //!   ([`Var::grad`], [`Var::zero_grad`]).
 //! - **Audit**: [`dump`] / [`Var::dump_graph`] print `#12 conv3d(#9,#11)
-//!   [1,8,8,32,40]`; [`AutogradError`] names the op, the shapes and the same ids.
+//!   [1,8,8,32,40]`; [`AutogradError`] names the op, the shapes and the same ids;
+//!   [`record_ops`] hands every op's output (and, in `backward`, every node's
+//!   output gradient) to a [`Recorder`], labelled by the [`scope`] /
+//!   [`module_scope`] stack (`lamvs audit`); off, each op reads one flag.
 //! - **Threads**: tapes are per thread (see [`tape`]); `Var` is `!Send`.
 //! - **Checking**: [`gradcheck`] compares `backward` with finite differences;
 //!   [`check_finite`] finds the op and node that first produced a NaN or an
@@ -46,5 +49,8 @@ mod var;
 
 pub use check::{check_finite, is_checking_finite, FiniteReport, NonFinite, Phase};
 pub use error::{AutogradError, OpFailure, Operand, Result};
-pub use tape::{dump, is_recording, no_grad, NoGradGuard, NodeId};
+pub use tape::{
+    dump, is_auditing, is_recording, module_scope, no_grad, probe, record_ops, scope, scope_with,
+    NoGradGuard, NodeId, OpEvent, Recorder, Scope, ScopeGuard, Values,
+};
 pub use var::Var;

@@ -17,7 +17,7 @@ use std::any::{Any, TypeId};
 use std::cell::{Cell, RefCell};
 use std::fmt;
 use std::rc::{Rc, Weak};
-use tensor::Element;
+use tensor::{Element, Tensor};
 
 /// The index of a node on its tape, printed `#12`. Ids are dense and in
 /// creation order, which is a topological order of the graph.
@@ -182,4 +182,230 @@ impl Drop for NoGradGuard {
     fn drop(&mut self) {
         RECORDING.with(|r| r.set(self.previous));
     }
+}
+
+// ---------------------------------------------------------------------------
+// Audit: step scopes and the op recorder
+// ---------------------------------------------------------------------------
+
+/// One entry of the scope stack: a paper step (`stage 2`, `source 3`) or a
+/// module under its official name (`feature.conv0.1`). `serial` tells two
+/// calls of the same module apart (a recorder sees where one call ends).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Scope {
+    pub serial: u64,
+    pub label: String,
+    /// `true` for a module scope (its last op is the module's output).
+    pub module: bool,
+}
+
+/// An op's output value as a recorder sees it (the element types are f32 and f64).
+#[derive(Debug, Clone, Copy)]
+pub enum Values<'a> {
+    F32(&'a Tensor<f32>),
+    F64(&'a Tensor<f64>),
+    /// Another element type: the recorder sees only the shape.
+    Other(&'a [usize]),
+}
+
+impl<'a> Values<'a> {
+    fn of<T: Element>(t: &'a Tensor<T>) -> Self {
+        let any: &dyn Any = t;
+        if let Some(t) = any.downcast_ref::<Tensor<f32>>() {
+            Values::F32(t)
+        } else if let Some(t) = any.downcast_ref::<Tensor<f64>>() {
+            Values::F64(t)
+        } else {
+            Values::Other(t.shape())
+        }
+    }
+}
+
+/// What a [`Recorder`] is told about one op.
+pub struct OpEvent<'a> {
+    pub phase: crate::check::Phase,
+    /// The op (`conv2d`, …), or a probe's label.
+    pub op: &'static str,
+    /// The op's tape node (recorded ops, and every backward event).
+    pub node: Option<NodeId>,
+    /// Forward: the addresses of the input values (a recorder maps them to
+    /// the records that produced them); empty for probes and backward.
+    pub input_addrs: &'a [usize],
+    pub input_shapes: &'a [Vec<usize>],
+    /// Forward: the output; backward: the gradient of the node's output.
+    pub value: Values<'a>,
+    /// Forward: the address of the output value.
+    pub addr: usize,
+    /// The scope stack, outermost first (empty in backward).
+    pub scopes: &'a [Scope],
+}
+
+/// Receives every op of this thread while installed by [`record_ops`].
+pub trait Recorder {
+    fn record(&mut self, event: &OpEvent<'_>);
+}
+
+thread_local! {
+    /// `true` while a recorder is installed: the only thing an op reads when
+    /// auditing is off.
+    static AUDITING: Cell<bool> = const { Cell::new(false) };
+    static RECORDER: RefCell<Option<Rc<RefCell<dyn Recorder>>>> = const { RefCell::new(None) };
+    static SCOPES: RefCell<Vec<Scope>> = const { RefCell::new(Vec::new()) };
+    static NEXT_SCOPE: Cell<u64> = const { Cell::new(0) };
+}
+
+/// `true` while [`record_ops`] runs on this thread.
+#[inline]
+pub fn is_auditing() -> bool {
+    AUDITING.with(|a| a.get())
+}
+
+/// Runs `f` with `recorder` receiving every op of this thread (forward
+/// results, probes, backward gradients), then removes it (also on panic).
+/// Nested calls replace the outer recorder for their duration.
+pub fn record_ops<R>(recorder: Rc<RefCell<dyn Recorder>>, f: impl FnOnce() -> R) -> R {
+    struct Restore(Option<Rc<RefCell<dyn Recorder>>>, bool);
+    impl Drop for Restore {
+        fn drop(&mut self) {
+            RECORDER.with(|r| *r.borrow_mut() = self.0.take());
+            AUDITING.with(|a| a.set(self.1));
+        }
+    }
+    let previous = RECORDER.with(|r| r.borrow_mut().replace(recorder));
+    let _restore = Restore(previous, AUDITING.with(|a| a.replace(true)));
+    f()
+}
+
+/// Pops the scope it pushed when dropped (a no-op when auditing was off).
+#[must_use = "the scope ends when the guard is dropped"]
+pub struct ScopeGuard {
+    depth: Option<usize>,
+}
+
+impl Drop for ScopeGuard {
+    fn drop(&mut self) {
+        if let Some(depth) = self.depth {
+            SCOPES.with(|s| s.borrow_mut().truncate(depth));
+        }
+    }
+}
+
+fn push_scope(label: String, module: bool) -> ScopeGuard {
+    let serial = NEXT_SCOPE.with(|n| n.replace(n.get() + 1));
+    let depth = SCOPES.with(|s| {
+        let mut s = s.borrow_mut();
+        s.push(Scope {
+            serial,
+            label,
+            module,
+        });
+        s.len() - 1
+    });
+    ScopeGuard { depth: Some(depth) }
+}
+
+/// A paper-step scope (`let _s = autograd::scope("softmax");`): every op
+/// until the guard drops carries the label. Without a recorder: one flag read.
+#[inline]
+pub fn scope(label: &'static str) -> ScopeGuard {
+    scope_with(|| label.to_string())
+}
+
+/// [`scope`] with a label built only while auditing (`|| format!("source {k}")`).
+#[inline]
+pub fn scope_with(label: impl FnOnce() -> String) -> ScopeGuard {
+    if !is_auditing() {
+        return ScopeGuard { depth: None };
+    }
+    push_scope(label(), false)
+}
+
+/// A module scope under the module's official name (`feature.conv0.1`).
+#[inline]
+pub fn module_scope(name: &str) -> ScopeGuard {
+    if !is_auditing() {
+        return ScopeGuard { depth: None };
+    }
+    push_scope(name.to_string(), true)
+}
+
+/// Reports a value computed outside the op wrappers (plain tensor code such
+/// as winner-take-all) to the recorder, as an op named `label`.
+#[inline]
+pub fn probe<T: Element>(label: &'static str, value: &Tensor<T>) {
+    if is_auditing() {
+        emit(crate::check::Phase::Forward, label, None, &[], &[], value, 0);
+    }
+}
+
+/// The hook in every op wrapper's result path.
+#[inline]
+pub(crate) fn audit_forward<T: Element>(
+    op: &'static str,
+    node: Option<NodeId>,
+    input_addrs: &[usize],
+    input_shapes: &[Vec<usize>],
+    value: &Rc<Tensor<T>>,
+) {
+    if is_auditing() {
+        let addr = Rc::as_ptr(value) as usize;
+        emit(
+            crate::check::Phase::Forward,
+            op,
+            node,
+            input_addrs,
+            input_shapes,
+            value,
+            addr,
+        );
+    }
+}
+
+/// The hook in `backward`: the gradient reaching node `node`'s output.
+#[inline]
+pub(crate) fn audit_backward<T: Element>(op: &'static str, node: NodeId, d_out: &Tensor<T>) {
+    if is_auditing() {
+        emit(
+            crate::check::Phase::Backward,
+            op,
+            Some(node),
+            &[],
+            &[],
+            d_out,
+            0,
+        );
+    }
+}
+
+fn emit<T: Element>(
+    phase: crate::check::Phase,
+    op: &'static str,
+    node: Option<NodeId>,
+    input_addrs: &[usize],
+    input_shapes: &[Vec<usize>],
+    value: &Tensor<T>,
+    addr: usize,
+) {
+    let Some(recorder) = RECORDER.with(|r| r.borrow().clone()) else {
+        return;
+    };
+    let scopes = SCOPES.with(|s| s.borrow().clone());
+    let event = OpEvent {
+        phase,
+        op,
+        node,
+        input_addrs,
+        input_shapes,
+        value: Values::of(value),
+        addr,
+        scopes: if phase == crate::check::Phase::Forward {
+            &scopes
+        } else {
+            &[]
+        },
+    };
+    // A recorder that records ops itself would re-enter: such ops are skipped.
+    if let Ok(mut r) = recorder.try_borrow_mut() {
+        r.record(&event);
+    };
 }

@@ -221,6 +221,8 @@ pub(crate) struct OpCtx<T: Element> {
     tape: Option<TapeRef<T>>,
     ids: Vec<Option<NodeId>>,
     shapes: Vec<Vec<usize>>,
+    /// While auditing: the input values' addresses (empty otherwise).
+    addrs: Vec<usize>,
 }
 
 impl<T: Element> OpCtx<T> {
@@ -229,6 +231,9 @@ impl<T: Element> OpCtx<T> {
     /// the tape (once per tape), and recorded inputs must be on the live tape.
     pub(crate) fn new(op: &'static str, inputs: &[&Var<T>]) -> Result<Self> {
         let shapes = inputs.iter().map(|v| v.shape().to_vec()).collect();
+        let addrs = crate::tape::is_auditing()
+            .then(|| inputs.iter().map(|v| Rc::as_ptr(&v.value) as usize).collect())
+            .unwrap_or_default();
         let needs_graph = is_recording() && inputs.iter().any(|v| v.requires_grad());
         if !needs_graph {
             return Ok(OpCtx {
@@ -236,6 +241,7 @@ impl<T: Element> OpCtx<T> {
                 tape: None,
                 ids: vec![None; inputs.len()],
                 shapes,
+                addrs,
             });
         }
         let mut tape: Option<TapeRef<T>> = None;
@@ -266,6 +272,7 @@ impl<T: Element> OpCtx<T> {
             tape: Some(tape),
             ids,
             shapes,
+            addrs,
         })
     }
 
@@ -305,6 +312,7 @@ impl<T: Element> OpCtx<T> {
     pub(crate) fn finish(self, value: Rc<Tensor<T>>, make_op: impl FnOnce() -> Op<T>) -> Var<T> {
         match self.tape {
             None => {
+                crate::tape::audit_forward(self.op, None, &self.addrs, &self.shapes, &value);
                 check::observe(Phase::Forward, &value, || {
                     let operands = operands(&self.ids, &self.shapes);
                     let line = format!(
@@ -329,6 +337,7 @@ impl<T: Element> OpCtx<T> {
             }
             Some(tape) => {
                 let id = tape.borrow_mut().push(make_op(), value.shape().to_vec());
+                crate::tape::audit_forward(self.op, Some(id), &self.addrs, &self.shapes, &value);
                 check::observe(Phase::Forward, &value, || Site {
                     op: self.op,
                     node: Some(id),

@@ -70,6 +70,7 @@ impl BatchNorm {
         x: &Var<T>,
         mode: Mode,
     ) -> Result<Var<T>> {
+        let _scope = autograd::module_scope(&self.prefix);
         let weight = vars.get(&self.name("weight"))?.clone();
         let bias = vars.get(&self.name("bias"))?.clone();
         let (mean_name, var_name) = (self.name("running_mean"), self.name("running_var"));

@@ -68,6 +68,7 @@ impl ConvBnRelu {
         x: &Var<T>,
         mode: Mode,
     ) -> Result<Var<T>> {
+        let _scope = autograd::module_scope(self.conv.prefix.trim_end_matches(".conv"));
         let y = self.conv.forward(vars, x)?;
         let y = self.bn.forward(vars, &y, mode)?;
         Ok(y.relu()?)

@@ -220,6 +220,7 @@ impl Conv {
 
     /// `y = conv(x, weight) (+ bias)`: `x [B, C_in, (D,) H, W]` → `[B, C_out, (D',) H', W']`.
     pub fn forward<T: Element>(&self, vars: &ParamVars<T>, x: &Var<T>) -> Result<Var<T>> {
+        let _scope = autograd::module_scope(&self.prefix);
         let weight = vars.get(&self.weight_name())?;
         let bias = if self.bias {
             Some(vars.get(&self.bias_name())?)

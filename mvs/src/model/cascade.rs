@@ -110,6 +110,7 @@ pub fn refined_hypotheses<T: Element>(
 /// * `n < n_t`: one, `[c_1 … c_n, c_1, …, c_1]` (first source repeated);
 /// * `n > n_t`: `Q = n − n_t + 1`, `X_q = [c_1 … c_{n_t−1}, c_{n_t+q}]`.
 pub fn fit_views<T: Element>(costs: &[Var<T>], n_t: usize) -> Result<Vec<Var<T>>> {
+    let _step = autograd::scope("view-preserved volume");
     let n = costs.len();
     if n == 0 || n_t == 0 {
         return Err(MvsError::invalid(

@@ -113,6 +113,7 @@ pub fn pairwise_cost<T: Element>(
                 })
                 .collect();
             let weight = vars.get(&g.weight_name())?; // [1, C, 3, 3, 3]
+            let _module = autograd::module_scope(&g.prefix);
             Ok(ref_feat.cost_volume(src_feat, &homographies, hyp, weight)?) // [B, 1, D, h, w]
         }
         CostPath::Composed => {

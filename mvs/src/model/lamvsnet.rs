@@ -354,6 +354,7 @@ impl<T: Element> LamvsNet<T> {
         // 1. Features: FeatureNet once per view (BN statistics per view).
         let mut features: Vec<[Var<T>; 3]> = Vec::with_capacity(n);
         for v in 0..n {
+            let _step = autograd::scope_with(|| format!("features view {v}"));
             let image = Var::constant(inputs.view_images(v)?); // [B, 3, H, W]
             features.push(self.feature.forward(vars, &image, mode)?); // 3 × [B, C_s, h_s, w_s]
         }
@@ -361,6 +362,7 @@ impl<T: Element> LamvsNet<T> {
         let delta = base_interval(&inputs.depth_values)?;
         let mut stages: Vec<StageOutput<T>> = Vec::with_capacity(3);
         for s in 0..3 {
+            let _step = autograd::scope_with(|| format!("stage {}", s + 1));
             let (h, w) = (height / STAGE_SCALE[s], width / STAGE_SCALE[s]);
             let ndepth = self.config.ndepths[s];
             // 3. Hypotheses: stage 1 over the whole list, later stages around
@@ -372,6 +374,7 @@ impl<T: Element> LamvsNet<T> {
                     refined_hypotheses(&prev.depth, ndepth, iv, h, w)? // [B, D, h, w]
                 }
             };
+            autograd::probe("hypotheses", &hyp); // [B, D, h, w]
             // 4. Cost volume(s) for the regulariser.
             let poses = source_poses(&relative_projections(&inputs.proj[s])?, b, n);
             let ref_feat = &features[0][s]; // [B, C, h, w]
@@ -379,6 +382,7 @@ impl<T: Element> LamvsNet<T> {
                 Some(agg) => {
                     let mut costs = Vec::with_capacity(n - 1);
                     for v in 1..n {
+                        let _step = autograd::scope_with(|| format!("pairwise cost source {v}"));
                         let c = pairwise_cost(
                             agg.conv(s),
                             vars,
@@ -435,6 +439,7 @@ impl<T: Element> LamvsNet<T> {
         let (logits, prob, depth, confidence) = if q == 1 {
             // Softmax as exp(log_softmax), like the reference's single-pass head.
             let logits = reg.forward(vars, &volumes[0], mode)?; // [B, 1, D, h, w]
+            let _step = autograd::scope("softmax");
             let prob = logits.reshape(&[b, d, h, w])?.log_softmax(1)?.exp()?; // [B, D, h, w]
             let (depth, conf) = winner_take_all(prob.value(), hyp)?; // [B, h, w] each
             (logits, prob, depth, conf)
@@ -447,6 +452,7 @@ impl<T: Element> LamvsNet<T> {
                 let refs: Vec<&Var<T>> = volumes.iter().collect();
                 let stacked = Var::concat(&refs, 0)?; // [Q·B, N_t − 1, D, h, w]
                 let logits = reg.forward(vars, &stacked, mode)?; // [Q·B, 1, D, h, w]
+                let _step = autograd::scope("softmax");
                 let prob = logits.reshape(&[q * b, d, h, w])?.softmax(1)?; // [Q·B, D, h, w]
                 (logits, prob)
             } else {
@@ -454,6 +460,7 @@ impl<T: Element> LamvsNet<T> {
                 let mut all_probs = Vec::with_capacity(q);
                 for vol in volumes {
                     let logits = reg.forward(vars, vol, mode)?; // [B, 1, D, h, w]
+                    let _step = autograd::scope("softmax");
                     all_probs.push(logits.reshape(&[b, d, h, w])?.softmax(1)?); // [B, D, h, w]
                     all_logits.push(logits);
                 }
@@ -466,6 +473,9 @@ impl<T: Element> LamvsNet<T> {
             let (depth, conf) = select_most_confident(&per_pass)?;
             (logits, prob, depth, conf)
         };
+        let _step = autograd::scope("regression");
+        autograd::probe("wta_depth", &depth); // [B, h, w]
+        autograd::probe("confidence", &confidence); // [B, h, w]
         if let Some(c) = collect {
             let vols: Vec<&Tensor<T>> = volumes.iter().map(|v| v.value()).collect();
             c.cost.push(concat(&vols, 0)?); // [Q·B, C_in, D, h, w]

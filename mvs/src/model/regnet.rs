@@ -74,6 +74,7 @@ impl CostRegNet {
         x: &Var<T>,
         mode: Mode,
     ) -> Result<Var<T>> {
+        let _step = autograd::scope("CostRegNet");
         // 1. Encoder.
         let a0 = self.conv0.forward(vars, x, mode)?; // [B, 8, D, h, w]
         let a2 = self.conv1.forward(vars, &a0, mode)?; // [B, 16, D/2, h/2, w/2]
