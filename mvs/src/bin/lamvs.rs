@@ -44,6 +44,15 @@ enum Command {
     /// from the reference outputs the case holds. Exit status 0: all within
     /// tolerance; 1: a tolerance is exceeded; 2: the case is unreadable.
     Forward(mvs::cli::forward::ForwardArgs),
+    /// Record every op of one run: paper step, shapes, statistics, content hash.
+    ///
+    /// Runs a golden case or one view of a test-layout scene (eval mode, or
+    /// --backward: train mode + loss + backward) and writes OUT/trace.jsonl and
+    /// an aligned table OUT/trace.txt; --f64 adds the float64 twin run and the
+    /// per-op float32 error; --dump writes matching tensors as .npy; --pictures
+    /// draws what each step holds at one pixel; --compare A B finds the first
+    /// op where two traces differ (exit 1) or reports agreement (exit 0).
+    Audit(mvs::cli::audit::AuditArgs),
     /// The shipped model reconstructs a synthetic scene and the Middlebury temple.
     ///
     /// Uses the embedded models/lamvsnet_synth.safetensors (or --model): ray-casts
@@ -329,6 +338,7 @@ fn main() -> ExitCode {
     let result = match cli.command {
         Command::Synth(args) => synth(args),
         Command::Forward(args) => return mvs::cli::forward::run(&args),
+        Command::Audit(args) => return mvs::cli::audit::run(&args),
         Command::Demo(args) => mvs::cli::demo::run(&args),
         Command::Bench(args) => return mvs::cli::bench::run(&args),
         Command::Train(args) => mvs::cli::train::run(&args),

@@ -1,6 +1,7 @@
 //! Subcommands of the `lamvs` binary that live in the library (so tests and
 //! other tools can call them): argument structs (clap) and their runners.
 
+pub mod audit;
 pub mod bench;
 pub mod demo;
 pub mod eval;

@@ -233,6 +233,14 @@ fn smooth(points: &[(f64, f64)]) -> Vec<(f64, f64)> {
     out
 }
 
+/// One panel of `series` on a `width × height` white picture (log y if
+/// `log_y`), axes with the range's end values as tick labels.
+pub fn plot(width: usize, height: usize, series: &[Series], log_y: bool) -> Picture {
+    let mut canvas = Canvas::new(height, width);
+    panel(&mut canvas, 0, 0, width as i64, height as i64, series, log_y, None);
+    canvas.pic
+}
+
 /// The four panels as a picture, from the run's `train.jsonl` / `val.jsonl`.
 pub fn draw_curves(train: &[Map<String, Value>], val: &[Map<String, Value>]) -> Picture {
     let (w, h) = (480i64, 300i64);
