@@ -334,7 +334,15 @@ pub fn module_scope(name: &str) -> ScopeGuard {
 #[inline]
 pub fn probe<T: Element>(label: &'static str, value: &Tensor<T>) {
     if is_auditing() {
-        emit(crate::check::Phase::Forward, label, None, &[], &[], value, 0);
+        emit(
+            crate::check::Phase::Forward,
+            label,
+            None,
+            &[],
+            &[],
+            value,
+            0,
+        );
     }
 }
 

@@ -232,7 +232,12 @@ impl<T: Element> OpCtx<T> {
     pub(crate) fn new(op: &'static str, inputs: &[&Var<T>]) -> Result<Self> {
         let shapes = inputs.iter().map(|v| v.shape().to_vec()).collect();
         let addrs = crate::tape::is_auditing()
-            .then(|| inputs.iter().map(|v| Rc::as_ptr(&v.value) as usize).collect())
+            .then(|| {
+                inputs
+                    .iter()
+                    .map(|v| Rc::as_ptr(&v.value) as usize)
+                    .collect()
+            })
             .unwrap_or_default();
         let needs_graph = is_recording() && inputs.iter().any(|v| v.requires_grad());
         if !needs_graph {

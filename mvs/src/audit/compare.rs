@@ -122,8 +122,7 @@ fn point_differs(a: &Record, b: &Record, tol: f64, same_op: bool) -> Option<Stri
 /// Lines up `a` and `b` (module granularity if either trace is) and
 /// returns the first point that differs beyond `tol`.
 pub fn compare_traces(a: &Trace, b: &Trace, tol: f64) -> Comparison {
-    let module =
-        a.header.granularity == "module" || b.header.granularity == "module";
+    let module = a.header.granularity == "module" || b.header.granularity == "module";
     let (pa, pb): (Vec<(String, Record)>, Vec<(String, Record)>) = if module {
         (module_points(a), module_points(b))
     } else {

@@ -106,10 +106,14 @@ pub fn write_pictures(
             format!("({row}, {col}) is outside the {height}x{width} input"),
         ));
     }
-    std::fs::create_dir_all(dir).map_err(|e| MvsError::io(dir, "creating the pictures folder", e))?;
+    std::fs::create_dir_all(dir)
+        .map_err(|e| MvsError::io(dir, "creating the pictures folder", e))?;
     let out = autograd::no_grad(|| net.forward_with_intermediates(inputs, Mode::Eval))?;
     let Some(inter) = &out.intermediates else {
-        return Err(MvsError::invalid("pictures", "the run kept no intermediates"));
+        return Err(MvsError::invalid(
+            "pictures",
+            "the run kept no intermediates",
+        ));
     };
     let mut written = Vec::new();
     let mut save = |name: String, pic: Picture| -> Result<()> {
@@ -159,7 +163,12 @@ pub fn write_pictures(
             .map(|j| Series {
                 colour: SOURCE_COLOURS[j % SOURCE_COLOURS.len()],
                 points: (0..d)
-                    .map(|i| (hyp[i], vol.data()[j * vplane + i * plane + r * w + c] as f64))
+                    .map(|i| {
+                        (
+                            hyp[i],
+                            vol.data()[j * vplane + i * plane + r * w + c] as f64,
+                        )
+                    })
                     .collect(),
             })
             .collect();
@@ -168,7 +177,10 @@ pub fn write_pictures(
             let line = vertical(g as f64, &series, [0, 0, 0]);
             series.push(line);
         }
-        save(format!("cost_stage{}.png", s + 1), plot(600, 240, &series, false))?;
+        save(
+            format!("cost_stage{}.png", s + 1),
+            plot(600, 240, &series, false),
+        )?;
         // View-preserved volume: per channel the D × w slice along row r.
         let tiles = (0..cin)
             .map(|j| {
@@ -198,7 +210,10 @@ pub fn write_pictures(
             let line = vertical(g as f64, &series, [0, 0, 0]);
             series.push(line);
         }
-        save(format!("prob_stage{}.png", s + 1), plot(600, 240, &series, false))?;
+        save(
+            format!("prob_stage{}.png", s + 1),
+            plot(600, 240, &series, false),
+        )?;
         all_probs.push(curve);
         save(
             format!("depth_stage{}.png", s + 1),
@@ -213,7 +228,10 @@ pub fn write_pictures(
         let line = vertical(g as f64, &all_probs, [0, 0, 0]);
         all_probs.push(line);
     }
-    save("prob_all_stages.png".into(), plot(900, 300, &all_probs, false))?;
+    save(
+        "prob_all_stages.png".into(),
+        plot(900, 300, &all_probs, false),
+    )?;
     Ok(written)
 }
 

@@ -41,7 +41,11 @@ fn header<T: Element>(spec: &AuditSpec) -> Header {
             "{}, {} mode{}, {}",
             spec.what,
             if spec.backward { "train" } else { "eval" },
-            if spec.backward { " + loss + backward" } else { "" },
+            if spec.backward {
+                " + loss + backward"
+            } else {
+                ""
+            },
             T::NAME
         ),
     }

@@ -192,8 +192,7 @@ pub fn glob_match(pattern: &str, text: &str) -> bool {
         return pattern == text;
     }
     let (first, last) = (parts[0], parts[parts.len() - 1]);
-    if !text.starts_with(first) || text.len() < first.len() + last.len() || !text.ends_with(last)
-    {
+    if !text.starts_with(first) || text.len() < first.len() + last.len() || !text.ends_with(last) {
         return false;
     }
     let mut rest = &text[first.len()..text.len() - last.len()];
@@ -291,7 +290,13 @@ impl TraceRecorder {
         }
         let safe: String = name
             .chars()
-            .map(|c| if c.is_ascii_alphanumeric() || c == '.' { c } else { '_' })
+            .map(|c| {
+                if c.is_ascii_alphanumeric() || c == '.' {
+                    c
+                } else {
+                    '_'
+                }
+            })
             .collect();
         let path = spec.dir.join(format!("{id:05}_{safe}.npy"));
         let written = match values {
@@ -400,7 +405,11 @@ impl Recorder for TraceRecorder {
         };
         let (stats, hash, dtype) = tensor_stats(event.value);
         let (f64_rel, f64_max_abs) = self.link_value(event.op, event.value);
-        let name = format!("{}/{step}/{}", if forward { "fwd" } else { "bwd" }, event.op);
+        let name = format!(
+            "{}/{step}/{}",
+            if forward { "fwd" } else { "bwd" },
+            event.op
+        );
         self.dump_value(id, &name, event.value);
         if forward {
             if event.addr != 0 {
@@ -452,9 +461,16 @@ impl Trace {
     pub fn read_jsonl(path: &Path) -> Result<Trace> {
         let text = std::fs::read_to_string(path)
             .map_err(|e| MvsError::io(path, "reading the trace", e))?;
-        let mut lines = text.lines().enumerate().filter(|(_, l)| !l.trim().is_empty());
+        let mut lines = text
+            .lines()
+            .enumerate()
+            .filter(|(_, l)| !l.trim().is_empty());
         let Some((_, first)) = lines.next() else {
-            return Err(MvsError::parse(path, "line 1", "an empty file; expected a trace"));
+            return Err(MvsError::parse(
+                path,
+                "line 1",
+                "an empty file; expected a trace",
+            ));
         };
         let header: Header = serde_json::from_str(first).map_err(|e| {
             MvsError::parse(path, "line 1", format!("expected the trace header: {e}"))
@@ -579,8 +595,8 @@ mod tests {
 
     #[test]
     fn stats_count_non_finite_and_skip_them() {
-        let t = Tensor::<f32>::from_vec(&[5], vec![1.0, 3.0, f32::NAN, f32::INFINITY, -1.0])
-            .unwrap();
+        let t =
+            Tensor::<f32>::from_vec(&[5], vec![1.0, 3.0, f32::NAN, f32::INFINITY, -1.0]).unwrap();
         let s = stats_of(&t);
         assert_eq!((s.numel, s.nan, s.inf), (5, 1, 1));
         assert_eq!((s.min, s.max, s.mean), (Some(-1.0), Some(3.0), Some(1.0)));

@@ -192,11 +192,24 @@ fn run_inner(args: &AuditArgs) -> Result<bool> {
     if let Some(paths) = &args.compare {
         let (a, b) = (Trace::read_jsonl(&paths[0])?, Trace::read_jsonl(&paths[1])?);
         if !(args.tol >= 0.0 && args.tol.is_finite()) {
-            return Err(MvsError::invalid("tol", format!("need >= 0, got {}", args.tol)));
+            return Err(MvsError::invalid(
+                "tol",
+                format!("need >= 0, got {}", args.tol),
+            ));
         }
         let cmp = compare_traces(&a, &b, args.tol);
-        println!("A = {} ({}: {})", paths[0].display(), a.header.source, a.header.what);
-        println!("B = {} ({}: {})", paths[1].display(), b.header.source, b.header.what);
+        println!(
+            "A = {} ({}: {})",
+            paths[0].display(),
+            a.header.source,
+            a.header.what
+        );
+        println!(
+            "B = {} ({}: {})",
+            paths[1].display(),
+            b.header.source,
+            b.header.what
+        );
         print!("{cmp}");
         return Ok(cmp.agrees());
     }
@@ -230,7 +243,11 @@ fn run_inner(args: &AuditArgs) -> Result<bool> {
         )?;
         bar.inc(1);
     }
-    bar.set_message(if args.f64 { "record f32 + f64" } else { "record" });
+    bar.set_message(if args.f64 {
+        "record f32 + f64"
+    } else {
+        "record"
+    });
     let spec = AuditSpec {
         backward: args.backward,
         dump: args.dump.as_ref().map(|p| DumpSpec {
@@ -244,7 +261,10 @@ fn run_inner(args: &AuditArgs) -> Result<bool> {
         let (run, t64) = record_with_f64(&mut loaded.net, &loaded.inputs, targets, &spec)?;
         (run, Some(t64))
     } else {
-        (record_run(&mut loaded.net, &loaded.inputs, targets, &spec)?, None)
+        (
+            record_run(&mut loaded.net, &loaded.inputs, targets, &spec)?,
+            None,
+        )
     };
     bar.inc(1);
     let mut written = vec![args.out.join("trace.jsonl"), args.out.join("trace.txt")];
@@ -263,7 +283,12 @@ fn run_inner(args: &AuditArgs) -> Result<bool> {
     }
     written.extend(pictures);
     bar.finish_and_clear();
-    let forward = run.trace.records.iter().filter(|r| r.pass == "forward").count();
+    let forward = run
+        .trace
+        .records
+        .iter()
+        .filter(|r| r.pass == "forward")
+        .count();
     let non_finite = run
         .trace
         .records
@@ -284,7 +309,11 @@ fn run_inner(args: &AuditArgs) -> Result<bool> {
         );
     }
     if !run.dumped.is_empty() {
-        println!("dumped {} tensors into {}", run.dumped.len(), args.out.join("dump").display());
+        println!(
+            "dumped {} tensors into {}",
+            run.dumped.len(),
+            args.out.join("dump").display()
+        );
     }
     let names: Vec<String> = written.iter().map(|p| p.display().to_string()).collect();
     println!("wrote {}", names.join(", "));

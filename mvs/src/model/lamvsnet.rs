@@ -375,7 +375,7 @@ impl<T: Element> LamvsNet<T> {
                 }
             };
             autograd::probe("hypotheses", &hyp); // [B, D, h, w]
-            // 4. Cost volume(s) for the regulariser.
+                                                 // 4. Cost volume(s) for the regulariser.
             let poses = source_poses(&relative_projections(&inputs.proj[s])?, b, n);
             let ref_feat = &features[0][s]; // [B, C, h, w]
             let volumes = match &self.cost_aggregation {

@@ -237,7 +237,16 @@ fn smooth(points: &[(f64, f64)]) -> Vec<(f64, f64)> {
 /// `log_y`), axes with the range's end values as tick labels.
 pub fn plot(width: usize, height: usize, series: &[Series], log_y: bool) -> Picture {
     let mut canvas = Canvas::new(height, width);
-    panel(&mut canvas, 0, 0, width as i64, height as i64, series, log_y, None);
+    panel(
+        &mut canvas,
+        0,
+        0,
+        width as i64,
+        height as i64,
+        series,
+        log_y,
+        None,
+    );
     canvas.pic
 }
 
