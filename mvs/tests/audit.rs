@@ -54,7 +54,7 @@ fn lamvs_matches_pytorch_module_by_module_and_finds_a_perturbed_weight() {
     let cmp = compare_traces(&ours, &torch, 1e-4);
     assert_eq!(cmp.granularity, Granularity::Module);
     assert!(cmp.agrees(), "{cmp}");
-    // 5 views × 25 FeatureNet modules, 3 stages × (4 pairwise convs + 31 U-Net modules).
+    // 5 views × 29 FeatureNet modules, 3 stages × (4 pairwise convs + 31 U-Net modules).
     assert_eq!((cmp.agreed, cmp.len_a, cmp.len_b), (250, 250, 250));
     // The same run is bit-identical op by op (tol 0 compares hashes).
     let again = eval_trace(&mut net, &case);
@@ -72,7 +72,7 @@ fn lamvs_matches_pytorch_module_by_module_and_finds_a_perturbed_weight() {
     let cmp = compare_traces(&perturbed, &torch, 1e-4);
     let first = cmp.first.as_ref().expect("the perturbation is seen");
     assert_eq!(first.name, "cost_regularization.1.conv3.conv#0", "{cmp}");
-    assert_eq!(first.index, cmp.agreed);
+    assert_eq!((first.index, cmp.agreed), (193, 193)); // 145 + 35 + 4 + 9 before it
     let record = first.a.as_ref().unwrap();
     assert_eq!(record.op, "conv3d");
     assert!(
