@@ -209,7 +209,8 @@ pub enum Values<'a> {
 }
 
 impl<'a> Values<'a> {
-    fn of<T: Element>(t: &'a Tensor<T>) -> Self {
+    /// The view of a tensor of any element type.
+    pub fn of<T: Element>(t: &'a Tensor<T>) -> Self {
         let any: &dyn Any = t;
         if let Some(t) = any.downcast_ref::<Tensor<f32>>() {
             Values::F32(t)

@@ -12,7 +12,7 @@
 //!   ground-truth depth as a black vertical line when the input has one;
 //! * `volume_stage{s}.png`: the view-preserved volume's channels (one per
 //!   source), each the `D × w` slice along the pixel's row (rows = hypotheses
-//!   near to far), stacked top to bottom;
+//!   near to far), stacked top to bottom, enlarged to at least 48 × 160 pixels;
 //! * `prob_stage{s}.png`: the probability over the hypotheses at the pixel
 //!   (x spans exactly the stage's hypothesis range), GT line as above;
 //! * `depth_stage{s}.png`, `confidence_stage{s}.png`: the stage's maps
@@ -63,6 +63,22 @@ fn grid(tiles: &[Picture], per_row: usize) -> Result<Picture> {
         }
     }
     Ok(Picture { height, width, rgb })
+}
+
+/// Each pixel repeated `fy` times down and `fx` times across (nearest).
+fn enlarge(p: Picture, fy: usize, fx: usize) -> Picture {
+    if fy <= 1 && fx <= 1 {
+        return p;
+    }
+    let (height, width) = (p.height * fy, p.width * fx);
+    let mut rgb = Vec::with_capacity(height * width * 3);
+    for y in 0..height {
+        for x in 0..width {
+            let at = 3 * ((y / fy) * p.width + x / fx);
+            rgb.extend_from_slice(&p.rgb[at..at + 3]);
+        }
+    }
+    Picture { height, width, rgb }
 }
 
 /// A `[h, w]` slice in colour over its own finite range.
@@ -190,7 +206,12 @@ pub fn write_pictures(
                         vol.data()[at..at + w].to_vec()
                     })
                     .collect();
-                auto_map(slice, d, w)
+                // Small slices (few hypotheses, coarse stages) enlarged to be seen.
+                Ok(enlarge(
+                    auto_map(slice, d, w)?,
+                    48usize.div_ceil(d),
+                    160usize.div_ceil(w),
+                ))
             })
             .collect::<Result<Vec<_>>>()?;
         save(format!("volume_stage{}.png", s + 1), grid(&tiles, 1)?)?;

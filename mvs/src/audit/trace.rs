@@ -560,15 +560,7 @@ impl Trace {
 
 /// Statistics of a plain tensor (pictures, tests).
 pub fn stats_of<T: Element>(t: &Tensor<T>) -> Stats {
-    let any: &dyn std::any::Any = t;
-    let values = if let Some(t) = any.downcast_ref::<Tensor<f32>>() {
-        Values::F32(t)
-    } else if let Some(t) = any.downcast_ref::<Tensor<f64>>() {
-        Values::F64(t)
-    } else {
-        Values::Other(t.shape())
-    };
-    tensor_stats(values).0
+    tensor_stats(Values::of(t)).0
 }
 
 #[cfg(test)]
