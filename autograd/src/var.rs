@@ -231,14 +231,14 @@ impl<T: Element> OpCtx<T> {
     /// the tape (once per tape), and recorded inputs must be on the live tape.
     pub(crate) fn new(op: &'static str, inputs: &[&Var<T>]) -> Result<Self> {
         let shapes = inputs.iter().map(|v| v.shape().to_vec()).collect();
-        let addrs = crate::tape::is_auditing()
-            .then(|| {
-                inputs
-                    .iter()
-                    .map(|v| Rc::as_ptr(&v.value) as usize)
-                    .collect()
-            })
-            .unwrap_or_default();
+        let addrs = if crate::tape::is_auditing() {
+            inputs
+                .iter()
+                .map(|v| Rc::as_ptr(&v.value) as usize)
+                .collect()
+        } else {
+            Vec::new()
+        };
         let needs_graph = is_recording() && inputs.iter().any(|v| v.requires_grad());
         if !needs_graph {
             return Ok(OpCtx {

@@ -55,8 +55,11 @@ impl Comparison {
     }
 }
 
+/// Named points of a trace, in order.
+type Points = Vec<(String, Record)>;
+
 /// The forward records that end a module, each named `name#k` (k-th call).
-fn module_points(trace: &Trace) -> Vec<(String, Record)> {
+fn module_points(trace: &Trace) -> Points {
     let mut calls: std::collections::HashMap<String, usize> = Default::default();
     let mut out = Vec::new();
     for r in trace.records.iter().filter(|r| r.pass == "forward") {
@@ -123,7 +126,7 @@ fn point_differs(a: &Record, b: &Record, tol: f64, same_op: bool) -> Option<Stri
 /// returns the first point that differs beyond `tol`.
 pub fn compare_traces(a: &Trace, b: &Trace, tol: f64) -> Comparison {
     let module = a.header.granularity == "module" || b.header.granularity == "module";
-    let (pa, pb): (Vec<(String, Record)>, Vec<(String, Record)>) = if module {
+    let (pa, pb): (Points, Points) = if module {
         (module_points(a), module_points(b))
     } else {
         let named = |t: &Trace| {
