@@ -98,6 +98,7 @@ fn step<T: Element>(
     grads: &mut [Option<Tensor<T>>],
 ) -> Result<()> {
     let op_name = node.op.name();
+    crate::tape::audit_backward(op_name, node_id, &d_out);
     let wrap = |source: TensorError| AutogradError::Backward {
         op: op_name,
         node: Some(node_id),

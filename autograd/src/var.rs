@@ -221,6 +221,8 @@ pub(crate) struct OpCtx<T: Element> {
     tape: Option<TapeRef<T>>,
     ids: Vec<Option<NodeId>>,
     shapes: Vec<Vec<usize>>,
+    /// While auditing: the input values' addresses (empty otherwise).
+    addrs: Vec<usize>,
 }
 
 impl<T: Element> OpCtx<T> {
@@ -229,6 +231,14 @@ impl<T: Element> OpCtx<T> {
     /// the tape (once per tape), and recorded inputs must be on the live tape.
     pub(crate) fn new(op: &'static str, inputs: &[&Var<T>]) -> Result<Self> {
         let shapes = inputs.iter().map(|v| v.shape().to_vec()).collect();
+        let addrs = if crate::tape::is_auditing() {
+            inputs
+                .iter()
+                .map(|v| Rc::as_ptr(&v.value) as usize)
+                .collect()
+        } else {
+            Vec::new()
+        };
         let needs_graph = is_recording() && inputs.iter().any(|v| v.requires_grad());
         if !needs_graph {
             return Ok(OpCtx {
@@ -236,6 +246,7 @@ impl<T: Element> OpCtx<T> {
                 tape: None,
                 ids: vec![None; inputs.len()],
                 shapes,
+                addrs,
             });
         }
         let mut tape: Option<TapeRef<T>> = None;
@@ -266,6 +277,7 @@ impl<T: Element> OpCtx<T> {
             tape: Some(tape),
             ids,
             shapes,
+            addrs,
         })
     }
 
@@ -305,6 +317,7 @@ impl<T: Element> OpCtx<T> {
     ) -> Var<T> {
         match self.tape {
             None => {
+                crate::tape::audit_forward(self.op, None, &self.addrs, &self.shapes, &value);
                 check::observe(Phase::Forward, &value, || {
                     let operands = operands(&self.ids, &self.shapes);
                     let line = format!(
@@ -330,6 +343,7 @@ impl<T: Element> OpCtx<T> {
             Some(tape) => {
                 let op = Op::new(self.op, self.ids.clone(), save().into());
                 let id = tape.borrow_mut().push(op, value.shape().to_vec());
+                crate::tape::audit_forward(self.op, Some(id), &self.addrs, &self.shapes, &value);
                 check::observe(Phase::Forward, &value, || Site {
                     op: self.op,
                     node: Some(id),

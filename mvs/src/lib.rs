@@ -18,6 +18,7 @@
 #![forbid(unsafe_code)]
 
 pub mod analyze;
+pub mod audit;
 #[cfg(feature = "cli")]
 pub mod cli;
 pub mod data;

@@ -2,6 +2,7 @@
 //! other tools can call them): argument structs (clap) and their runners.
 
 pub mod analyze;
+pub mod audit;
 pub mod bench;
 pub mod demo;
 pub mod eval;
