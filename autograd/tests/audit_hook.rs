@@ -10,8 +10,11 @@ use autograd::{
 };
 use tensor::Tensor;
 
+/// One recorded event: phase, op, scope path, output shape, first value.
+type Event = (Phase, &'static str, Vec<String>, Vec<usize>, f64);
+
 #[derive(Default)]
-struct Seen(Vec<(Phase, &'static str, Vec<String>, Vec<usize>, f64)>);
+struct Seen(Vec<Event>);
 
 impl Recorder for Seen {
     fn record(&mut self, e: &OpEvent<'_>) {

@@ -69,7 +69,11 @@ impl Similarity {
         };
         let sv = svd.singular_values;
         // Rank < 2 (all points on a line or one point): R is not determined.
-        if var_x.is_nan() || var_x <= 0.0 || sv[1].is_nan() || sv[1] <= 1e-12 * sv[0].max(f64::MIN_POSITIVE) {
+        if var_x.is_nan()
+            || var_x <= 0.0
+            || sv[1].is_nan()
+            || sv[1] <= 1e-12 * sv[0].max(f64::MIN_POSITIVE)
+        {
             return Err(MvsError::invalid(
                 "similarity fit",
                 "the points are collinear or coincide: the rotation is not determined",
