@@ -3,7 +3,7 @@
 
 use autograd::gradcheck::{gradcheck, GradcheckConfig};
 use autograd::Var;
-use layers::modules::{BatchNorm, Conv, ConvBnRelu, Mode, ParamVars};
+use layers::modules::{BatchNorm, Conv, ConvBnRelu, ConvConfig, Mode, ParamVars};
 use layers::{Init, Params};
 use mvs::model::camera::RelativeProjection;
 use mvs::model::cost::{pairwise_cost, CostPath};
@@ -34,14 +34,14 @@ fn check_module(
     x: Tensor<f64>,
     forward: impl Fn(&mut ParamVars<f64>, &Var<f64>) -> layers::Result<Var<f64>>,
 ) {
-    let names: Vec<String> = params.trainable().map(|(n, _)| n.to_string()).collect();
+    let ids: Vec<_> = params.trainable_ids().map(|(id, _, _)| id).collect();
     let mut inputs = vec![x];
-    inputs.extend(names.iter().map(|n| params.tensor(n).unwrap().clone()));
+    inputs.extend(params.trainable_ids().map(|(_, _, t)| t.clone()));
     let report = gradcheck(
         |v| {
             let mut vars = ParamVars::constants(params);
-            for (name, var) in names.iter().zip(&v[1..]) {
-                vars.replace(name, var.clone()).unwrap();
+            for (&id, var) in ids.iter().zip(&v[1..]) {
+                vars.replace(id, var.clone()).unwrap();
             }
             forward(&mut vars, &v[0]).map_err(|e| autograd::AutogradError::Gradcheck {
                 message: e.to_string(),
@@ -58,13 +58,18 @@ fn check_module(
 fn conv_modules_gradcheck() {
     let mut init = Init::new(1);
     let mut p = Params::<f64>::new();
-    let c2 = Conv::conv2d("a", 2, 3, 3, 2, 1, true);
-    let c3 = Conv::conv3d("b", 2, 2, 3, 2, 1, false);
-    let t3 = Conv::conv_transpose3d("c", 2, 2, 3, 2, 1, 1, false);
-    let t2 = Conv::conv_transpose2d("d", 2, 3, 3, 2, 1, 1, true);
-    for c in [&c2, &c3, &t3, &t2] {
-        c.init(&mut p, &mut init).unwrap();
-    }
+    let mut conv = |prefix: &str, config: ConvConfig| {
+        Conv::new(&mut p, &mut init, prefix, config.stride(2).padding(1)).unwrap()
+    };
+    let c2 = conv("a", ConvConfig::conv2d(2, 3, 3));
+    let c3 = conv("b", ConvConfig::conv3d(2, 2, 3).bias(false));
+    let t3 = conv(
+        "c",
+        ConvConfig::conv_transpose3d(2, 2, 3)
+            .output_padding(1)
+            .bias(false),
+    );
+    let t2 = conv("d", ConvConfig::conv_transpose2d(2, 3, 3).output_padding(1));
     // nn.ConvTranspose2d keeps (C_in, C_out, k, k) and its init's fan_in is C_out·k².
     assert_eq!(p.tensor("d.weight").unwrap().shape(), &[2, 3, 3, 3]);
     let bound = 1.0 / (3.0f64 * 9.0).sqrt();
@@ -90,9 +95,8 @@ fn conv_modules_gradcheck() {
 
 #[test]
 fn batch_norm_train_gradcheck_and_running_update() {
-    let bn = BatchNorm::new("bn", 3);
     let mut p = Params::<f64>::new();
-    bn.init(&mut p).unwrap();
+    let bn = BatchNorm::new(&mut p, "bn", 3).unwrap();
     p.set_tensor("bn.weight", random(&[3], 5)).unwrap();
     p.set_tensor("bn.bias", random(&[3], 6)).unwrap();
     let x = random(&[2, 3, 2, 3, 2], 7);
@@ -121,9 +125,13 @@ fn batch_norm_train_gradcheck_and_running_update() {
 
 #[test]
 fn dbr_block_gradcheck() {
-    let block = ConvBnRelu::dbr3d("up", 3, 2);
     let mut p = Params::<f64>::new();
-    block.init(&mut p, &mut Init::new(3)).unwrap();
+    let dbr3d = ConvConfig::conv_transpose3d(3, 2, 3)
+        .stride(2)
+        .padding(1)
+        .output_padding(1)
+        .bias(false);
+    let block = ConvBnRelu::new(&mut p, &mut Init::new(3), "up", dbr3d).unwrap();
     p.set_tensor(
         "up.bn.bias",
         Tensor::from_vec(&[2], vec![0.3, -0.2]).unwrap(),
@@ -137,28 +145,27 @@ fn dbr_block_gradcheck() {
 #[test]
 fn cost_regnet_gradcheck_at_the_deepest_size() {
     // D = h = w = 8: the bottleneck is 1×1×1, as at stage 3 (D = 8).
-    let reg = CostRegNet::new(0, 2);
     let mut p = Params::<f64>::new();
-    reg.init(&mut p, &mut Init::new(4)).unwrap();
-    let names: Vec<String> = p.trainable().map(|(n, _)| n.to_string()).collect();
+    let reg = CostRegNet::new(&mut p, &mut Init::new(4), 0, 2).unwrap();
     let x = random(&[2, 2, 8, 8, 16], 9);
     // Input and a few parameters (a full check of all would be slow).
-    let picked: Vec<&String> = names
-        .iter()
-        .filter(|n| {
+    let picked: Vec<_> = p
+        .trainable_ids()
+        .filter(|(_, n, _)| {
             n.contains("conv0.conv")
                 || n.contains("conv5.conv")
                 || n.contains("conv7.bn.bias")
                 || n.contains("conv4.bn.weight")
         })
+        .map(|(id, _, t)| (id, t.clone()))
         .collect();
     let mut inputs = vec![x];
-    inputs.extend(picked.iter().map(|n| p.tensor(n).unwrap().clone()));
+    inputs.extend(picked.iter().map(|(_, t)| t.clone()));
     let report = gradcheck(
         |v| {
             let mut vars = ParamVars::constants(&p);
-            for (name, var) in picked.iter().zip(&v[1..]) {
-                vars.replace(name, var.clone()).unwrap();
+            for ((id, _), var) in picked.iter().zip(&v[1..]) {
+                vars.replace(*id, var.clone()).unwrap();
             }
             reg.forward(&mut vars, &v[0], Mode::Train).map_err(|e| {
                 autograd::AutogradError::Gradcheck {
@@ -181,9 +188,9 @@ fn cost_regnet_gradcheck_at_the_deepest_size() {
 
 #[test]
 fn pairwise_cost_gradcheck_wrt_features() {
-    let g = Conv::conv3d("g", 2, 1, 3, 1, 1, false);
     let mut p = Params::<f64>::new();
-    g.init(&mut p, &mut Init::new(5)).unwrap();
+    let g = ConvConfig::conv3d(2, 1, 3).padding(1).bias(false);
+    let g = Conv::new(&mut p, &mut Init::new(5), "g", g).unwrap();
     // A small sub-pixel shift keeps sample points off pixel borders.
     let pose = RelativeProjection {
         rot: [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]],

@@ -1,4 +1,21 @@
-//! The [`Tensor`]: a contiguous row-major n-dimensional array that owns its data.
+//! The [`Tensor`]: a contiguous row-major n-dimensional array with a
+//! reference-counted, copy-on-write buffer.
+//!
+//! # Shared storage
+//!
+//! The buffer sits behind an [`Arc`]: `clone()` shares it (one reference
+//! count, no element copied) and the first [`Tensor::data_mut`] on a shared
+//! buffer copies it (`Arc::make_mut`), so a tensor still behaves as a value:
+//! writing to one clone never changes another. What this buys is that a
+//! model's parameters, the autograd leaves made from them each step and the
+//! tensors a recorded op saves for backward are one buffer, and an optimiser
+//! that writes the parameter after the step's graph is gone writes it in
+//! place (the buffer is unique again). [`Tensor::shares_data`] tells whether
+//! two tensors use the same buffer (tests check the no-copy paths with it).
+//! `Arc`, not `Rc`, keeps tensors `Send + Sync` for the parallel kernels and
+//! for moving models across threads.
+
+use std::sync::Arc;
 
 use crate::element::Element;
 use crate::error::{Result, TensorError};
@@ -12,7 +29,7 @@ use crate::shape::{numel, strides};
 #[derive(Clone, PartialEq)]
 pub struct Tensor<T: Element = f32> {
     shape: Vec<usize>,
-    data: Vec<T>,
+    data: Arc<Vec<T>>,
 }
 
 impl<T: Element> Tensor<T> {
@@ -27,7 +44,7 @@ impl<T: Element> Tensor<T> {
         }
         Ok(Tensor {
             shape: shape.to_vec(),
-            data,
+            data: Arc::new(data),
         })
     }
 
@@ -35,7 +52,7 @@ impl<T: Element> Tensor<T> {
     pub fn full(shape: &[usize], value: T) -> Self {
         Tensor {
             shape: shape.to_vec(),
-            data: vec![value; numel(shape)],
+            data: Arc::new(vec![value; numel(shape)]),
         }
     }
 
@@ -53,7 +70,7 @@ impl<T: Element> Tensor<T> {
     pub fn scalar(value: T) -> Self {
         Tensor {
             shape: Vec::new(),
-            data: vec![value],
+            data: Arc::new(vec![value]),
         }
     }
 
@@ -61,7 +78,7 @@ impl<T: Element> Tensor<T> {
     pub fn from_fn(shape: &[usize], f: impl FnMut(usize) -> T) -> Self {
         Tensor {
             shape: shape.to_vec(),
-            data: (0..numel(shape)).map(f).collect(),
+            data: Arc::new((0..numel(shape)).map(f).collect()),
         }
     }
 
@@ -90,19 +107,29 @@ impl<T: Element> Tensor<T> {
         &self.data
     }
 
-    /// The elements in row-major order, mutable.
+    /// The elements in row-major order, mutable. Copies the buffer first if
+    /// it is shared with a clone (copy-on-write), so no other tensor sees
+    /// the writes; a unique buffer is written in place. Take the slice once
+    /// per loop, not once per element (each call checks the reference count).
     pub fn data_mut(&mut self) -> &mut [T] {
-        &mut self.data
+        Arc::make_mut(&mut self.data).as_mut_slice()
     }
 
-    /// Gives up the buffer.
+    /// Gives up the buffer (copied only if it is shared).
     pub fn into_data(self) -> Vec<T> {
-        self.data
+        Arc::try_unwrap(self.data).unwrap_or_else(|shared| (*shared).clone())
     }
 
-    /// Gives up shape and buffer.
+    /// Gives up shape and buffer (copied only if it is shared).
     pub fn into_parts(self) -> (Vec<usize>, Vec<T>) {
-        (self.shape, self.data)
+        let data = Arc::try_unwrap(self.data).unwrap_or_else(|shared| (*shared).clone());
+        (self.shape, data)
+    }
+
+    /// `true` if `self` and `other` use the same buffer (one is a clone of
+    /// the other and neither has been written since).
+    pub fn shares_data(&self, other: &Tensor<T>) -> bool {
+        Arc::ptr_eq(&self.data, &other.data)
     }
 
     /// The element at a multi-index, or `None` if the index is out of range.
@@ -150,7 +177,7 @@ impl<T: Element> Tensor<T> {
     pub fn cast<U: Element>(&self) -> Tensor<U> {
         Tensor {
             shape: self.shape.clone(),
-            data: self.data.iter().map(|v| U::of(v.as_f64())).collect(),
+            data: Arc::new(self.data.iter().map(|v| U::of(v.as_f64())).collect()),
         }
     }
 
@@ -158,7 +185,7 @@ impl<T: Element> Tensor<T> {
     pub fn map(&self, f: impl Fn(T) -> T + Sync + Send) -> Self {
         Tensor {
             shape: self.shape.clone(),
-            data: self.data.iter().map(|&v| f(v)).collect(),
+            data: Arc::new(self.data.iter().map(|&v| f(v)).collect()),
         }
     }
 
@@ -206,5 +233,22 @@ mod tests {
             t.reshape(&[4, 2]),
             Err(TensorError::BadReshape { .. })
         ));
+    }
+
+    #[test]
+    fn clones_share_the_buffer_until_written() {
+        let a = Tensor::<f32>::from_fn(&[2, 3], |i| i as f32);
+        let mut b = a.clone();
+        assert!(b.shares_data(&a));
+        let unique = Tensor::<f32>::zeros(&[4]);
+        let mut c = unique;
+        let before = c.data().as_ptr();
+        c.data_mut()[0] = 1.0; // unique: written in place
+        assert_eq!(c.data().as_ptr(), before);
+        b.data_mut()[0] = 7.0; // shared: copied first, `a` unchanged
+        assert!(!b.shares_data(&a));
+        assert_eq!(a.data()[0], 0.0);
+        assert_eq!(b.data()[..2], [7.0, 1.0]);
+        assert_eq!(a.clone().into_data(), a.data());
     }
 }

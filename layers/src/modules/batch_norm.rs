@@ -6,7 +6,7 @@ use tensor::{Element, Tensor};
 use super::{join, Mode, ParamVars};
 use crate::error::{LayersError, Result};
 use crate::init::add_batch_norm;
-use crate::params::Params;
+use crate::params::{ParamId, Params};
 
 /// Batch normalisation over the channel axis of `x [B, C, …]` (rank 4 or 5):
 ///
@@ -23,43 +23,52 @@ use crate::params::Params;
 /// `running_mean`, `running_var`, `num_batches_tracked`.
 #[derive(Debug, Clone, PartialEq)]
 pub struct BatchNorm {
-    pub prefix: String,
     pub channels: usize,
     /// Running-average factor `m`. Default 0.1 (SPEC §3.1).
     pub momentum: f64,
     /// Added to the variance. Default 1e-5.
     pub eps: f64,
+    weight: ParamId,
+    bias: ParamId,
+    running_mean: ParamId,
+    running_var: ParamId,
+    num_batches_tracked: ParamId,
 }
 
 impl BatchNorm {
-    /// A batch norm over `channels` with PyTorch's defaults (momentum 0.1, eps 1e-5).
-    pub fn new(prefix: &str, channels: usize) -> Self {
-        BatchNorm {
-            prefix: prefix.to_string(),
+    /// Registers `{prefix}.weight` (γ = 1), `.bias` (β = 0), `.running_mean`
+    /// (0), `.running_var` (1) and `.num_batches_tracked` (0) in `params`,
+    /// with PyTorch's defaults (momentum 0.1, eps 1e-5), and keeps their ids.
+    pub fn new<T: Element>(params: &mut Params<T>, prefix: &str, channels: usize) -> Result<Self> {
+        if channels == 0 {
+            return Err(LayersError::InvalidArgument {
+                op: "BatchNorm::new",
+                message: format!("{prefix}: zero channels"),
+            });
+        }
+        add_batch_norm(params, prefix, channels)?;
+        let id = |sub: &str| {
+            let name = join(prefix, sub);
+            params.id(&name).ok_or(LayersError::UnknownName {
+                op: "BatchNorm::new",
+                name,
+            })
+        };
+        Ok(BatchNorm {
             channels,
             momentum: 0.1,
             eps: 1e-5,
-        }
-    }
-
-    fn name(&self, sub: &str) -> String {
-        join(&self.prefix, sub)
+            weight: id("weight")?,
+            bias: id("bias")?,
+            running_mean: id("running_mean")?,
+            running_var: id("running_var")?,
+            num_batches_tracked: id("num_batches_tracked")?,
+        })
     }
 
     /// Number of trainable scalars (γ and β).
     pub fn num_parameters(&self) -> usize {
         2 * self.channels
-    }
-
-    /// Registers γ = 1, β = 0, running mean 0, running var 1, counter 0.
-    pub fn init<T: Element>(&self, params: &mut Params<T>) -> Result<()> {
-        if self.channels == 0 {
-            return Err(LayersError::InvalidArgument {
-                op: "BatchNorm::init",
-                message: format!("{}: zero channels", self.prefix),
-            });
-        }
-        add_batch_norm(params, &self.prefix, self.channels)
     }
 
     /// Normalises `x`; in [`Mode::Train`] also updates the running statistics
@@ -70,13 +79,12 @@ impl BatchNorm {
         x: &Var<T>,
         mode: Mode,
     ) -> Result<Var<T>> {
-        let weight = vars.get(&self.name("weight"))?.clone();
-        let bias = vars.get(&self.name("bias"))?.clone();
-        let (mean_name, var_name) = (self.name("running_mean"), self.name("running_var"));
+        let weight = vars.get(self.weight)?.clone();
+        let bias = vars.get(self.bias)?.clone();
         match mode {
             Mode::Eval => {
-                let running_mean = vars.get(&mean_name)?.value();
-                let running_var = vars.get(&var_name)?.value();
+                let running_mean = vars.get(self.running_mean)?.value();
+                let running_var = vars.get(self.running_var)?.value();
                 Ok(x.batch_norm_eval(running_mean, running_var, &weight, &bias, self.eps)?)
             }
             Mode::Train => {
@@ -93,11 +101,11 @@ impl BatchNorm {
                             .collect(),
                     )
                 };
-                let new_mean = update(vars.get(&mean_name)?.value(), &stats.mean)?;
-                let new_var = update(vars.get(&var_name)?.value(), &stats.var_unbiased)?;
-                vars.set_buffer(&mean_name, new_mean)?;
-                vars.set_buffer(&var_name, new_var)?;
-                vars.increment_counter(&self.name("num_batches_tracked"))?;
+                let new_mean = update(vars.get(self.running_mean)?.value(), &stats.mean)?;
+                let new_var = update(vars.get(self.running_var)?.value(), &stats.var_unbiased)?;
+                vars.set_buffer(self.running_mean, new_mean)?;
+                vars.set_buffer(self.running_var, new_var)?;
+                vars.increment_counter(self.num_batches_tracked)?;
                 Ok(y)
             }
         }

@@ -1,14 +1,18 @@
-//! [`ConvBnRelu`]: the CBR2d / CBR3d / DBR3d blocks (SPEC §3.1).
+//! [`ConvBnRelu`]: the CBR2d / CBR3d / DBR3d blocks (SPEC §3.1):
+//! CBR2d is `ConvConfig::conv2d(cin, cout, k).stride(s).padding(p).bias(false)`,
+//! CBR3d `ConvConfig::conv3d(cin, cout, 3).stride(s).padding(1).bias(false)`,
+//! DBR3d `ConvConfig::conv_transpose3d(cin, cout, 3).stride(2).padding(1)
+//! .output_padding(1).bias(false)` (exactly doubles D, H, W).
 
 use autograd::Var;
 use tensor::Element;
 
-use super::{join, BatchNorm, Conv, Mode, ParamVars};
+use super::{join, BatchNorm, Conv, ConvConfig, Mode, ParamVars};
 use crate::error::Result;
 use crate::init::Init;
 use crate::params::Params;
 
-/// `relu(bn(conv(x)))` with a bias-free convolution; sub-names `conv.weight`
+/// `relu(bn(conv(x)))` (the reference's convolutions are bias-free); sub-names `conv.*`
 /// and `bn.*`. PyTorch: the reference's `ConvBnReLU(conv, bn)` module,
 /// `F.relu(self.bn(self.conv(x)))`.
 #[derive(Debug, Clone, PartialEq)]
@@ -18,47 +22,25 @@ pub struct ConvBnRelu {
 }
 
 impl ConvBnRelu {
-    /// CBR2d: `Conv2d(cin, cout, k, stride, padding, bias=False)` + `BatchNorm2d(cout)` + ReLU.
-    pub fn cbr2d(
+    /// Registers the convolution `{prefix}.conv.*` (as `conv` configures it;
+    /// the reference's CBR2d / CBR3d / DBR3d blocks are bias-free,
+    /// `.bias(false)`) and then `BatchNorm(conv.out_channels)` at
+    /// `{prefix}.bn.*`, in PyTorch's registration order.
+    pub fn new<T: Element>(
+        params: &mut Params<T>,
+        init: &mut Init,
         prefix: &str,
-        cin: usize,
-        cout: usize,
-        k: usize,
-        stride: usize,
-        padding: usize,
-    ) -> Self {
-        ConvBnRelu {
-            conv: Conv::conv2d(&join(prefix, "conv"), cin, cout, k, stride, padding, false),
-            bn: BatchNorm::new(&join(prefix, "bn"), cout),
-        }
-    }
-
-    /// CBR3d: `Conv3d(cin, cout, 3, stride, padding=1, bias=False)` + `BatchNorm3d(cout)` + ReLU.
-    pub fn cbr3d(prefix: &str, cin: usize, cout: usize, stride: usize) -> Self {
-        ConvBnRelu {
-            conv: Conv::conv3d(&join(prefix, "conv"), cin, cout, 3, stride, 1, false),
-            bn: BatchNorm::new(&join(prefix, "bn"), cout),
-        }
-    }
-
-    /// DBR3d: `ConvTranspose3d(cin, cout, 3, stride=2, padding=1, output_padding=1,
-    /// bias=False)` (exactly doubles D, H, W) + `BatchNorm3d(cout)` + ReLU.
-    pub fn dbr3d(prefix: &str, cin: usize, cout: usize) -> Self {
-        ConvBnRelu {
-            conv: Conv::conv_transpose3d(&join(prefix, "conv"), cin, cout, 3, 2, 1, 1, false),
-            bn: BatchNorm::new(&join(prefix, "bn"), cout),
-        }
+        conv: ConvConfig,
+    ) -> Result<Self> {
+        Ok(ConvBnRelu {
+            conv: Conv::new(params, init, &join(prefix, "conv"), conv)?,
+            bn: BatchNorm::new(params, &join(prefix, "bn"), conv.out_channels)?,
+        })
     }
 
     /// Number of trainable scalars.
     pub fn num_parameters(&self) -> usize {
         self.conv.num_parameters() + self.bn.num_parameters()
-    }
-
-    /// Registers `conv.weight` then the five `bn.*` entries (PyTorch order).
-    pub fn init<T: Element>(&self, params: &mut Params<T>, init: &mut Init) -> Result<()> {
-        self.conv.init(params, init)?;
-        self.bn.init(params)
     }
 
     /// `relu(bn(conv(x)))`.

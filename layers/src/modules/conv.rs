@@ -1,5 +1,6 @@
 //! [`Conv`]: 2-D / 3-D convolution and transposed convolution with square
-//! kernels and the same stride and padding on every spatial dimension.
+//! kernels and the same stride and padding on every spatial dimension,
+//! configured by named options ([`ConvConfig`]).
 
 use autograd::Var;
 use tensor::ops::conv::{Conv2dParams, Conv3dParams};
@@ -8,7 +9,7 @@ use tensor::Element;
 use super::{join, ParamVars};
 use crate::error::{LayersError, Result};
 use crate::init::Init;
-use crate::params::Params;
+use crate::params::{ParamId, Params};
 
 /// Which convolution a [`Conv`] is.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -23,168 +24,109 @@ pub enum ConvKind {
     ConvTranspose3d,
 }
 
-/// A convolution layer: `{prefix}.weight` and, with `bias`, `{prefix}.bias`.
+/// The shape of a convolution layer, with PyTorch's defaults for the
+/// options: stride 1, padding 0, output padding 0, with bias. Built like
+/// `nn.Conv3d(16, 8, 3, stride=2, padding=1, bias=False)`:
 ///
-/// Output size per spatial dim of input length `n`:
-/// convolution `⌊(n + 2p − k)/s⌋ + 1`; transposed `(n − 1)s − 2p + k + output_padding`.
-/// PyTorch: `nn.Conv2d(cin, cout, k, stride, padding, bias=bias)`,
-/// `nn.Conv3d(...)`, `nn.ConvTranspose2d/3d(cin, cout, k, stride, padding,
-/// output_padding, bias=bias)` (dilation 1, groups 1, zero padding).
-#[derive(Debug, Clone, PartialEq, Eq)]
-pub struct Conv {
-    pub prefix: String,
+/// ```
+/// # use layers::modules::ConvConfig;
+/// let c = ConvConfig::conv3d(16, 8, 3).stride(2).padding(1).bias(false);
+/// assert_eq!(c.weight_shape(), [8, 16, 3, 3, 3]);
+/// ```
+///
+/// Output size per spatial dim of input length `n`: convolution
+/// `⌊(n + 2p − k)/s⌋ + 1`; transposed `(n − 1)s − 2p + k + output_padding`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct ConvConfig {
     pub kind: ConvKind,
     pub in_channels: usize,
     pub out_channels: usize,
     /// Kernel size on every spatial dim.
     pub kernel: usize,
+    /// Default 1.
     pub stride: usize,
+    /// Zero padding on both sides of every spatial dim. Default 0.
     pub padding: usize,
-    /// Transposed only: extra output samples at the high end (`< stride`).
+    /// Transposed only: extra output samples at the high end (`< stride`). Default 0.
     pub output_padding: usize,
+    /// A learned bias per output channel. Default `true` (PyTorch's default).
     pub bias: bool,
 }
 
-impl Conv {
-    /// `nn.Conv2d(cin, cout, kernel, stride, padding, bias=bias)` at `prefix`.
-    pub fn conv2d(
-        prefix: &str,
-        cin: usize,
-        cout: usize,
-        kernel: usize,
-        stride: usize,
-        padding: usize,
-        bias: bool,
-    ) -> Self {
-        Self::with_kind(
-            ConvKind::Conv2d,
-            prefix,
-            cin,
-            cout,
-            kernel,
-            stride,
-            padding,
-            0,
-            bias,
-        )
-    }
-
-    /// `nn.Conv3d(cin, cout, kernel, stride, padding, bias=bias)` at `prefix`.
-    pub fn conv3d(
-        prefix: &str,
-        cin: usize,
-        cout: usize,
-        kernel: usize,
-        stride: usize,
-        padding: usize,
-        bias: bool,
-    ) -> Self {
-        Self::with_kind(
-            ConvKind::Conv3d,
-            prefix,
-            cin,
-            cout,
-            kernel,
-            stride,
-            padding,
-            0,
-            bias,
-        )
-    }
-
-    /// `nn.ConvTranspose2d(cin, cout, kernel, stride, padding, output_padding, bias=bias)`.
-    #[allow(clippy::too_many_arguments)]
-    pub fn conv_transpose2d(
-        prefix: &str,
-        cin: usize,
-        cout: usize,
-        kernel: usize,
-        stride: usize,
-        padding: usize,
-        output_padding: usize,
-        bias: bool,
-    ) -> Self {
-        Self::with_kind(
-            ConvKind::ConvTranspose2d,
-            prefix,
-            cin,
-            cout,
-            kernel,
-            stride,
-            padding,
-            output_padding,
-            bias,
-        )
-    }
-
-    /// `nn.ConvTranspose3d(cin, cout, kernel, stride, padding, output_padding, bias=bias)`.
-    #[allow(clippy::too_many_arguments)]
-    pub fn conv_transpose3d(
-        prefix: &str,
-        cin: usize,
-        cout: usize,
-        kernel: usize,
-        stride: usize,
-        padding: usize,
-        output_padding: usize,
-        bias: bool,
-    ) -> Self {
-        Self::with_kind(
-            ConvKind::ConvTranspose3d,
-            prefix,
-            cin,
-            cout,
-            kernel,
-            stride,
-            padding,
-            output_padding,
-            bias,
-        )
-    }
-
-    #[allow(clippy::too_many_arguments)]
-    fn with_kind(
-        kind: ConvKind,
-        prefix: &str,
-        in_channels: usize,
-        out_channels: usize,
-        kernel: usize,
-        stride: usize,
-        padding: usize,
-        output_padding: usize,
-        bias: bool,
-    ) -> Self {
-        Conv {
-            prefix: prefix.to_string(),
+impl ConvConfig {
+    fn of(kind: ConvKind, in_channels: usize, out_channels: usize, kernel: usize) -> Self {
+        ConvConfig {
             kind,
             in_channels,
             out_channels,
             kernel,
-            stride,
-            padding,
-            output_padding,
-            bias,
+            stride: 1,
+            padding: 0,
+            output_padding: 0,
+            bias: true,
         }
     }
 
-    /// `{prefix}.weight`.
-    pub fn weight_name(&self) -> String {
-        join(&self.prefix, "weight")
+    /// `nn.Conv2d(cin, cout, kernel)`.
+    pub fn conv2d(cin: usize, cout: usize, kernel: usize) -> Self {
+        Self::of(ConvKind::Conv2d, cin, cout, kernel)
     }
 
-    /// `{prefix}.bias`.
-    pub fn bias_name(&self) -> String {
-        join(&self.prefix, "bias")
+    /// `nn.Conv3d(cin, cout, kernel)`.
+    pub fn conv3d(cin: usize, cout: usize, kernel: usize) -> Self {
+        Self::of(ConvKind::Conv3d, cin, cout, kernel)
+    }
+
+    /// `nn.ConvTranspose2d(cin, cout, kernel)`.
+    pub fn conv_transpose2d(cin: usize, cout: usize, kernel: usize) -> Self {
+        Self::of(ConvKind::ConvTranspose2d, cin, cout, kernel)
+    }
+
+    /// `nn.ConvTranspose3d(cin, cout, kernel)`.
+    pub fn conv_transpose3d(cin: usize, cout: usize, kernel: usize) -> Self {
+        Self::of(ConvKind::ConvTranspose3d, cin, cout, kernel)
+    }
+
+    /// `stride=`.
+    pub fn stride(self, stride: usize) -> Self {
+        ConvConfig { stride, ..self }
+    }
+
+    /// `padding=`.
+    pub fn padding(self, padding: usize) -> Self {
+        ConvConfig { padding, ..self }
+    }
+
+    /// `output_padding=` (transposed convolutions).
+    pub fn output_padding(self, output_padding: usize) -> Self {
+        ConvConfig {
+            output_padding,
+            ..self
+        }
+    }
+
+    /// `bias=`.
+    pub fn bias(self, bias: bool) -> Self {
+        ConvConfig { bias, ..self }
+    }
+
+    /// `true` for the transposed kinds.
+    pub fn is_transposed(&self) -> bool {
+        matches!(
+            self.kind,
+            ConvKind::ConvTranspose2d | ConvKind::ConvTranspose3d
+        )
     }
 
     /// The weight shape as PyTorch stores it.
     pub fn weight_shape(&self) -> Vec<usize> {
         let k = self.kernel;
+        let (cin, cout) = (self.in_channels, self.out_channels);
         match self.kind {
-            ConvKind::Conv2d => vec![self.out_channels, self.in_channels, k, k],
-            ConvKind::Conv3d => vec![self.out_channels, self.in_channels, k, k, k],
-            ConvKind::ConvTranspose2d => vec![self.in_channels, self.out_channels, k, k],
-            ConvKind::ConvTranspose3d => vec![self.in_channels, self.out_channels, k, k, k],
+            ConvKind::Conv2d => vec![cout, cin, k, k],
+            ConvKind::Conv3d => vec![cout, cin, k, k, k],
+            ConvKind::ConvTranspose2d => vec![cin, cout, k, k],
+            ConvKind::ConvTranspose3d => vec![cin, cout, k, k, k],
         }
     }
 
@@ -193,51 +135,95 @@ impl Conv {
         self.weight_shape().iter().product::<usize>()
             + if self.bias { self.out_channels } else { 0 }
     }
+}
 
-    /// Registers `weight` (and `bias`) with PyTorch's default init (SPEC §3.6).
-    pub fn init<T: Element>(&self, params: &mut Params<T>, init: &mut Init) -> Result<()> {
-        if self.in_channels == 0 || self.out_channels == 0 || self.kernel == 0 || self.stride == 0 {
+/// A convolution layer registered in a [`Params`]: `{prefix}.weight` and,
+/// with a bias, `{prefix}.bias`, held by their [`ParamId`]s.
+///
+/// PyTorch: `nn.Conv2d(cin, cout, k, stride, padding, bias=bias)`,
+/// `nn.Conv3d(...)`, `nn.ConvTranspose2d/3d(cin, cout, k, stride, padding,
+/// output_padding, bias=bias)` (dilation 1, groups 1, zero padding).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Conv {
+    config: ConvConfig,
+    weight: ParamId,
+    bias: Option<ParamId>,
+}
+
+impl Conv {
+    /// Registers `{prefix}.weight` (and `{prefix}.bias`) in `params` with
+    /// PyTorch's default init (SPEC §3.6) drawn from `init`, and keeps their ids.
+    pub fn new<T: Element>(
+        params: &mut Params<T>,
+        init: &mut Init,
+        prefix: &str,
+        config: ConvConfig,
+    ) -> Result<Self> {
+        let c = &config;
+        if c.in_channels == 0 || c.out_channels == 0 || c.kernel == 0 || c.stride == 0 {
             return Err(LayersError::InvalidArgument {
-                op: "Conv::init",
+                op: "Conv::new",
                 message: format!(
-                    "{}: channels, kernel and stride must be positive: {self:?}",
-                    self.prefix
+                    "{prefix}: channels, kernel and stride must be positive: {config:?}"
                 ),
             });
         }
-        let transposed = matches!(
-            self.kind,
-            ConvKind::ConvTranspose2d | ConvKind::ConvTranspose3d
-        );
         init.add_conv(
             params,
-            &self.prefix,
-            &self.weight_shape(),
-            transposed,
-            self.bias,
-        )
+            prefix,
+            &c.weight_shape(),
+            c.is_transposed(),
+            c.bias,
+        )?;
+        let id = |sub: &str| {
+            let name = join(prefix, sub);
+            params.id(&name).ok_or(LayersError::UnknownName {
+                op: "Conv::new",
+                name,
+            })
+        };
+        Ok(Conv {
+            weight: id("weight")?,
+            bias: if c.bias { Some(id("bias")?) } else { None },
+            config,
+        })
+    }
+
+    /// The layer's shape and options.
+    pub fn config(&self) -> &ConvConfig {
+        &self.config
+    }
+
+    /// The id of `{prefix}.weight`.
+    pub fn weight(&self) -> ParamId {
+        self.weight
+    }
+
+    /// The id of `{prefix}.bias`, if the layer has one.
+    pub fn bias(&self) -> Option<ParamId> {
+        self.bias
+    }
+
+    /// Number of trainable scalars (weight and bias).
+    pub fn num_parameters(&self) -> usize {
+        self.config.num_parameters()
     }
 
     /// `y = conv(x, weight) (+ bias)`: `x [B, C_in, (D,) H, W]` → `[B, C_out, (D',) H', W']`.
     pub fn forward<T: Element>(&self, vars: &ParamVars<T>, x: &Var<T>) -> Result<Var<T>> {
-        let weight = vars.get(&self.weight_name())?;
-        let bias = if self.bias {
-            Some(vars.get(&self.bias_name())?)
-        } else {
-            None
-        };
-        let (s, p) = (self.stride, self.padding);
-        let y = match self.kind {
+        let weight = vars.get(self.weight)?;
+        let bias = self.bias.map(|id| vars.get(id)).transpose()?;
+        let c = &self.config;
+        let (s, p) = (c.stride, c.padding);
+        let y = match c.kind {
             ConvKind::Conv2d => x.conv2d(weight, bias, &Conv2dParams::uniform(s, p))?,
             ConvKind::Conv3d => x.conv3d(weight, bias, &Conv3dParams::uniform(s, p))?,
             ConvKind::ConvTranspose2d => {
-                let params =
-                    Conv2dParams::uniform(s, p).with_output_padding([self.output_padding; 2]);
+                let params = Conv2dParams::uniform(s, p).with_output_padding([c.output_padding; 2]);
                 x.conv_transpose2d(weight, bias, &params)?
             }
             ConvKind::ConvTranspose3d => {
-                let params =
-                    Conv3dParams::uniform(s, p).with_output_padding([self.output_padding; 3]);
+                let params = Conv3dParams::uniform(s, p).with_output_padding([c.output_padding; 3]);
                 x.conv_transpose3d(weight, bias, &params)?
             }
         };

@@ -1,19 +1,22 @@
 //! Layer modules: the building blocks of the LAMVSNet network, each knowing
 //! its PyTorch `state_dict` sub-names.
 //!
-//! A module is a small description (names, channels, kernel, stride); its
-//! tensors live in a [`Params`](crate::Params). Two steps:
+//! A module is its shape (channels, kernel, stride, as named options) plus
+//! the [`ParamId`](crate::ParamId)s of its entries; the tensors live in a
+//! [`Params`](crate::Params). Two steps:
 //!
-//! 1. `init(&mut params, &mut init)` registers the module's entries with
-//!    PyTorch's default initialisation, in PyTorch's registration order;
+//! 1. construction, `Conv::new(&mut params, &mut init, prefix, config)`,
+//!    registers the module's entries under `prefix` with PyTorch's default
+//!    initialisation, in PyTorch's registration order, and keeps their ids
+//!    (the only time a module deals with names);
 //! 2. `forward(&mut vars, &x, mode)` runs it on a [`ParamVars`], the per-pass
 //!    view of the parameters as autograd values (leaves when training,
-//!    constants at inference).
+//!    constants at inference), addressed by id.
 //!
 //! | module | PyTorch | sub-names |
 //! |---|---|---|
-//! | [`Conv::conv2d`] / [`Conv::conv3d`] | `nn.Conv2d` / `nn.Conv3d` | `weight`, `bias` (optional) |
-//! | [`Conv::conv_transpose3d`] | `nn.ConvTranspose3d` | `weight` `[C_in, C_out, k, k, k]`, `bias` |
+//! | [`Conv`] with [`ConvConfig::conv2d`] / [`ConvConfig::conv3d`] | `nn.Conv2d` / `nn.Conv3d` | `weight`, `bias` (optional) |
+//! | [`Conv`] with [`ConvConfig::conv_transpose3d`] | `nn.ConvTranspose3d` | `weight` `[C_in, C_out, k, k, k]`, `bias` |
 //! | [`BatchNorm`] | `nn.BatchNorm2d` / `nn.BatchNorm3d` | `weight`, `bias`, `running_mean`, `running_var`, `num_batches_tracked` |
 //! | [`ConvBnRelu`] (CBR2d, CBR3d, DBR3d) | `conv → bn → relu` | `conv.*`, `bn.*` |
 //!
@@ -28,7 +31,7 @@ mod param_vars;
 
 pub use batch_norm::BatchNorm;
 pub use block::ConvBnRelu;
-pub use conv::{Conv, ConvKind};
+pub use conv::{Conv, ConvConfig, ConvKind};
 pub use param_vars::ParamVars;
 
 /// Train or eval behaviour of the layers that differ (batch norm).

@@ -1,6 +1,5 @@
-//! [`ParamVars`]: the parameters of one forward pass as autograd values.
-
-use std::collections::HashMap;
+//! [`ParamVars`]: the parameters of one forward pass as autograd values,
+//! addressed by [`ParamId`].
 
 use autograd::Var;
 use tensor::{Element, Tensor};
@@ -8,22 +7,34 @@ use tensor::{Element, Tensor};
 use crate::error::{LayersError, Result};
 use crate::params::{Grads, Kind, ParamId, Params, Value};
 
-/// The entries of a [`Params`] for one forward pass: every float entry as a
-/// [`Var`] (a leaf for a trainable parameter when gradients are wanted, a
-/// constant otherwise) and every integer buffer as a counter.
+/// One entry of a pass: a float entry as a value, an integer buffer as a counter.
+#[derive(Debug, Clone)]
+enum Slot<T: Element> {
+    Float(Var<T>),
+    Counter(i64),
+}
+
+/// The entries of a [`Params`] for one forward pass, one slot per entry in
+/// id (state_dict) order: every float entry as a [`Var`] (a leaf for a
+/// trainable parameter when gradients are wanted, a constant otherwise)
+/// and every integer buffer as a counter. Modules address it with the
+/// [`ParamId`]s they were given at construction; no name is looked up.
+///
+/// Building it copies no tensor data: each `Var` shares its entry's buffer
+/// ([`Tensor`]'s storage is reference-counted, copy-on-write), so the
+/// per-pass cost is one small allocation per entry. Once the pass's graph
+/// and this value are dropped the store's buffers are unique again and the
+/// optimiser writes them in place.
 ///
 /// Batch norm in train mode writes its updated running statistics here
 /// ([`ParamVars::set_buffer`]), so a module called several times in one pass
 /// (FeatureNet, once per view) sees the statistics of its previous call, as
-/// in PyTorch. [`ParamVars::store_buffers`] copies them back into the
-/// [`Params`]; [`ParamVars::grads`] collects the leaves' gradients after
+/// in PyTorch. [`ParamVars::store_buffers`] puts them back into the
+/// [`Params`]; [`ParamVars::take_grads`] collects the leaves' gradients after
 /// `backward` (PyTorch: `{n: p.grad for n, p in model.named_parameters()}`).
 #[derive(Debug, Clone)]
 pub struct ParamVars<T: Element = f32> {
-    /// Float entries in state_dict order, with their ids in the [`Params`].
-    vars: Vec<(ParamId, Var<T>)>,
-    index: HashMap<String, usize>,
-    counters: HashMap<String, i64>,
+    slots: Vec<Slot<T>>,
 }
 
 impl<T: Element> ParamVars<T> {
@@ -39,75 +50,65 @@ impl<T: Element> ParamVars<T> {
     }
 
     fn build(params: &Params<T>, with_grad: bool) -> Self {
-        let mut vars = Vec::new();
-        let mut index = HashMap::new();
-        let mut counters = HashMap::new();
-        for (i, (name, entry)) in params.iter().enumerate() {
-            match entry.value() {
-                Value::Float(t) => {
-                    let leaf = with_grad && entry.requires_grad();
-                    index.insert(name.to_string(), vars.len());
-                    vars.push((ParamId(i), Var::new(t.clone(), leaf)));
-                }
-                Value::Int(t) => {
-                    counters.insert(name.to_string(), t.data().first().copied().unwrap_or(0));
-                }
-            }
-        }
-        ParamVars {
-            vars,
-            index,
-            counters,
-        }
-    }
-
-    /// The value called `name`.
-    pub fn get(&self, name: &str) -> Result<&Var<T>> {
-        self.index
-            .get(name)
-            .map(|&i| &self.vars[i].1)
-            .ok_or_else(|| LayersError::UnknownName {
-                op: "ParamVars::get",
-                name: name.into(),
+        let slots = params
+            .iter()
+            .map(|(_, entry)| match entry.value() {
+                // A clone shares the buffer: no element is copied.
+                Value::Float(t) => Slot::Float(Var::new(
+                    t.clone(),
+                    with_grad && entry.requires_grad(),
+                )),
+                Value::Int(t) => Slot::Counter(t.data().first().copied().unwrap_or(0)),
             })
+            .collect();
+        ParamVars { slots }
     }
 
-    /// Replaces the value called `name` by `var` (same shape), e.g. a leaf
+    fn unknown(op: &'static str, id: ParamId) -> LayersError {
+        LayersError::UnknownName {
+            op,
+            name: id.to_string(),
+        }
+    }
+
+    fn var_mut(&mut self, op: &'static str, id: ParamId) -> Result<&mut Var<T>> {
+        match self.slots.get_mut(id.0) {
+            Some(Slot::Float(v)) => Ok(v),
+            _ => Err(Self::unknown(op, id)),
+        }
+    }
+
+    /// The value of float entry `id`.
+    pub fn get(&self, id: ParamId) -> Result<&Var<T>> {
+        match self.slots.get(id.0) {
+            Some(Slot::Float(v)) => Ok(v),
+            _ => Err(Self::unknown("ParamVars::get", id)),
+        }
+    }
+
+    /// Replaces the value of entry `id` by `var` (same shape), e.g. a leaf
     /// made by a gradient checker.
-    pub fn replace(&mut self, name: &str, var: Var<T>) -> Result<()> {
-        let i = *self
-            .index
-            .get(name)
-            .ok_or_else(|| LayersError::UnknownName {
-                op: "ParamVars::replace",
-                name: name.into(),
-            })?;
-        if self.vars[i].1.shape() != var.shape() {
+    pub fn replace(&mut self, id: ParamId, var: Var<T>) -> Result<()> {
+        let slot = self.var_mut("ParamVars::replace", id)?;
+        if slot.shape() != var.shape() {
             return Err(LayersError::BadTensor {
                 op: "ParamVars::replace",
-                name: name.into(),
-                expected: format!("shape {:?}", self.vars[i].1.shape()),
+                name: id.to_string(),
+                expected: format!("shape {:?}", slot.shape()),
                 found: format!("shape {:?}", var.shape()),
             });
         }
-        self.vars[i].1 = var;
+        *slot = var;
         Ok(())
     }
 
     /// Replaces a buffer's value (a running statistic); the shape must stay.
-    pub fn set_buffer(&mut self, name: &str, value: Tensor<T>) -> Result<()> {
-        let i = *self
-            .index
-            .get(name)
-            .ok_or_else(|| LayersError::UnknownName {
-                op: "ParamVars::set_buffer",
-                name: name.into(),
-            })?;
-        let slot = &mut self.vars[i].1;
+    pub fn set_buffer(&mut self, id: ParamId, value: Tensor<T>) -> Result<()> {
+        let slot = self.var_mut("ParamVars::set_buffer", id)?;
         if slot.requires_grad() || slot.shape() != value.shape() {
             return Err(LayersError::BadTensor {
                 op: "ParamVars::set_buffer",
-                name: name.into(),
+                name: id.to_string(),
                 expected: format!("a constant buffer of shape {:?}", slot.shape()),
                 found: format!("shape {:?}", value.shape()),
             });
@@ -116,35 +117,40 @@ impl<T: Element> ParamVars<T> {
         Ok(())
     }
 
-    /// Adds one to an integer counter (`num_batches_tracked += 1`); returns the new value.
-    pub fn increment_counter(&mut self, name: &str) -> Result<i64> {
-        let c = self
-            .counters
-            .get_mut(name)
-            .ok_or_else(|| LayersError::UnknownName {
-                op: "ParamVars::increment_counter",
-                name: name.into(),
-            })?;
-        *c += 1;
-        Ok(*c)
+    /// Adds one to the integer counter `id` (`num_batches_tracked += 1`);
+    /// returns the new value.
+    pub fn increment_counter(&mut self, id: ParamId) -> Result<i64> {
+        match self.slots.get_mut(id.0) {
+            Some(Slot::Counter(c)) => {
+                *c += 1;
+                Ok(*c)
+            }
+            _ => Err(Self::unknown("ParamVars::increment_counter", id)),
+        }
     }
 
-    /// The current value of a counter.
-    pub fn counter(&self, name: &str) -> Result<i64> {
-        self.counters
-            .get(name)
-            .copied()
-            .ok_or_else(|| LayersError::UnknownName {
-                op: "ParamVars::counter",
-                name: name.into(),
+    /// The current value of counter `id`.
+    pub fn counter(&self, id: ParamId) -> Result<i64> {
+        match self.slots.get(id.0) {
+            Some(Slot::Counter(c)) => Ok(*c),
+            _ => Err(Self::unknown("ParamVars::counter", id)),
+        }
+    }
+
+    fn float_vars(&self) -> impl Iterator<Item = (ParamId, &Var<T>)> {
+        self.slots
+            .iter()
+            .enumerate()
+            .filter_map(|(i, s)| match s {
+                Slot::Float(v) => Some((ParamId(i), v)),
+                Slot::Counter(_) => None,
             })
     }
 
-    /// The gradient of every leaf that a `backward` reached, by [`ParamId`].
+    /// The gradient of every leaf that a `backward` reached, by [`ParamId`] (copies).
     pub fn grads(&self) -> Grads<T> {
-        self.vars
-            .iter()
-            .filter_map(|(id, v)| v.grad().map(|g| (*id, g)))
+        self.float_vars()
+            .filter_map(|(id, v)| v.grad().map(|g| (id, g)))
             .collect()
     }
 
@@ -152,25 +158,34 @@ impl<T: Element> ParamVars<T> {
     /// instead of copying it (the leaves are left without a gradient): the
     /// training step's way, one tensor move per parameter and no copy.
     pub fn take_grads(&self) -> Grads<T> {
-        self.vars
-            .iter()
-            .filter_map(|(id, v)| v.take_grad().map(|g| (*id, g)))
+        self.float_vars()
+            .filter_map(|(id, v)| v.take_grad().map(|g| (id, g)))
             .collect()
     }
 
-    /// Writes buffers (running statistics) and counters back into `params`.
-    /// Parameters are left alone: the optimiser owns them.
+    /// Writes buffers (running statistics) and counters back into `params`
+    /// (the store these values were built from), by id and without copying
+    /// (the store shares the new statistics' buffers). Parameters are left
+    /// alone: the optimiser owns them.
     pub fn store_buffers(&self, params: &mut Params<T>) -> Result<()> {
-        let buffers: Vec<String> = params
-            .iter()
-            .filter(|(_, e)| e.kind() == Kind::Buffer)
-            .map(|(n, _)| n.to_string())
-            .collect();
-        for name in buffers {
-            if let Some(&c) = self.counters.get(&name) {
-                params.set_counter(&name, c)?;
-            } else {
-                params.set_tensor(&name, self.get(&name)?.value().clone())?;
+        if self.slots.len() != params.len() {
+            return Err(LayersError::InvalidArgument {
+                op: "ParamVars::store_buffers",
+                message: format!(
+                    "built from a store of {} entries, given one of {}",
+                    self.slots.len(),
+                    params.len()
+                ),
+            });
+        }
+        for (i, slot) in self.slots.iter().enumerate() {
+            let id = ParamId(i);
+            if params.entry_at(id).map(|e| e.kind()) != Some(Kind::Buffer) {
+                continue;
+            }
+            match slot {
+                Slot::Counter(c) => params.set_counter_at(id, *c)?,
+                Slot::Float(v) => params.set_tensor_at(id, v.value().clone())?,
             }
         }
         Ok(())

@@ -62,9 +62,7 @@ use crate::model::camera::{relative_projections, RelativeProjection};
 use crate::model::cascade::{
     base_interval, fit_views, initial_hypotheses, refined_hypotheses, winner_take_all,
 };
-use crate::model::cost::{pairwise_cost, CostAggregation, CostPath};
-use crate::model::feature::FeatureNet;
-use crate::model::regnet::CostRegNet;
+use crate::model::cost::{pairwise_cost, CostPath};
 use crate::model::{lamvs_loss, Inputs, LamvsConfig, LamvsNet, Mode, Targets, STAGE_SCALE};
 use crate::synth::{lights, SynthConfig, SynthScene, TEST_LIGHT};
 
@@ -530,8 +528,7 @@ fn part_times(
 }
 
 /// One eval forward, timed per part. The model's cascade is private, so this
-/// runs the same steps from the model's public parts with the net's
-/// parameters (late aggregation, `N = N_t`); returns the split and the final
+/// runs the same steps with the net's modules and parameters (late aggregation, `N = N_t`); returns the split and the final
 /// depth `[B, H, W]`.
 fn eval_by_parts(
     net: &LamvsNet<f32>,
@@ -547,10 +544,10 @@ fn eval_by_parts(
         ));
     }
     let mut vars = ParamVars::constants(net.params());
-    let feature = FeatureNet::new();
-    let aggregation = CostAggregation::new();
-    let reg_in = config.regularizer_in_channels();
-    let regnets: [CostRegNet; 3] = std::array::from_fn(|s| CostRegNet::new(s, reg_in[s]));
+    let feature = net.feature();
+    let Some(aggregation) = net.cost_aggregation() else {
+        return Err(MvsError::invalid("aggregation", "--parts needs late aggregation"));
+    };
     let mut parts = Map::new();
     let mut add = |name: String, t: Instant| {
         let e = t.elapsed().as_secs_f64();
@@ -593,7 +590,7 @@ fn eval_by_parts(
                         trans: p.trans,
                     })
                     .collect();
-                let weight = vars.get(&aggregation.conv(s).weight_name())?;
+                let weight = vars.get(aggregation.conv(s).weight())?;
                 features[0][s].cost_volume(&features[v][s], &homographies, &hyp, weight)?
             } else {
                 pairwise_cost(
@@ -612,7 +609,7 @@ fn eval_by_parts(
         drop(costs);
         add(format!("cost_construction_stage{}", s + 1), t);
         let t = Instant::now();
-        let logits = regnets[s].forward(&mut vars, &volume, Mode::Eval)?; // [B, 1, D, h, w]
+        let logits = net.cost_regularization(s).forward(&mut vars, &volume, Mode::Eval)?; // [B, 1, D, h, w]
         drop(volume);
         add(format!("costregnet_stage{}", s + 1), t);
         let t = Instant::now();

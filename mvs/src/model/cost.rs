@@ -2,7 +2,7 @@
 //! costs, and the early variance aggregation of the ablation baseline.
 
 use autograd::Var;
-use layers::modules::{Conv, ParamVars};
+use layers::modules::{Conv, ConvConfig, ParamVars};
 use layers::{Init, Params};
 use tensor::ops::cost_volume::Homography;
 use tensor::{Element, Tensor};
@@ -19,36 +19,19 @@ pub struct CostAggregation {
     probs: [Conv; 3],
 }
 
-impl Default for CostAggregation {
-    fn default() -> Self {
-        Self::new()
-    }
-}
-
 impl CostAggregation {
-    /// The three stage convolutions under the official names.
-    pub fn new() -> Self {
-        CostAggregation {
-            probs: std::array::from_fn(|s| {
-                Conv::conv3d(
-                    &format!("cost_aggregation.prob.{s}"),
-                    FEATURE_CHANNELS[s],
-                    1,
-                    3,
-                    1,
-                    1,
-                    false,
-                )
-            }),
-        }
-    }
-
-    /// Registers `cost_aggregation.prob.{0,1,2}.weight`.
-    pub fn init<T: Element>(&self, params: &mut Params<T>, init: &mut Init) -> Result<()> {
-        for conv in &self.probs {
-            conv.init(params, init)?;
-        }
-        Ok(())
+    /// Registers the three stage convolutions
+    /// `cost_aggregation.prob.{0,1,2}.weight` under the official names.
+    pub fn new<T: Element>(params: &mut Params<T>, init: &mut Init) -> Result<Self> {
+        let mut conv = |s: usize| {
+            let g = ConvConfig::conv3d(FEATURE_CHANNELS[s], 1, 3)
+                .padding(1)
+                .bias(false);
+            Conv::new(params, init, &format!("cost_aggregation.prob.{s}"), g)
+        };
+        Ok(CostAggregation {
+            probs: [conv(0)?, conv(1)?, conv(2)?],
+        })
     }
 
     /// Stage `s`'s `g_s`.
@@ -112,7 +95,7 @@ pub fn pairwise_cost<T: Element>(
                     trans: p.trans,
                 })
                 .collect();
-            let weight = vars.get(&g.weight_name())?; // [1, C, 3, 3, 3]
+            let weight = vars.get(g.weight())?; // [1, C, 3, 3, 3]
             Ok(ref_feat.cost_volume(src_feat, &homographies, hyp, weight)?) // [B, 1, D, h, w]
         }
         CostPath::Composed => {

@@ -1,7 +1,7 @@
 //! FeatureNet: the three-scale FPN feature extractor (SPEC §3.2), prefix `feature.`.
 
 use autograd::Var;
-use layers::modules::{Conv, ConvBnRelu, Mode, ParamVars};
+use layers::modules::{Conv, ConvBnRelu, ConvConfig, Mode, ParamVars};
 use layers::{Init, Params};
 use tensor::Element;
 
@@ -21,55 +21,43 @@ pub struct FeatureNet {
     out3: Conv,
 }
 
-impl Default for FeatureNet {
-    fn default() -> Self {
-        Self::new()
-    }
-}
-
 impl FeatureNet {
-    /// The layer table of SPEC §3.2 under the official names.
-    pub fn new() -> Self {
-        let cbr = ConvBnRelu::cbr2d;
-        FeatureNet {
-            conv0: [
-                cbr("feature.conv0.0", 3, 8, 3, 1, 1),
-                cbr("feature.conv0.1", 8, 8, 3, 1, 1),
-            ],
-            conv1: [
-                cbr("feature.conv1.0", 8, 16, 5, 2, 2),
-                cbr("feature.conv1.1", 16, 16, 3, 1, 1),
-                cbr("feature.conv1.2", 16, 16, 3, 1, 1),
-            ],
-            conv2: [
-                cbr("feature.conv2.0", 16, 32, 5, 2, 2),
-                cbr("feature.conv2.1", 32, 32, 3, 1, 1),
-                cbr("feature.conv2.2", 32, 32, 3, 1, 1),
-            ],
-            out1: Conv::conv2d("feature.out1", 32, 32, 1, 1, 0, false),
-            inner1: Conv::conv2d("feature.inner1", 16, 32, 1, 1, 0, true),
-            inner2: Conv::conv2d("feature.inner2", 8, 32, 1, 1, 0, true),
-            out2: Conv::conv2d("feature.out2", 32, 16, 3, 1, 1, false),
-            out3: Conv::conv2d("feature.out3", 32, 8, 3, 1, 1, false),
-        }
-    }
-
-    /// Registers every entry in the reference's registration order
-    /// (conv0, conv1, conv2, out1, inner1, inner2, out2, out3).
-    pub fn init<T: Element>(&self, params: &mut Params<T>, init: &mut Init) -> Result<()> {
-        for block in self.conv0.iter().chain(&self.conv1).chain(&self.conv2) {
-            block.init(params, init)?;
-        }
-        for conv in [
-            &self.out1,
-            &self.inner1,
-            &self.inner2,
-            &self.out2,
-            &self.out3,
-        ] {
-            conv.init(params, init)?;
-        }
-        Ok(())
+    /// Registers the layer table of SPEC §3.2 under the official names, in
+    /// the reference's registration order (conv0, conv1, conv2, out1,
+    /// inner1, inner2, out2, out3).
+    pub fn new<T: Element>(params: &mut Params<T>, init: &mut Init) -> Result<Self> {
+        // CBR2d: Conv2d(cin, cout, k, stride, padding, bias=False) + BN + ReLU.
+        let mut cbr = |name: &str, cin, cout, k, stride, padding| {
+            let conv = ConvConfig::conv2d(cin, cout, k)
+                .stride(stride)
+                .padding(padding)
+                .bias(false);
+            ConvBnRelu::new(params, init, &format!("feature.{name}"), conv)
+        };
+        let conv0 = [cbr("conv0.0", 3, 8, 3, 1, 1)?, cbr("conv0.1", 8, 8, 3, 1, 1)?];
+        let conv1 = [
+            cbr("conv1.0", 8, 16, 5, 2, 2)?,
+            cbr("conv1.1", 16, 16, 3, 1, 1)?,
+            cbr("conv1.2", 16, 16, 3, 1, 1)?,
+        ];
+        let conv2 = [
+            cbr("conv2.0", 16, 32, 5, 2, 2)?,
+            cbr("conv2.1", 32, 32, 3, 1, 1)?,
+            cbr("conv2.2", 32, 32, 3, 1, 1)?,
+        ];
+        let mut conv = |name: &str, config: ConvConfig| {
+            Conv::new(params, init, &format!("feature.{name}"), config)
+        };
+        Ok(FeatureNet {
+            conv0,
+            conv1,
+            conv2,
+            out1: conv("out1", ConvConfig::conv2d(32, 32, 1).bias(false))?,
+            inner1: conv("inner1", ConvConfig::conv2d(16, 32, 1))?,
+            inner2: conv("inner2", ConvConfig::conv2d(8, 32, 1))?,
+            out2: conv("out2", ConvConfig::conv2d(32, 16, 3).padding(1).bias(false))?,
+            out3: conv("out3", ConvConfig::conv2d(32, 8, 3).padding(1).bias(false))?,
+        })
     }
 
     /// `image [B, 3, H, W]` → `[f¹, f², f³]`, coarse → fine.

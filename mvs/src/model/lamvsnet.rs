@@ -240,19 +240,17 @@ impl<T: Element> LamvsNet<T> {
     /// A network with PyTorch's default initialisation (SPEC §3.6), drawn from `seed`.
     pub fn new(config: LamvsConfig, seed: u64) -> Result<Self> {
         config.validate()?;
-        let feature = FeatureNet::new();
-        let cost_aggregation = (config.aggregation == Aggregation::Late).then(CostAggregation::new);
-        let reg_in = config.regularizer_in_channels();
-        let cost_regularization = std::array::from_fn(|s| CostRegNet::new(s, reg_in[s]));
+        // Registration order = state_dict order = the order of the init draws.
         let mut params = Params::new();
         let mut init = Init::new(seed);
-        feature.init(&mut params, &mut init)?;
-        if let Some(agg) = &cost_aggregation {
-            agg.init(&mut params, &mut init)?;
-        }
-        for reg in &cost_regularization {
-            reg.init(&mut params, &mut init)?;
-        }
+        let feature = FeatureNet::new(&mut params, &mut init)?;
+        let cost_aggregation = match config.aggregation {
+            Aggregation::Late => Some(CostAggregation::new(&mut params, &mut init)?),
+            Aggregation::Variance => None,
+        };
+        let reg_in = config.regularizer_in_channels();
+        let mut regularizer = |s: usize| CostRegNet::new(&mut params, &mut init, s, reg_in[s]);
+        let cost_regularization = [regularizer(0)?, regularizer(1)?, regularizer(2)?];
         Ok(LamvsNet {
             config,
             params,
@@ -289,6 +287,21 @@ impl<T: Element> LamvsNet<T> {
     /// Mutable parameters (optimiser steps, strict loads).
     pub fn params_mut(&mut self) -> &mut Params<T> {
         &mut self.params
+    }
+
+    /// The feature extractor (its parameter ids index [`Self::params`]).
+    pub fn feature(&self) -> &FeatureNet {
+        &self.feature
+    }
+
+    /// The late-aggregation convolutions `g_s`; `None` for the variance baseline.
+    pub fn cost_aggregation(&self) -> Option<&CostAggregation> {
+        self.cost_aggregation.as_ref()
+    }
+
+    /// Stage `s`'s (0-based) cost regulariser.
+    pub fn cost_regularization(&self, s: usize) -> &CostRegNet {
+        &self.cost_regularization[s]
     }
 
     /// How the late-aggregation pairwise costs are built: the fused kernel

@@ -1,7 +1,7 @@
 //! CostRegNet: the per-stage 3-D U-Net (SPEC §3.4), prefix `cost_regularization.{s}.`.
 
 use autograd::Var;
-use layers::modules::{Conv, ConvBnRelu, Mode, ParamVars};
+use layers::modules::{Conv, ConvBnRelu, ConvConfig, Mode, ParamVars};
 use layers::{Init, Params};
 use tensor::Element;
 
@@ -24,47 +24,60 @@ pub struct CostRegNet {
 }
 
 impl CostRegNet {
-    /// Stage `stage` (0-based) with `in_channels` inputs, base 8 channels.
-    pub fn new(stage: usize, in_channels: usize) -> Self {
+    /// Registers stage `stage` (0-based) with `in_channels` inputs, base 8
+    /// channels, in the reference's order (conv0 … conv11, prob).
+    pub fn new<T: Element>(
+        params: &mut Params<T>,
+        init: &mut Init,
+        stage: usize,
+        in_channels: usize,
+    ) -> Result<Self> {
         let p = |name: &str| format!("cost_regularization.{stage}.{name}");
-        let cbr = |name: &str, cin, cout, stride| ConvBnRelu::cbr3d(&p(name), cin, cout, stride);
-        CostRegNet {
-            conv0: cbr("conv0", in_channels, 8, 1),
-            conv1: cbr("conv1", 8, 16, 2),
-            conv2: cbr("conv2", 16, 16, 1),
-            conv3: cbr("conv3", 16, 32, 2),
-            conv4: cbr("conv4", 32, 32, 1),
-            conv5: cbr("conv5", 32, 64, 2),
-            conv6: cbr("conv6", 64, 64, 1),
-            conv7: ConvBnRelu::dbr3d(&p("conv7"), 64, 32),
-            conv9: ConvBnRelu::dbr3d(&p("conv9"), 32, 16),
-            conv11: ConvBnRelu::dbr3d(&p("conv11"), 16, 8),
-            prob: Conv::conv3d(&p("prob"), 8, 1, 3, 1, 1, false),
-        }
-    }
-
-    fn blocks(&self) -> [&ConvBnRelu; 10] {
-        [
-            &self.conv0,
-            &self.conv1,
-            &self.conv2,
-            &self.conv3,
-            &self.conv4,
-            &self.conv5,
-            &self.conv6,
-            &self.conv7,
-            &self.conv9,
-            &self.conv11,
-        ]
-    }
-
-    /// Registers the entries in the reference's order (conv0 … conv11, prob).
-    pub fn init<T: Element>(&self, params: &mut Params<T>, init: &mut Init) -> Result<()> {
-        for block in self.blocks() {
-            block.init(params, init)?;
-        }
-        self.prob.init(params, init)?;
-        Ok(())
+        // CBR3d: Conv3d(cin, cout, 3, stride, padding=1, bias=False) + BN + ReLU.
+        let cbr3d = |cin, cout, stride| {
+            ConvConfig::conv3d(cin, cout, 3)
+                .stride(stride)
+                .padding(1)
+                .bias(false)
+        };
+        // DBR3d: ConvTranspose3d(cin, cout, 3, stride=2, padding=1,
+        // output_padding=1, bias=False) + BN + ReLU: exactly doubles D, h, w.
+        let dbr3d = |cin, cout| {
+            ConvConfig::conv_transpose3d(cin, cout, 3)
+                .stride(2)
+                .padding(1)
+                .output_padding(1)
+                .bias(false)
+        };
+        let mut block = |name: &str, conv| ConvBnRelu::new(params, init, &p(name), conv);
+        let blocks = [
+            block("conv0", cbr3d(in_channels, 8, 1))?,
+            block("conv1", cbr3d(8, 16, 2))?,
+            block("conv2", cbr3d(16, 16, 1))?,
+            block("conv3", cbr3d(16, 32, 2))?,
+            block("conv4", cbr3d(32, 32, 1))?,
+            block("conv5", cbr3d(32, 64, 2))?,
+            block("conv6", cbr3d(64, 64, 1))?,
+            block("conv7", dbr3d(64, 32))?,
+            block("conv9", dbr3d(32, 16))?,
+            block("conv11", dbr3d(16, 8))?,
+        ];
+        let prob = ConvConfig::conv3d(8, 1, 3).padding(1).bias(false);
+        let prob = Conv::new(params, init, &p("prob"), prob)?;
+        let [conv0, conv1, conv2, conv3, conv4, conv5, conv6, conv7, conv9, conv11] = blocks;
+        Ok(CostRegNet {
+            conv0,
+            conv1,
+            conv2,
+            conv3,
+            conv4,
+            conv5,
+            conv6,
+            conv7,
+            conv9,
+            conv11,
+            prob,
+        })
     }
 
     /// The U-Net; skip additions come after the DBR block's ReLU.

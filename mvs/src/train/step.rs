@@ -8,7 +8,8 @@
 //! scenes of any scale.
 
 use autograd::Var;
-use layers::Adam;
+use layers::{Adam, ParamId};
+use tensor::Tensor;
 
 use crate::error::{MvsError, Result};
 use crate::model::cascade::base_interval;
@@ -114,24 +115,25 @@ pub struct NonFinite {
     pub origin: Option<autograd::NonFinite>,
 }
 
-/// The floating-point buffers (BN running statistics) of `net`, taken
-/// before a step so that a failed step can be re-run from the same state.
-/// Two scalars per BN channel plus the counters: negligible next to the
-/// forward pass, which copies every entry into its values anyway.
-fn float_buffers(net: &LamvsNet) -> Vec<(String, tensor::Tensor<f32>)> {
+/// The BN running statistics of `net` by id, taken before a step so that a
+/// failed step can be re-run from the same state. No data is copied (the
+/// tensors share the store's buffers; the forward replaces them rather than
+/// writing them).
+fn float_buffers(net: &LamvsNet) -> Vec<(ParamId, Tensor<f32>)> {
     net.params()
         .iter()
-        .filter(|(_, e)| e.kind() == layers::Kind::Buffer)
-        .filter_map(|(n, e)| match e.value() {
-            layers::Value::Float(t) => Some((n.to_string(), t.clone())),
+        .enumerate()
+        .filter(|(_, (_, e))| e.kind() == layers::Kind::Buffer)
+        .filter_map(|(i, (_, e))| match e.value() {
+            layers::Value::Float(t) => Some((ParamId(i), t.clone())),
             layers::Value::Int(_) => None,
         })
         .collect()
 }
 
-fn restore_buffers(net: &mut LamvsNet, saved: &[(String, tensor::Tensor<f32>)]) -> Result<()> {
-    for (name, t) in saved {
-        net.params_mut().set_tensor(name, t.clone())?;
+fn restore_buffers(net: &mut LamvsNet, saved: &[(ParamId, Tensor<f32>)]) -> Result<()> {
+    for (id, t) in saved {
+        net.params_mut().set_tensor_at(*id, t.clone())?;
     }
     Ok(())
 }
@@ -145,15 +147,15 @@ fn restore_buffers(net: &mut LamvsNet, saved: &[(String, tensor::Tensor<f32>)]) 
 /// well.
 fn diagnose(
     net: &mut LamvsNet,
-    before: &[(String, tensor::Tensor<f32>)],
-    counters: &[(String, i64)],
+    before: &[(ParamId, Tensor<f32>)],
+    counters: &[(ParamId, i64)],
     inputs: &Inputs,
     targets: &Targets,
 ) -> Result<Option<autograd::NonFinite>> {
     let restore = |net: &mut LamvsNet| -> Result<()> {
         restore_buffers(net, before)?;
-        for (name, c) in counters {
-            net.params_mut().set_counter(name, *c)?;
+        for (id, c) in counters {
+            net.params_mut().set_counter_at(*id, *c)?;
         }
         Ok(())
     };
@@ -170,11 +172,12 @@ fn diagnose(
     Ok(report.first().cloned())
 }
 
-fn int_counters(net: &LamvsNet) -> Vec<(String, i64)> {
+fn int_counters(net: &LamvsNet) -> Vec<(ParamId, i64)> {
     net.params()
         .iter()
-        .filter_map(|(n, e)| match e.value() {
-            layers::Value::Int(t) => Some((n.to_string(), t.data().first().copied().unwrap_or(0))),
+        .enumerate()
+        .filter_map(|(i, (_, e))| match e.value() {
+            layers::Value::Int(t) => Some((ParamId(i), t.data().first().copied().unwrap_or(0))),
             layers::Value::Float(_) => None,
         })
         .collect()

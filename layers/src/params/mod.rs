@@ -1,11 +1,22 @@
 //! Named parameters and buffers, keyed and ordered exactly like a PyTorch
-//! `state_dict`, plus the gradient store and the dtype-neutral [`Array`]
-//! that the file formats (safetensors, npy, checkpoints) exchange.
+//! `state_dict` ([`Params`], this file), the gradient store ([`Grads`],
+//! `grads.rs`) and the dtype-neutral [`Array`] that the file formats
+//! (safetensors, npy, checkpoints) exchange (`array.rs`).
 //!
-//! [`Params`] holds plain tensors, no graph: each training step the model
-//! makes autograd leaves from the trainable entries, the tape returns the
-//! gradients indexed by each entry's dense [`ParamId`] ([`Grads`]), and the
-//! optimiser updates the tensors here in place.
+//! # One store, dense ids, no per-step copies
+//!
+//! [`Params`] holds plain tensors, no graph. Every entry gets a dense
+//! [`ParamId`] (its state_dict position) when it is added; modules register
+//! their entries at construction and keep the ids, so a forward pass
+//! addresses the store by id and names are used only at load and save.
+//! Each training step the model makes autograd values from the entries
+//! ([`ParamVars`](crate::modules::ParamVars)); they *share* the store's
+//! buffers, because a [`Tensor`] clone shares its reference-counted,
+//! copy-on-write buffer instead of copying it. The tape returns the
+//! gradients by id ([`Grads`], moved out of the leaves), and once the step's
+//! graph is dropped the buffers are unique again, so the optimiser's update
+//! ([`Params::tensor_mut_at`]) writes them in place. Per step nothing is
+//! copied but the BN running statistics the forward recomputes.
 //!
 //! PyTorch equivalent: `module.state_dict()` (keys, order, values),
 //! `module.named_parameters()` (the trainable subset), `p.requires_grad_(…)`,
@@ -14,233 +25,16 @@
 use std::collections::HashMap;
 use std::path::Path;
 
-use serde::{Deserialize, Serialize};
 use tensor::{Element, Tensor};
 
 use crate::error::{LayersError, Result, StateMismatch, TensorMismatch, MEMORY};
 
-/// `prod(shape)`, or `None` on overflow (shapes read from files can be
-/// arbitrary).
-pub(crate) fn checked_numel(shape: &[usize]) -> Option<usize> {
-    shape.iter().try_fold(1usize, |acc, &d| acc.checked_mul(d))
-}
+mod array;
+mod grads;
 
-/// An integer tensor (PyTorch `int64`), used for BatchNorm's
-/// `num_batches_tracked` counter so that its dtype survives a round trip.
-#[derive(Debug, Clone, PartialEq, Eq)]
-pub struct IntTensor {
-    shape: Vec<usize>,
-    data: Vec<i64>,
-}
-
-impl IntTensor {
-    /// From a shape and a row-major buffer; the length must match.
-    pub fn from_vec(shape: &[usize], data: Vec<i64>) -> Result<Self> {
-        if checked_numel(shape) != Some(data.len()) {
-            return Err(LayersError::InvalidArgument {
-                op: "IntTensor::from_vec",
-                message: format!("shape {shape:?} does not hold {} elements", data.len()),
-            });
-        }
-        Ok(IntTensor {
-            shape: shape.to_vec(),
-            data,
-        })
-    }
-
-    /// A rank-0 integer (PyTorch `torch.tensor(value, dtype=torch.long)`).
-    pub fn scalar(value: i64) -> Self {
-        IntTensor {
-            shape: Vec::new(),
-            data: vec![value],
-        }
-    }
-
-    /// The shape, outermost axis first.
-    pub fn shape(&self) -> &[usize] {
-        &self.shape
-    }
-
-    /// The elements in row-major order.
-    pub fn data(&self) -> &[i64] {
-        &self.data
-    }
-
-    /// The elements in row-major order, mutable.
-    pub fn data_mut(&mut self) -> &mut [i64] {
-        &mut self.data
-    }
-}
-
-/// Element data of an [`Array`], one variant per supported file dtype.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub enum ArrayData {
-    F32(Vec<f32>),
-    F64(Vec<f64>),
-    I64(Vec<i64>),
-    I32(Vec<i32>),
-    Bool(Vec<bool>),
-}
-
-impl ArrayData {
-    /// Appends the elements as little-endian bytes (bools as one byte 0/1),
-    /// the raw layout of both safetensors and `.npy` bodies.
-    pub fn extend_le_bytes(&self, out: &mut Vec<u8>) {
-        match self {
-            ArrayData::F32(v) => v
-                .iter()
-                .for_each(|x| out.extend_from_slice(&x.to_le_bytes())),
-            ArrayData::F64(v) => v
-                .iter()
-                .for_each(|x| out.extend_from_slice(&x.to_le_bytes())),
-            ArrayData::I64(v) => v
-                .iter()
-                .for_each(|x| out.extend_from_slice(&x.to_le_bytes())),
-            ArrayData::I32(v) => v
-                .iter()
-                .for_each(|x| out.extend_from_slice(&x.to_le_bytes())),
-            ArrayData::Bool(v) => v.iter().for_each(|&x| out.push(u8::from(x))),
-        }
-    }
-}
-
-/// A dtype-tagged n-d array exactly as a file stores it (row-major).
-/// The bridge between [`Tensor`]/[`IntTensor`] and safetensors, npy and
-/// checkpoint files.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct Array {
-    pub shape: Vec<usize>,
-    pub data: ArrayData,
-}
-
-impl Array {
-    /// An array from a shape and data; the lengths must agree.
-    pub fn new(shape: &[usize], data: ArrayData) -> Result<Self> {
-        let array = Array {
-            shape: shape.to_vec(),
-            data,
-        };
-        if checked_numel(shape) != Some(array.len()) {
-            return Err(LayersError::InvalidArgument {
-                op: "Array::new",
-                message: format!("shape {shape:?} does not hold {} elements", array.len()),
-            });
-        }
-        Ok(array)
-    }
-
-    /// The fields are public, so a hand-built array may disagree with itself.
-    fn check_len(&self, op: &'static str) -> Result<()> {
-        if checked_numel(&self.shape) == Some(self.len()) {
-            return Ok(());
-        }
-        Err(LayersError::InvalidArgument {
-            op,
-            message: format!(
-                "shape {:?} does not hold {} elements",
-                self.shape,
-                self.len()
-            ),
-        })
-    }
-
-    /// Number of elements.
-    pub fn len(&self) -> usize {
-        match &self.data {
-            ArrayData::F32(v) => v.len(),
-            ArrayData::F64(v) => v.len(),
-            ArrayData::I64(v) => v.len(),
-            ArrayData::I32(v) => v.len(),
-            ArrayData::Bool(v) => v.len(),
-        }
-    }
-
-    /// `true` for zero elements.
-    pub fn is_empty(&self) -> bool {
-        self.len() == 0
-    }
-
-    /// `"f32"`, `"f64"`, `"i64"`, `"i32"` or `"bool"`.
-    pub fn dtype(&self) -> &'static str {
-        match &self.data {
-            ArrayData::F32(_) => "f32",
-            ArrayData::F64(_) => "f64",
-            ArrayData::I64(_) => "i64",
-            ArrayData::I32(_) => "i32",
-            ArrayData::Bool(_) => "bool",
-        }
-    }
-
-    /// `true` for the floating-point dtypes.
-    pub fn is_float(&self) -> bool {
-        matches!(self.data, ArrayData::F32(_) | ArrayData::F64(_))
-    }
-
-    /// `true` for the integer dtypes.
-    pub fn is_int(&self) -> bool {
-        matches!(self.data, ArrayData::I64(_) | ArrayData::I32(_))
-    }
-
-    /// The array of a float tensor, in the tensor's own precision
-    /// (`f32` → F32, `f64` → F64; exact).
-    pub fn from_tensor<T: Element>(t: &Tensor<T>) -> Self {
-        let data = if T::NAME == "f32" {
-            ArrayData::F32(t.data().iter().map(|v| v.as_f64() as f32).collect())
-        } else {
-            ArrayData::F64(t.data().iter().map(|v| v.as_f64()).collect())
-        };
-        Array {
-            shape: t.shape().to_vec(),
-            data,
-        }
-    }
-
-    /// The array of an integer tensor (I64).
-    pub fn from_int(t: &IntTensor) -> Self {
-        Array {
-            shape: t.shape.clone(),
-            data: ArrayData::I64(t.data.clone()),
-        }
-    }
-
-    /// A float tensor of precision `T`; F32/F64 data is converted (f32 → f64
-    /// is exact, f64 → f32 rounds to nearest). Integer and bool data is
-    /// refused: silently turning labels or masks into floats hides bugs.
-    pub fn to_tensor<T: Element>(&self) -> Result<Tensor<T>> {
-        self.check_len("Array::to_tensor")?;
-        let data: Vec<T> = match &self.data {
-            ArrayData::F32(v) => v.iter().map(|&x| T::of(x as f64)).collect(),
-            ArrayData::F64(v) => v.iter().map(|&x| T::of(x)).collect(),
-            _ => {
-                return Err(LayersError::BadTensor {
-                    op: "Array::to_tensor",
-                    name: String::new(),
-                    expected: "f32 or f64 data".into(),
-                    found: self.dtype().into(),
-                })
-            }
-        };
-        Ok(Tensor::from_vec(&self.shape, data)?)
-    }
-
-    /// An integer tensor; I64 and I32 data are accepted.
-    pub fn to_int(&self) -> Result<IntTensor> {
-        self.check_len("Array::to_int")?;
-        let data = match &self.data {
-            ArrayData::I64(v) => v.clone(),
-            ArrayData::I32(v) => v.iter().map(|&x| x as i64).collect(),
-            _ => {
-                return Err(LayersError::BadTensor {
-                    op: "Array::to_int",
-                    name: String::new(),
-                    expected: "i64 or i32 data".into(),
-                    found: self.dtype().into(),
-                })
-            }
-        };
-        IntTensor::from_vec(&self.shape, data)
-    }
-}
+pub(crate) use array::checked_numel;
+pub use array::{Array, ArrayData, IntTensor};
+pub use grads::Grads;
 
 /// Whether an entry is learned (PyTorch `nn.Parameter`) or carried state
 /// (`register_buffer`: BN running statistics and counters).
@@ -436,6 +230,55 @@ impl<T: Element> Params<T> {
             Some(Value::Float(t)) => Some(t),
             _ => None,
         }
+    }
+
+    /// The float tensor of entry `id`.
+    pub fn tensor_at(&self, id: ParamId) -> Option<&Tensor<T>> {
+        match self.entries.get(id.0).map(|(_, e)| &e.value) {
+            Some(Value::Float(t)) => Some(t),
+            _ => None,
+        }
+    }
+
+    /// Replaces the float tensor of entry `id` (a buffer's running statistic
+    /// computed by a forward pass); the shape must stay the same.
+    pub fn set_tensor_at(&mut self, id: ParamId, value: Tensor<T>) -> Result<()> {
+        let name = self.name_of(id).map_or_else(|| id.to_string(), str::to_string);
+        match self.tensor_mut_at(id) {
+            Some(t) if t.shape() == value.shape() => {
+                *t = value;
+                Ok(())
+            }
+            found => Err(LayersError::BadTensor {
+                op: "Params::set_tensor_at",
+                name,
+                expected: match found {
+                    Some(t) => format!("{}{:?}", T::NAME, t.shape()),
+                    None => format!("a {} entry", T::NAME),
+                },
+                found: format!("{}{:?}", T::NAME, value.shape()),
+            }),
+        }
+    }
+
+    /// The value of the one-element integer buffer `id` (a counter).
+    pub fn counter_at(&self, id: ParamId) -> Result<i64> {
+        match self.entries.get(id.0) {
+            Some((name, _)) => self.counter(name),
+            None => Err(LayersError::UnknownName {
+                op: "Params::counter_at",
+                name: id.to_string(),
+            }),
+        }
+    }
+
+    /// Sets the one-element integer buffer `id`.
+    pub fn set_counter_at(&mut self, id: ParamId, value: i64) -> Result<()> {
+        self.counter_at(id)?;
+        if let Some((_, Entry { value: Value::Int(t), .. })) = self.entries.get_mut(id.0) {
+            t.data_mut()[0] = value;
+        }
+        Ok(())
     }
 
     /// The trainable parameters with their ids, in state_dict order.
@@ -768,133 +611,6 @@ impl<T: Element> std::fmt::Display for Params<T> {
     }
 }
 
-/// Gradient store: one optional gradient per [`Params`] entry, indexed by
-/// [`ParamId`] (PyTorch's `p.grad` for every parameter at once). The tape
-/// fills it; the optimiser reads it. Names only through the `*_by_name`
-/// helpers, which resolve them in a [`Params`].
-#[derive(Debug, Clone, PartialEq)]
-pub struct Grads<T: Element = f32> {
-    slots: Vec<Option<Tensor<T>>>,
-}
-
-impl<T: Element> Default for Grads<T> {
-    fn default() -> Self {
-        Grads { slots: Vec::new() }
-    }
-}
-
-impl<T: Element> Grads<T> {
-    /// An empty store (every `p.grad` is `None`).
-    pub fn new() -> Self {
-        Self::default()
-    }
-
-    /// A zero gradient for every trainable parameter of `params`.
-    pub fn zeros_like(params: &Params<T>) -> Self {
-        params
-            .trainable_ids()
-            .map(|(id, _, t)| (id, Tensor::zeros(t.shape())))
-            .collect()
-    }
-
-    /// Sets (replaces) the gradient of entry `id`.
-    pub fn set(&mut self, id: ParamId, grad: Tensor<T>) {
-        if self.slots.len() <= id.0 {
-            self.slots.resize_with(id.0 + 1, || None);
-        }
-        self.slots[id.0] = Some(grad);
-    }
-
-    /// Sets the gradient of the entry called `name` in `params`.
-    pub fn insert_by_name(
-        &mut self,
-        params: &Params<T>,
-        name: &str,
-        grad: Tensor<T>,
-    ) -> Result<()> {
-        let id = params.id(name).ok_or_else(|| LayersError::UnknownName {
-            op: "Grads::insert_by_name",
-            name: name.into(),
-        })?;
-        self.set(id, grad);
-        Ok(())
-    }
-
-    /// Adds `grad` into the stored gradient of `id` (PyTorch's gradient
-    /// accumulation across backward calls); the shapes must agree.
-    pub fn accumulate(&mut self, id: ParamId, grad: &Tensor<T>) -> Result<()> {
-        match self.slots.get_mut(id.0).and_then(|s| s.as_mut()) {
-            None => {
-                self.set(id, grad.clone());
-                Ok(())
-            }
-            Some(stored) if stored.shape() == grad.shape() => {
-                for (s, &g) in stored.data_mut().iter_mut().zip(grad.data()) {
-                    *s += g;
-                }
-                Ok(())
-            }
-            Some(stored) => Err(LayersError::BadTensor {
-                op: "Grads::accumulate",
-                name: id.to_string(),
-                expected: format!("shape {:?}", stored.shape()),
-                found: format!("shape {:?}", grad.shape()),
-            }),
-        }
-    }
-
-    /// The gradient of entry `id`, if any.
-    pub fn get(&self, id: ParamId) -> Option<&Tensor<T>> {
-        self.slots.get(id.0).and_then(|s| s.as_ref())
-    }
-
-    /// The gradient of the entry called `name` in `params`, if any.
-    pub fn get_by_name(&self, params: &Params<T>, name: &str) -> Option<&Tensor<T>> {
-        params.id(name).and_then(|id| self.get(id))
-    }
-
-    /// Number of stored gradients.
-    pub fn len(&self) -> usize {
-        self.slots.iter().filter(|s| s.is_some()).count()
-    }
-
-    /// `true` if no gradient is stored.
-    pub fn is_empty(&self) -> bool {
-        self.len() == 0
-    }
-
-    /// All stored gradients in id (state_dict) order.
-    pub fn iter(&self) -> impl Iterator<Item = (ParamId, &Tensor<T>)> {
-        self.slots
-            .iter()
-            .enumerate()
-            .filter_map(|(i, s)| s.as_ref().map(|t| (ParamId(i), t)))
-    }
-
-    /// Fills every stored gradient with zeros, keeping the buffers
-    /// (`optimizer.zero_grad(set_to_none=False)`).
-    pub fn zero(&mut self) {
-        for t in self.slots.iter_mut().flatten() {
-            t.data_mut().iter_mut().for_each(|v| *v = T::zero());
-        }
-    }
-
-    /// Drops every gradient (`optimizer.zero_grad(set_to_none=True)`).
-    pub fn clear(&mut self) {
-        self.slots.clear();
-    }
-}
-
-impl<T: Element> FromIterator<(ParamId, Tensor<T>)> for Grads<T> {
-    fn from_iter<I: IntoIterator<Item = (ParamId, Tensor<T>)>>(iter: I) -> Self {
-        let mut g = Grads::new();
-        for (id, t) in iter {
-            g.set(id, t);
-        }
-        g
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -963,19 +679,6 @@ mod tests {
         );
     }
 
-    #[test]
-    fn inconsistent_arrays_are_refused_not_panicked_on() {
-        let bogus = Array {
-            shape: vec![usize::MAX, 4],
-            data: ArrayData::F32(vec![1.0]),
-        };
-        assert!(bogus.to_tensor::<f32>().is_err());
-        let bogus = Array {
-            shape: vec![2],
-            data: ArrayData::I64(vec![1]),
-        };
-        assert!(bogus.to_int().is_err());
-    }
 
     #[test]
     fn rejects_duplicates_and_bad_updates() {
@@ -1057,22 +760,5 @@ mod tests {
             .unwrap();
         assert_eq!(p.tensor("c.bn.bias").unwrap().data(), &[2.0; 4]);
         assert_eq!(p.tensor("c.conv.weight").unwrap().data()[0], 1.0);
-    }
-
-    #[test]
-    fn grads_accumulate_and_zero() {
-        let p = bn_block();
-        let mut g = Grads::zeros_like(&p);
-        assert_eq!(g.len(), 3);
-        let bias = p.id("c.bn.bias").unwrap();
-        assert_eq!(bias, ParamId(2));
-        g.accumulate(bias, &Tensor::full(&[4], 1.5)).unwrap();
-        g.accumulate(bias, &Tensor::full(&[4], 1.0)).unwrap();
-        assert_eq!(g.get_by_name(&p, "c.bn.bias").unwrap().data(), &[2.5; 4]);
-        assert!(g.accumulate(bias, &Tensor::full(&[3], 1.0)).is_err());
-        g.zero();
-        assert_eq!(g.get(bias).unwrap().data(), &[0.0; 4]);
-        g.clear();
-        assert!(g.is_empty());
     }
 }
