@@ -100,7 +100,15 @@ fn train_step<T: Element>(net: &mut LamvsNet<T>, adam: &mut Adam<T>, sample: &Sa
     loss.backward().expect("backward");
     let grads = out.grads();
     drop(out);
+    // The step's graph is gone, so the store's buffers are unique again and
+    // the update writes them in place: no parameter is copied.
+    let buffers = |net: &LamvsNet<T>| -> Vec<*const T> {
+        let trainable = net.params().trainable_ids();
+        trainable.map(|(_, _, t)| t.data().as_ptr()).collect()
+    };
+    let before = buffers(net);
     adam.step(net.params_mut(), &grads).expect("adam step");
+    assert_eq!(buffers(net), before, "Adam copied a parameter");
     value
 }
 

@@ -168,13 +168,7 @@ impl Conv {
                 ),
             });
         }
-        init.add_conv(
-            params,
-            prefix,
-            &c.weight_shape(),
-            c.is_transposed(),
-            c.bias,
-        )?;
+        init.add_conv(params, prefix, &c.weight_shape(), c.is_transposed(), c.bias)?;
         let id = |sub: &str| {
             let name = join(prefix, sub);
             params.id(&name).ok_or(LayersError::UnknownName {

@@ -54,10 +54,9 @@ impl<T: Element> ParamVars<T> {
             .iter()
             .map(|(_, entry)| match entry.value() {
                 // A clone shares the buffer: no element is copied.
-                Value::Float(t) => Slot::Float(Var::new(
-                    t.clone(),
-                    with_grad && entry.requires_grad(),
-                )),
+                Value::Float(t) => {
+                    Slot::Float(Var::new(t.clone(), with_grad && entry.requires_grad()))
+                }
                 Value::Int(t) => Slot::Counter(t.data().first().copied().unwrap_or(0)),
             })
             .collect();
@@ -138,13 +137,10 @@ impl<T: Element> ParamVars<T> {
     }
 
     fn float_vars(&self) -> impl Iterator<Item = (ParamId, &Var<T>)> {
-        self.slots
-            .iter()
-            .enumerate()
-            .filter_map(|(i, s)| match s {
-                Slot::Float(v) => Some((ParamId(i), v)),
-                Slot::Counter(_) => None,
-            })
+        self.slots.iter().enumerate().filter_map(|(i, s)| match s {
+            Slot::Float(v) => Some((ParamId(i), v)),
+            Slot::Counter(_) => None,
+        })
     }
 
     /// The gradient of every leaf that a `backward` reached, by [`ParamId`] (copies).
@@ -189,5 +185,74 @@ impl<T: Element> ParamVars<T> {
             }
         }
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::modules::{BatchNorm, Conv, ConvConfig, Mode};
+    use crate::{Adam, AdamConfig, Init};
+
+    /// A conv + BN pass: the pass's values share the store's buffers, the
+    /// gradients come out by id, and Adam then writes every parameter in
+    /// place (the buffers are unique again once the pass is dropped).
+    #[test]
+    fn a_step_shares_the_store_and_updates_it_in_place() {
+        let mut p = Params::<f32>::new();
+        let mut init = Init::new(3);
+        let conv = Conv::new(
+            &mut p,
+            &mut init,
+            "c",
+            ConvConfig::conv2d(2, 3, 3).padding(1),
+        )
+        .unwrap();
+        let bn = BatchNorm::new(&mut p, "bn", 3).unwrap();
+        let x = Var::constant(init.uniform(&[2, 2, 4, 5], 1.0));
+
+        let mut vars = ParamVars::leaves(&p);
+        for (id, _, t) in p.trainable_ids() {
+            assert!(vars.get(id).unwrap().value().shares_data(t), "{id}");
+        }
+        let y = bn.forward(&mut vars, &conv.forward(&vars, &x).unwrap(), Mode::Train);
+        y.unwrap().sum_all().unwrap().backward().unwrap();
+        let grads = vars.take_grads();
+        let ids: Vec<ParamId> = p.trainable_ids().map(|(id, _, _)| id).collect();
+        assert_eq!(grads.iter().map(|(id, _)| id).collect::<Vec<_>>(), ids);
+        vars.store_buffers(&mut p).unwrap();
+        assert_eq!(p.counter("bn.num_batches_tracked").unwrap(), 1);
+        drop(vars);
+
+        let before: Vec<(*const f32, f32)> = ids
+            .iter()
+            .map(|&id| {
+                let t = p.tensor_at(id).unwrap();
+                (t.data().as_ptr(), t.data()[0])
+            })
+            .collect();
+        let mut adam = Adam::new(AdamConfig::default()).unwrap();
+        adam.step(&mut p, &grads).unwrap();
+        for (&id, (ptr, first)) in ids.iter().zip(before) {
+            let t = p.tensor_at(id).unwrap();
+            assert_eq!(t.data().as_ptr(), ptr, "{id} was copied");
+            assert_ne!(t.data()[0], first, "{id} was not updated");
+        }
+    }
+
+    #[test]
+    fn ids_of_another_kind_are_refused() {
+        let mut p = Params::<f32>::new();
+        let bn = BatchNorm::new(&mut p, "bn", 2).unwrap();
+        let mut vars = ParamVars::constants(&p);
+        let counter = p.id("bn.num_batches_tracked").unwrap();
+        let weight = p.id("bn.weight").unwrap();
+        assert!(vars.get(counter).is_err());
+        assert!(vars.increment_counter(weight).is_err());
+        assert!(vars.get(ParamId(99)).is_err());
+        assert!(vars
+            .replace(weight, Var::constant(Tensor::zeros(&[3])))
+            .is_err());
+        assert_eq!(bn.num_parameters(), 4);
     }
 }

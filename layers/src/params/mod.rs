@@ -243,7 +243,9 @@ impl<T: Element> Params<T> {
     /// Replaces the float tensor of entry `id` (a buffer's running statistic
     /// computed by a forward pass); the shape must stay the same.
     pub fn set_tensor_at(&mut self, id: ParamId, value: Tensor<T>) -> Result<()> {
-        let name = self.name_of(id).map_or_else(|| id.to_string(), str::to_string);
+        let name = self
+            .name_of(id)
+            .map_or_else(|| id.to_string(), str::to_string);
         match self.tensor_mut_at(id) {
             Some(t) if t.shape() == value.shape() => {
                 *t = value;
@@ -275,7 +277,7 @@ impl<T: Element> Params<T> {
     /// Sets the one-element integer buffer `id`.
     pub fn set_counter_at(&mut self, id: ParamId, value: i64) -> Result<()> {
         self.counter_at(id)?;
-        if let Some((_, Entry { value: Value::Int(t), .. })) = self.entries.get_mut(id.0) {
+        if let Some(Value::Int(t)) = self.entries.get_mut(id.0).map(|(_, e)| &mut e.value) {
             t.data_mut()[0] = value;
         }
         Ok(())
@@ -678,7 +680,6 @@ mod tests {
             "{text}"
         );
     }
-
 
     #[test]
     fn rejects_duplicates_and_bad_updates() {

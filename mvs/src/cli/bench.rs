@@ -546,7 +546,10 @@ fn eval_by_parts(
     let mut vars = ParamVars::constants(net.params());
     let feature = net.feature();
     let Some(aggregation) = net.cost_aggregation() else {
-        return Err(MvsError::invalid("aggregation", "--parts needs late aggregation"));
+        return Err(MvsError::invalid(
+            "aggregation",
+            "--parts needs late aggregation",
+        ));
     };
     let mut parts = Map::new();
     let mut add = |name: String, t: Instant| {
@@ -609,7 +612,9 @@ fn eval_by_parts(
         drop(costs);
         add(format!("cost_construction_stage{}", s + 1), t);
         let t = Instant::now();
-        let logits = net.cost_regularization(s).forward(&mut vars, &volume, Mode::Eval)?; // [B, 1, D, h, w]
+        let logits = net
+            .cost_regularization(s)
+            .forward(&mut vars, &volume, Mode::Eval)?; // [B, 1, D, h, w]
         drop(volume);
         add(format!("costregnet_stage{}", s + 1), t);
         let t = Instant::now();

@@ -34,7 +34,10 @@ impl FeatureNet {
                 .bias(false);
             ConvBnRelu::new(params, init, &format!("feature.{name}"), conv)
         };
-        let conv0 = [cbr("conv0.0", 3, 8, 3, 1, 1)?, cbr("conv0.1", 8, 8, 3, 1, 1)?];
+        let conv0 = [
+            cbr("conv0.0", 3, 8, 3, 1, 1)?,
+            cbr("conv0.1", 8, 8, 3, 1, 1)?,
+        ];
         let conv1 = [
             cbr("conv1.0", 8, 16, 5, 2, 2)?,
             cbr("conv1.1", 16, 16, 3, 1, 1)?,
