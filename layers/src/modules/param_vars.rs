@@ -215,8 +215,9 @@ mod tests {
         for (id, _, t) in p.trainable_ids() {
             assert!(vars.get(id).unwrap().value().shares_data(t), "{id}");
         }
-        let y = bn.forward(&mut vars, &conv.forward(&vars, &x).unwrap(), Mode::Train);
-        y.unwrap().sum_all().unwrap().backward().unwrap();
+        let y = conv.forward(&vars, &x).unwrap(); // [2, 3, 4, 5]
+        let y = bn.forward(&mut vars, &y, Mode::Train).unwrap();
+        y.mul(&y).unwrap().sum_all().unwrap().backward().unwrap();
         let grads = vars.take_grads();
         let ids: Vec<ParamId> = p.trainable_ids().map(|(id, _, _)| id).collect();
         assert_eq!(grads.iter().map(|(id, _)| id).collect::<Vec<_>>(), ids);
@@ -236,7 +237,11 @@ mod tests {
         for (&id, (ptr, first)) in ids.iter().zip(before) {
             let t = p.tensor_at(id).unwrap();
             assert_eq!(t.data().as_ptr(), ptr, "{id} was copied");
-            assert_ne!(t.data()[0], first, "{id} was not updated");
+            // (A bias before BN gets a zero gradient up to rounding: BN
+            // removes any shift.)
+            if grads.get(id).unwrap().data()[0].abs() > 1e-6 {
+                assert_ne!(t.data()[0], first, "{id} was not updated");
+            }
         }
     }
 
