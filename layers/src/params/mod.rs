@@ -223,8 +223,10 @@ impl<T: Element> Params<T> {
         self.entries.get(id.0).map(|(_, e)| e)
     }
 
-    /// The float tensor of entry `id`, mutable in place (the optimiser's
-    /// update); `None` for an unknown id or an integer buffer.
+    /// The float tensor of entry `id`, mutable (the optimiser's update):
+    /// its `data_mut` writes in place unless a live pass still shares the
+    /// buffer, which it then copies first (copy-on-write, see the module
+    /// doc); `None` for an unknown id or an integer buffer.
     pub fn tensor_mut_at(&mut self, id: ParamId) -> Option<&mut Tensor<T>> {
         match self.entries.get_mut(id.0).map(|(_, e)| &mut e.value) {
             Some(Value::Float(t)) => Some(t),
