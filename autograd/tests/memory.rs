@@ -135,10 +135,12 @@ fn into_reshape_moves_an_unshared_buffer() {
     let y = x.into_reshape(&[1024, 1024]).unwrap();
     assert!(peak() - base <= SLACK, "no copy: peak {} B", peak() - base);
     assert_eq!(y.shape(), &[1024, 1024]);
-    // A shared value is copied, and the original stays intact.
+    // A shared value is not copied either (tensor buffers are shared
+    // copy-on-write), and the original stays intact.
     let alias = y.clone();
     let z = y.into_reshape(&[N]).unwrap();
-    assert!(peak() - base >= BUFFER);
+    assert!(peak() - base <= SLACK, "no copy: peak {} B", peak() - base);
+    assert!(z.value().shares_data(alias.value()));
     assert_eq!(alias.shape(), &[1024, 1024]);
     assert_eq!(z.shape(), &[N]);
 }
