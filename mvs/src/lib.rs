@@ -4,6 +4,7 @@
 //! network-ready [`data::Sample`]s), [`synth`] (synthetic scenes with exact
 //! ground truth). The `lamvs` binary (`src/bin/lamvs.rs`) is the command line.
 
+pub mod check;
 pub mod cli;
 pub mod data;
 pub mod error;

@@ -32,6 +32,7 @@
 //! `MATMUL_NUM_THREADS`. Each timed run also records this process's CPU use
 //! in cores and the CPU share of other processes, as the reference does.
 
+use crate::check;
 use crate::cli::parse_size;
 use std::fs::OpenOptions;
 use std::io::Write;
@@ -132,6 +133,42 @@ pub struct BenchArgs {
     pub json: Option<PathBuf>,
 }
 
+impl BenchArgs {
+    /// Checks the numeric flags before anything is built: views
+    /// `2..=`[`check::MAX_VIEWS`], sizes multiples of 32, repeats `1..=10000`,
+    /// warm-up `..=10000`, `--wait-idle` `0..=86400` s, and the network's
+    /// memory estimate ([`check::network_bytes`]) within the machine's memory.
+    pub fn validate(&self) -> Result<()> {
+        check::count_in("views", self.views, 2, check::MAX_VIEWS)?;
+        check::count_in("repeats", self.repeats, 1, 10_000)?;
+        check::count_in("warmup", self.warmup, 0, 10_000)?;
+        check::number_in("wait_idle", self.wait_idle, 0.0, 86_400.0)?;
+        for (field, (h, w)) in [("size", self.size), ("calib_size", self.calib_size)] {
+            if h % 32 != 0 || w % 32 != 0 {
+                return Err(MvsError::invalid(
+                    field,
+                    format!("need multiples of 32, got {h}x{w}"),
+                ));
+            }
+        }
+        if matches!(self.case, BenchCase::Train | BenchCase::Infer) {
+            let config = LamvsConfig::default();
+            let train = self.case == BenchCase::Train;
+            let (h, w) = self.size;
+            check::fits_in_memory(
+                "size",
+                &format!(
+                    "bench {} at {h}x{w}, {} views",
+                    self.case.name(),
+                    self.views
+                ),
+                check::network_bytes(&config, 1, self.views, h, w, train),
+            )?;
+        }
+        Ok(())
+    }
+}
+
 /// Runs the subcommand: prints one JSON line (and appends it to `--json`).
 pub fn run(args: &BenchArgs) -> ExitCode {
     match bench(args) {
@@ -144,6 +181,7 @@ pub fn run(args: &BenchArgs) -> ExitCode {
 }
 
 fn bench(args: &BenchArgs) -> Result<()> {
+    args.validate()?;
     let mut rec = Map::new();
     rec.insert("case".into(), json!(args.case.name()));
     rec.insert("threads".into(), json!(rayon::current_num_threads()));

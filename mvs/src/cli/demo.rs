@@ -360,28 +360,59 @@ fn scene_json(r: &SceneRun) -> Value {
     })
 }
 
+impl DemoArgs {
+    /// Checks every flag before anything is written: the seed is not a
+    /// training seed, `--size` is multiples of 32, `--temple-size` at least
+    /// 32 x 32, and the synthetic scene's settings pass
+    /// [`SynthConfig::validate`] (2..=1000 views, 8..=8192 pixels a side).
+    pub fn validate(&self) -> Result<()> {
+        if TRAINING_SEEDS.contains(&self.seed) {
+            return Err(MvsError::invalid(
+                "seed",
+                format!(
+                    "seeds {}..={} are the shipped model's training and validation scenes; got {} \
+                     (use another seed, e.g. 7)",
+                    TRAINING_SEEDS.start(),
+                    TRAINING_SEEDS.end(),
+                    self.seed
+                ),
+            ));
+        }
+        let (height, width) = self.size;
+        if height % 32 != 0 || width % 32 != 0 || height == 0 || width == 0 {
+            return Err(MvsError::invalid(
+                "size",
+                format!("expected multiples of 32 (the network's input), got {height}x{width}"),
+            ));
+        }
+        let (th, tw) = self.temple_size;
+        if th < 32 || tw < 32 {
+            return Err(MvsError::invalid(
+                "temple_size",
+                format!("expected at least 32x32 (one network input), got {th}x{tw}"),
+            ));
+        }
+        self.synth_config().validate()
+    }
+
+    /// The synthetic scene's settings: `--seed`, `--views`, `--size`, the test layout.
+    fn synth_config(&self) -> SynthConfig {
+        let (height, width) = self.size;
+        let mut synth = SynthConfig::new(self.seed, self.views, height, width);
+        synth.layouts = Layouts {
+            dtu: false,
+            test: true,
+            blended: false,
+        };
+        synth
+    }
+}
+
 /// Runs the demo.
 pub fn run(args: &DemoArgs) -> Result<()> {
     let start = Instant::now();
-    if TRAINING_SEEDS.contains(&args.seed) {
-        return Err(MvsError::invalid(
-            "seed",
-            format!(
-                "seeds {}..={} are the shipped model's training and validation scenes; got {} \
-                 (use another seed, e.g. 7)",
-                TRAINING_SEEDS.start(),
-                TRAINING_SEEDS.end(),
-                args.seed
-            ),
-        ));
-    }
+    args.validate()?;
     let (height, width) = args.size;
-    if height % 32 != 0 || width % 32 != 0 || height == 0 || width == 0 {
-        return Err(MvsError::invalid(
-            "size",
-            format!("expected multiples of 32 (the network's input), got {height}x{width}"),
-        ));
-    }
     let temple = args.temple.clone().unwrap_or_else(default_temple);
     if !args.no_temple && !temple.join("masks").is_dir() {
         return Err(MvsError::dataset(
@@ -438,13 +469,7 @@ pub fn run(args: &DemoArgs) -> Result<()> {
 
     // 1. The synthetic scene.
     let t0 = Instant::now();
-    let mut synth = SynthConfig::new(args.seed, args.views, height, width);
-    synth.layouts = Layouts {
-        dtu: false,
-        test: true,
-        blended: false,
-    };
-    synth.validate()?;
+    let synth = args.synth_config();
     let bar = progress(crate::synth::total_steps(&synth), args.quiet, BAR);
     bar.set_message("synthetic scene");
     let names = generate(&synth, &args.out.join("scene"), &|| bar.inc(1))?;

@@ -81,6 +81,27 @@ impl ForwardArgs {
     }
 }
 
+impl ForwardArgs {
+    /// Every tolerance must be a finite number in `0..=1e6` (a NaN tolerance
+    /// would make every comparison fail).
+    pub fn validate(&self) -> crate::Result<()> {
+        let t = self.tolerances();
+        for (field, v) in [
+            ("tie_gap", t.tie_gap),
+            ("prob_tol", t.prob_abs),
+            ("confidence_tol", t.confidence_abs),
+            ("hypotheses_tol", t.hypotheses_abs),
+            ("interval_rel_tol", t.interval_rel),
+            ("loss_rel_tol", t.loss_rel),
+            ("grad_rel_tol", t.grad_rel),
+            ("bn_tol", t.bn_abs),
+        ] {
+            crate::check::number_in(field, v, 0.0, 1e6)?;
+        }
+        Ok(())
+    }
+}
+
 /// Runs the subcommand; prints the comparison table and returns the exit status.
 pub fn run(args: &ForwardArgs) -> ExitCode {
     match forward(args) {
@@ -95,6 +116,7 @@ pub fn run(args: &ForwardArgs) -> ExitCode {
 
 /// `Ok(true)` when everything compared is within tolerance.
 fn forward(args: &ForwardArgs) -> crate::Result<bool> {
+    args.validate()?;
     let case = GoldenCase::open(&args.case)?;
     let m = case.manifest();
     println!(

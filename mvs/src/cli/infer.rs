@@ -191,6 +191,26 @@ pub fn run(args: &InferArgs) -> Result<()> {
         }
         plans.push(plan);
     }
+    // The largest network input of each scene must fit in memory.
+    for plan in &plans {
+        if let Some(&(h, w)) = plan.selected().map(|v| &v.size).max_by_key(|(h, w)| h * w) {
+            crate::check::fits_in_memory(
+                "max_size",
+                &format!(
+                    "inference of {} at {h}x{w}, {} views, batch {}",
+                    plan.name, plan.settings.n_views, settings.batch
+                ),
+                crate::check::network_bytes(
+                    &settings.network,
+                    settings.batch,
+                    plan.settings.n_views,
+                    h,
+                    w,
+                    false,
+                ),
+            )?;
+        }
+    }
     for plan in &plans {
         write_manifest(plan, &settings, &model)?;
     }

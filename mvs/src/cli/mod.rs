@@ -22,7 +22,12 @@ pub fn parse_size(text: &str) -> Result<(usize, usize), String> {
             .parse::<usize>()
             .map_err(|_| format!("expected HxW with integer sides, got `{text}`"))
     };
-    Ok((parse(h)?, parse(w)?))
+    let (h, w) = (parse(h)?, parse(w)?);
+    let max = crate::check::MAX_SIDE;
+    if !(1..=max).contains(&h) || !(1..=max).contains(&w) {
+        return Err(format!("expected sides of 1..={max} pixels, got `{text}`"));
+    }
+    Ok((h, w))
 }
 
 #[cfg(test)]
@@ -33,5 +38,7 @@ mod tests {
         assert_eq!(super::parse_size("128X160"), Ok((128, 160)));
         assert!(super::parse_size("128").is_err());
         assert!(super::parse_size("ax96").is_err());
+        assert!(super::parse_size("0x96").is_err());
+        assert!(super::parse_size("99999x96").is_err());
     }
 }

@@ -322,6 +322,28 @@ pub fn config_from_args(args: &TrainArgs) -> Result<TrainConfig> {
 /// Runs `lamvs train`.
 pub fn run(args: &TrainArgs) -> Result<()> {
     let config = config_from_args(args)?;
+    // The training window: the crop, else the layout's image size (DTU's
+    // 512 x 640 crop, BlendedMVS's 576 x 768 images, the synthetic size).
+    let (h, w) = config.crop.unwrap_or(match config.layout {
+        crate::train::Layout::Dtu => (512, 640),
+        crate::train::Layout::Blended => (576, 768),
+        crate::train::Layout::Synth => config.synth.size,
+    });
+    crate::check::fits_in_memory(
+        "crop",
+        &format!(
+            "training at {h}x{w}, batch {}, {} views",
+            config.batch_size, config.model.train_views
+        ),
+        crate::check::network_bytes(
+            &config.model,
+            config.batch_size,
+            config.model.train_views,
+            h,
+            w,
+            true,
+        ),
+    )?;
     let summary = train(&config)?;
     let show = |f: &Option<crate::train::Figures>| match f {
         Some(f) => format!(

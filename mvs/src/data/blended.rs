@@ -19,6 +19,7 @@ use super::sample::{assemble, k_f32, scale_k, GroundTruth, PreparedView, Sample}
 use super::views::mix;
 use super::views::{shuffle_sources, training_sources};
 use super::MvsDataset;
+use crate::check;
 use crate::error::{MvsError, Result};
 use crate::io::cam::{read_cam, DepthStepRule};
 use crate::io::image::{read_rgb, read_rgb8};
@@ -68,28 +69,10 @@ impl BlendedConfig {
 
     /// Names the first field that is out of range.
     pub fn validate(&self) -> Result<()> {
-        if self.scenes.is_empty() {
-            return Err(MvsError::invalid("scenes", "no scenes given"));
-        }
-        if self.n_views < 3 {
-            return Err(MvsError::invalid(
-                "n_views",
-                format!("need >= 3 views, got {}", self.n_views),
-            ));
-        }
-        if self.num_depth < 2 {
-            return Err(MvsError::invalid(
-                "num_depth",
-                format!("need >= 2, got {}", self.num_depth),
-            ));
-        }
-        if !(self.interval_scale > 0.0 && self.interval_scale.is_finite()) {
-            return Err(MvsError::invalid(
-                "interval_scale",
-                format!("need a positive number, got {}", self.interval_scale),
-            ));
-        }
-        Ok(())
+        check::non_empty("scenes", self.scenes.len(), "scenes")?;
+        check::count_in("n_views", self.n_views, 3, check::MAX_VIEWS)?;
+        check::count_in("num_depth", self.num_depth, 2, check::MAX_DEPTH_HYPOTHESES)?;
+        check::positive("interval_scale", self.interval_scale)
     }
 }
 

@@ -19,6 +19,7 @@ use super::resize::bilinear_half_pixel;
 use super::sample::{assemble, k_f32, scale_k, GroundTruth, PreparedView, Sample};
 use super::views::test_sources;
 use super::MvsDataset;
+use crate::check;
 use crate::error::{MvsError, Result};
 use crate::io::cam::{read_cam, DepthStepRule};
 use crate::io::image::{read_gray, read_rgb};
@@ -63,31 +64,11 @@ impl TestConfig {
 
     /// Names the first field that is out of range.
     pub fn validate(&self) -> Result<()> {
-        if self.n_views < 2 {
-            return Err(MvsError::invalid(
-                "n_views",
-                format!("need >= 2 views, got {}", self.n_views),
-            ));
-        }
-        if self.max_h < 32 || self.max_w < 32 {
-            return Err(MvsError::invalid(
-                "max_h/max_w",
-                format!("need >= 32, got {} x {}", self.max_h, self.max_w),
-            ));
-        }
-        if self.num_depth < 2 {
-            return Err(MvsError::invalid(
-                "num_depth",
-                format!("need >= 2, got {}", self.num_depth),
-            ));
-        }
-        if !(self.interval_scale > 0.0 && self.interval_scale.is_finite()) {
-            return Err(MvsError::invalid(
-                "interval_scale",
-                format!("need a positive number, got {}", self.interval_scale),
-            ));
-        }
-        Ok(())
+        check::count_in("n_views", self.n_views, 2, check::MAX_VIEWS)?;
+        check::count_in("max_h", self.max_h, 32, check::MAX_SIDE)?;
+        check::count_in("max_w", self.max_w, 32, check::MAX_SIDE)?;
+        check::count_in("num_depth", self.num_depth, 2, check::MAX_DEPTH_HYPOTHESES)?;
+        check::positive("interval_scale", self.interval_scale)
     }
 }
 

@@ -129,7 +129,7 @@ impl Manifest {
                 &format!("expected \"{GOLDEN_FORMAT}\", found {format}"),
             ));
         }
-        let hw_expected = "[H, W], positive multiples of 32";
+        let hw_expected = "[H, W], multiples of 32 in 32..=16384";
         let [height, width] = {
             let bad = || manifest_err(path, "image_hw", &format!("expected {hw_expected}"));
             let list = field(path, &root, "image_hw", hw_expected)?
@@ -141,7 +141,10 @@ impl Manifest {
                 .collect::<Option<_>>()
                 .ok_or_else(bad)?;
             let dims: [usize; 2] = dims.try_into().map_err(|_| bad())?;
-            if dims.iter().any(|&d| d == 0 || d % 32 != 0) {
+            if dims
+                .iter()
+                .any(|&d| d == 0 || d % 32 != 0 || d > crate::check::MAX_SIDE)
+            {
                 return Err(bad());
             }
             dims
@@ -158,14 +161,20 @@ impl Manifest {
             "train_view",
             "an integer N_t >= 2 (views the weights were built for)",
         )?;
-        if views < 2 {
-            return Err(manifest_err(path, "views", "expected an integer N' >= 2"));
+        let max_views = crate::check::MAX_VIEWS;
+        if !(2..=max_views).contains(&views) {
+            return Err(manifest_err(
+                path,
+                "views",
+                &format!("expected an integer N' in 2..={max_views}, found {views}"),
+            ));
         }
-        if train_view < 2 {
+        let max_train = crate::check::MAX_TRAIN_VIEWS;
+        if !(2..=max_train).contains(&train_view) {
             return Err(manifest_err(
                 path,
                 "train_view",
-                "expected an integer N_t >= 2",
+                &format!("expected an integer N_t in 2..={max_train}, found {train_view}"),
             ));
         }
         let batch = count(path, &root, "batch", "the integer 1")?;

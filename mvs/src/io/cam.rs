@@ -61,12 +61,12 @@ impl DepthLine {
         num_depth: usize,
         interval_scale: f64,
     ) -> Result<Vec<f32>> {
-        if num_depth < 2 {
-            return Err(MvsError::invalid(
-                "num_depth",
-                format!("need at least 2 depth hypotheses, got {num_depth}"),
-            ));
-        }
+        crate::check::count_in(
+            "num_depth",
+            num_depth,
+            2,
+            crate::check::MAX_DEPTH_HYPOTHESES,
+        )?;
         let step = self.step(rule, num_depth, interval_scale);
         if !(step > 0.0 && step.is_finite() && self.depth_min.is_finite()) {
             return Err(MvsError::invalid(
@@ -78,7 +78,18 @@ impl DepthLine {
                 ),
             ));
         }
-        Ok(arange_f32(self.depth_min, step, num_depth))
+        // A finite step can still give f32 values that overflow (`1e308 1e308`,
+        // `425 2.5 1e300`) or collapse onto each other (`425 1e-300`).
+        let values = arange_f32(self.depth_min, step, num_depth);
+        crate::check::increasing_finite(
+            "depth line",
+            &values,
+            &format!(
+                "the hypotheses of depth_min {} interval {} (num {:?}, scale {interval_scale})",
+                self.depth_min, self.interval, self.num
+            ),
+        )?;
+        Ok(values)
     }
 }
 
@@ -207,6 +218,7 @@ pub fn parse_cam(path: &Path, text: &str) -> Result<CamFile> {
             intrinsic[(r, c)] = v[c];
         }
     }
+    check_intrinsic(path, &intrinsic)?;
     let depth = match lines.get(11).map(|l| l.trim()) {
         None => None,
         Some(l) if l.is_empty() && lines.iter().skip(12).all(|l| l.trim().is_empty()) => None,
@@ -236,6 +248,32 @@ pub fn parse_cam(path: &Path, text: &str) -> Result<CamFile> {
         intrinsic,
         depth,
     })
+}
+
+/// `K = [fx s cx; 0 fy cy; 0 0 1]` must be a camera: `fx, fy > 0`, the last
+/// row `0 0 1` up to scale (`k22 > 0`), and invertible with a finite
+/// inverse (an all-zero or singular `K` would make every ray NaN).
+fn check_intrinsic(path: &Path, k: &Matrix3<f64>) -> Result<()> {
+    let bad = |why: &str| {
+        Err(MvsError::parse(
+            path,
+            "lines 8-10",
+            format!(
+                "intrinsic K is not a pinhole camera: {why} (K = {:?})",
+                k.as_slice()
+            ),
+        ))
+    };
+    if !(k[(0, 0)] > 0.0 && k[(1, 1)] > 0.0 && k[(2, 2)] > 0.0) {
+        return bad("need fx > 0, fy > 0 and K[2][2] > 0");
+    }
+    if k[(2, 0)] != 0.0 || k[(2, 1)] != 0.0 || k[(1, 0)] != 0.0 {
+        return bad("need the lower triangle 0 (K = [fx s cx; 0 fy cy; 0 0 1])");
+    }
+    match k.try_inverse() {
+        Some(inv) if inv.iter().all(|v| v.is_finite()) => Ok(()),
+        _ => bad("it is singular"),
+    }
 }
 
 /// The finite numbers of line `i`, or an error naming the first bad token.

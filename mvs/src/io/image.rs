@@ -13,11 +13,59 @@ fn decode(path: &Path) -> Result<image::DynamicImage> {
     decode_bytes(path, &read_bytes(path)?)
 }
 
+/// Default pixel budget of one decoded image: 50 megapixels (a 8192 × 6144
+/// photograph; DTU's 1200 × 1600 is 1.9). A decoded RGB image takes 3 bytes
+/// a pixel and its `[3, H, W]` f32 tensor 12 more, so the default bounds one
+/// image at 750 MB however small its compressed file is.
+pub const DEFAULT_MAX_PIXELS: u64 = 50_000_000;
+
+/// Environment variable that raises (or lowers) the pixel budget: a pixel count.
+pub const MAX_PIXELS_ENV: &str = "LAMVS_MAX_PIXELS";
+
+/// The pixel budget in force: `LAMVS_MAX_PIXELS` if set to a positive integer,
+/// else [`DEFAULT_MAX_PIXELS`].
+pub fn max_pixels() -> u64 {
+    std::env::var(MAX_PIXELS_ENV)
+        .ok()
+        .and_then(|v| v.trim().parse::<u64>().ok())
+        .filter(|&v| v > 0)
+        .unwrap_or(DEFAULT_MAX_PIXELS)
+}
+
 fn decode_bytes(path: &Path, bytes: &[u8]) -> Result<image::DynamicImage> {
-    image::load_from_memory(bytes).map_err(|e| MvsError::Image {
+    decode_with_budget(path, bytes, max_pixels())
+}
+
+/// Decodes `bytes` after reading only the header's size: an image of more
+/// than `budget` pixels is refused before its pixels are allocated (a 62 KB
+/// PNG can claim 8000 × 8000). The decoder's own allocation limit is set
+/// to the budget's worst case (16 bytes a pixel) as a second guard.
+pub fn decode_with_budget(path: &Path, bytes: &[u8], budget: u64) -> Result<image::DynamicImage> {
+    let image_err = |e: image::ImageError| MvsError::Image {
         path: path.to_path_buf(),
         message: format!("cannot decode: {e}"),
-    })
+    };
+    let reader = || {
+        image::ImageReader::new(std::io::Cursor::new(bytes))
+            .with_guessed_format()
+            .map_err(|e| MvsError::io(path, "reading the image header", e))
+    };
+    let (w, h) = reader()?.into_dimensions().map_err(image_err)?;
+    let pixels = u64::from(w) * u64::from(h);
+    if pixels > budget {
+        return Err(MvsError::Image {
+            path: path.to_path_buf(),
+            message: format!(
+                "{h} x {w} = {pixels} pixels exceeds the pixel budget of {budget} \
+                 (set {MAX_PIXELS_ENV} to raise it)"
+            ),
+        });
+    }
+    let mut limits = image::Limits::default();
+    limits.max_alloc = Some(budget.saturating_mul(16).max(1 << 20));
+    let mut decoder = reader()?;
+    decoder.limits(limits);
+    decoder.decode().map_err(image_err)
 }
 
 /// Reads a colour (or grey, expanded) image as `[3, H, W]` in `[0, 1]`.

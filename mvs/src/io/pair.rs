@@ -101,13 +101,17 @@ pub fn parse_pair(path: &Path, text: &str) -> Result<PairFile> {
                 ))
             }
         };
-        if tokens.len() != 1 + 2 * m {
+        // Compared as `(len − 1) / 2` so that a huge `M` cannot wrap `1 + 2M`;
+        // the check also bounds the allocation below by the line's length.
+        if tokens.len() % 2 == 0 || m != (tokens.len() - 1) / 2 {
             return Err(MvsError::parse(
                 path,
                 format!("line {}", src_line + 1),
                 format!(
                     "expected {} tokens (M = {m} id/score pairs after M), got {}",
-                    1 + 2 * m,
+                    m.checked_mul(2)
+                        .and_then(|t| t.checked_add(1))
+                        .map_or("1 + 2·M".to_string(), |t| t.to_string()),
                     tokens.len()
                 ),
             ));

@@ -67,22 +67,24 @@ impl LamvsConfig {
 
     /// Checks every field; the error names the first bad one.
     pub fn validate(&self) -> Result<()> {
-        if self.train_views < 2 {
+        if !(2..=crate::check::MAX_TRAIN_VIEWS).contains(&self.train_views) {
             return Err(MvsError::invalid(
                 "train_views",
                 format!(
-                    "N_t must be at least 2 (one reference, one source), got {}",
+                    "N_t must be 2..={} (one reference, at least one source), got {}",
+                    crate::check::MAX_TRAIN_VIEWS,
                     self.train_views
                 ),
             ));
         }
         for (s, &d) in self.ndepths.iter().enumerate() {
-            if d < 8 || d % 8 != 0 {
+            if d < 8 || d % 8 != 0 || d > crate::check::MAX_DEPTH_HYPOTHESES {
                 return Err(MvsError::invalid(
                     "ndepths",
                     format!(
-                        "stage {} has {d} hypotheses; each must be a positive multiple of 8",
-                        s + 1
+                        "stage {} has {d} hypotheses; each must be a multiple of 8 in 8..={}",
+                        s + 1,
+                        crate::check::MAX_DEPTH_HYPOTHESES
                     ),
                 ));
             }

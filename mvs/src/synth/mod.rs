@@ -30,6 +30,7 @@ pub mod stage;
 pub mod texture;
 pub mod write;
 
+use crate::check;
 use crate::error::{MvsError, Result};
 use geometry::{Ray, Shape};
 use nalgebra::{Matrix3, Matrix4, Vector3};
@@ -41,7 +42,7 @@ pub use stage::{Rig, ShapeSet};
 use texture::Texture;
 
 pub use corpus::{CorpusConfig, SynthCorpus};
-pub use write::{generate, total_steps};
+pub use write::{generate, is_complete, total_steps};
 
 /// Image encoding of the test layout.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -187,110 +188,52 @@ impl SynthConfig {
         self.depth_min + (self.num_depth as f64 - 1.0) * self.depth_interval * self.interval_scale
     }
 
-    /// Names the first field that is out of range.
+    /// Names the first field that is out of range. Bounds: 2..=[`MAX_SYNTH_VIEWS`]
+    /// views, 8..=8192 pixels a side, 1..=10000 scenes, distance in
+    /// 1e-3..=1e7 units, 2..=[`check::MAX_DEPTH_HYPOTHESES`] hypotheses whose
+    /// f32 list `depth_min + j · interval · scale` is finite and strictly
+    /// increasing, 1..=[`MAX_SCORE_POINTS`] score points.
     pub fn validate(&self) -> Result<()> {
-        if self.views < 2 {
-            return Err(MvsError::invalid(
-                "views",
-                format!("need >= 2 views, got {}", self.views),
-            ));
-        }
-        if self.height < 8 || self.width < 8 || self.height > 8192 || self.width > 8192 {
-            return Err(MvsError::invalid(
-                "size",
-                format!(
-                    "need 8..=8192 pixels per side, got {} x {}",
-                    self.height, self.width
-                ),
-            ));
-        }
-        if self.scenes == 0 || self.scenes > 10_000 {
-            return Err(MvsError::invalid(
-                "scenes",
-                format!("need 1..=10000, got {}", self.scenes),
-            ));
-        }
-        if !(self.distance > 0.0 && self.distance.is_finite()) {
-            return Err(MvsError::invalid(
-                "distance",
-                format!("need a positive distance, got {}", self.distance),
-            ));
-        }
-        if !(0.0..=170.0).contains(&self.arc_degrees) {
-            return Err(MvsError::invalid(
-                "arc",
-                format!("need 0..=170 degrees, got {}", self.arc_degrees),
-            ));
-        }
-        if !(self.depth_min > 0.0 && self.depth_min.is_finite()) {
-            return Err(MvsError::invalid(
-                "depth_min",
-                format!("need a positive number, got {}", self.depth_min),
-            ));
-        }
-        if !(self.depth_interval > 0.0 && self.depth_interval.is_finite()) {
-            return Err(MvsError::invalid(
-                "depth_interval",
-                format!("need a positive number, got {}", self.depth_interval),
-            ));
-        }
-        if self.num_depth < 2 {
-            return Err(MvsError::invalid(
-                "num_depth",
-                format!("need >= 2, got {}", self.num_depth),
-            ));
-        }
-        if !(self.interval_scale > 0.0 && self.interval_scale.is_finite()) {
-            return Err(MvsError::invalid(
-                "interval_scale",
-                format!("need a positive number, got {}", self.interval_scale),
-            ));
-        }
-        if !(1..=8).contains(&self.supersample) {
-            return Err(MvsError::invalid(
-                "supersample",
-                format!("need 1..=8, got {}", self.supersample),
-            ));
-        }
-        if !(self.noise >= 0.0 && self.noise.is_finite()) {
-            return Err(MvsError::invalid(
-                "noise",
-                format!("need a non-negative number, got {}", self.noise),
-            ));
-        }
+        check::count_in("views", self.views, 2, MAX_SYNTH_VIEWS)?;
+        check::count_in("height", self.height, 8, 8192)?;
+        check::count_in("width", self.width, 8, 8192)?;
+        check::count_in("scenes", self.scenes, 1, 10_000)?;
+        check::number_in("distance", self.distance, 1e-3, 1e7)?;
+        check::number_in("arc", self.arc_degrees, 0.0, 170.0)?;
+        check::positive("depth_min", self.depth_min)?;
+        check::positive("depth_interval", self.depth_interval)?;
+        check::count_in("num_depth", self.num_depth, 2, check::MAX_DEPTH_HYPOTHESES)?;
+        check::positive("interval_scale", self.interval_scale)?;
+        check::count_in("supersample", self.supersample, 1, 8)?;
+        check::number_in("noise", self.noise, 0.0, 255.0)?;
         if !(self.layouts.dtu || self.layouts.test || self.layouts.blended) {
             return Err(MvsError::invalid("layouts", "no layout selected"));
         }
-        if self.max_objects == 0 || self.max_objects > 200 {
-            return Err(MvsError::invalid(
-                "max_objects",
-                format!("need 1..=200, got {}", self.max_objects),
-            ));
-        }
-        for (field, v, hi) in [
-            ("photo_textures", self.photo_textures, 1.0),
-            ("specular", self.specular, 4.0),
-            ("photometric", self.photometric, 4.0),
-        ] {
-            if !(0.0..=hi).contains(&v) {
-                return Err(MvsError::invalid(field, format!("need 0..={hi}, got {v}")));
-            }
-        }
-        if !(1.0..=100.0).contains(&self.scale_range) {
-            return Err(MvsError::invalid(
-                "scale_range",
-                format!("need 1..=100, got {}", self.scale_range),
-            ));
-        }
-        if self.score_points == 0 {
-            return Err(MvsError::invalid(
-                "score_points",
-                "need at least 1 point per view",
-            ));
+        check::count_in("max_objects", self.max_objects, 1, 200)?;
+        check::number_in("photo_textures", self.photo_textures, 0.0, 1.0)?;
+        check::number_in("specular", self.specular, 0.0, 4.0)?;
+        check::number_in("photometric", self.photometric, 0.0, 4.0)?;
+        check::number_in("scale_range", self.scale_range, 1.0, 100.0)?;
+        check::count_in("score_points", self.score_points, 1, MAX_SCORE_POINTS)?;
+        if !self.auto_depth {
+            let step = self.depth_interval * self.interval_scale;
+            check::increasing_finite(
+                "depth_min",
+                &crate::io::cam::arange_f32(self.depth_min, step, self.num_depth),
+                &format!(
+                    "the hypotheses from depth_min {} and interval {}",
+                    self.depth_min, self.depth_interval
+                ),
+            )?;
         }
         Ok(())
     }
 }
+
+/// Most cameras [`SynthConfig::validate`] accepts.
+pub const MAX_SYNTH_VIEWS: usize = 1000;
+/// Most surface points per view for the pair scores.
+pub const MAX_SCORE_POINTS: usize = 1_000_000;
 
 /// A pinhole camera: `x_cam = R x_world + t`, pixel `≃ K x_cam`.
 #[derive(Debug, Clone, PartialEq)]

@@ -2,6 +2,7 @@
 //!
 //! ```text
 //! OUT/synth.txt                                       the parameters used
+//! OUT/synth.complete                                  completion marker (written last)
 //! OUT/dtu/Cameras/pair.txt                            scores of scan1 (shared, like DTU)
 //! OUT/dtu/Cameras/train/{v:08}_cam.txt                K at ¼ image size, `depth_min interval`
 //! OUT/dtu/Rectified/scanK_train/rect_{v+1:03}_{l}_r5000.png   H × W, lights l = 0…6
@@ -32,12 +33,12 @@
 use super::score::view_selection;
 use super::{SynthConfig, SynthScene, TEST_LIGHT};
 use crate::data::lists::write_list;
-use crate::error::Result;
+use crate::error::{MvsError, Result};
 use crate::io::cam::{write_cam, CamFile, DepthLine};
 use crate::io::image::{write_gray, write_rgb8, GrayImage};
 use crate::io::pair::write_pair;
 use crate::io::pfm::write_pfm;
-use crate::io::write_atomic;
+use crate::io::{record_writes, write_atomic};
 use nalgebra::Matrix3;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -113,12 +114,73 @@ fn scale_rows(k: &Matrix3<f64>, a: f64) -> Matrix3<f64> {
 
 /// Generates `config.scenes` scenes under `out`, calling `on_step` after
 /// each view (see [`total_steps`]). Returns the scene names.
+///
+/// A completion marker `OUT/synth.complete` (JSON: the scene names and every
+/// file written, relative to `OUT`) is removed first and written last, so a
+/// folder without it is a half-written set ([`is_complete`]). Before writing,
+/// the files a previous complete run listed are removed, so an overwrite
+/// with fewer views or scenes leaves no old file mixed with the new ones.
 pub fn generate(
     config: &SynthConfig,
     out: &Path,
     on_step: &(dyn Fn() + Sync),
 ) -> Result<Vec<String>> {
     config.validate()?;
+    remove_previous_set(out)?;
+    let (names, written) = record_writes(|| write_layouts(config, out, on_step));
+    let names = names?;
+    let files: Vec<String> = written
+        .iter()
+        .filter_map(|p| p.strip_prefix(out).ok())
+        .map(|p| p.to_string_lossy().into_owned())
+        .collect();
+    let marker = serde_json::json!({ "scenes": names, "files": files });
+    write_atomic(
+        &out.join(COMPLETE_MARKER),
+        format!("{marker:#}\n").as_bytes(),
+    )?;
+    Ok(names)
+}
+
+/// The completion marker of a synthetic dataset folder.
+pub const COMPLETE_MARKER: &str = "synth.complete";
+
+/// `true` when `out` holds a synthetic dataset whose generation finished
+/// (its [`COMPLETE_MARKER`] exists); a folder with `synth.txt` but no marker
+/// was interrupted and is redone by the next [`generate`].
+pub fn is_complete(out: &Path) -> bool {
+    out.join(COMPLETE_MARKER).is_file()
+}
+
+/// Removes the marker and the files the previous complete run listed in it
+/// (only relative paths inside `out`; a missing file is fine).
+fn remove_previous_set(out: &Path) -> Result<()> {
+    let marker = out.join(COMPLETE_MARKER);
+    if !marker.is_file() {
+        return Ok(());
+    }
+    let text = crate::io::read_text(&marker)?;
+    let json: serde_json::Value = serde_json::from_str(&text)
+        .map_err(|e| MvsError::parse(&marker, "json", format!("not a synth marker: {e}")))?;
+    std::fs::remove_file(&marker).map_err(|e| MvsError::io(&marker, "removing", e))?;
+    let files = json["files"].as_array().map(Vec::as_slice).unwrap_or(&[]);
+    for rel in files.iter().filter_map(|f| f.as_str()).map(Path::new) {
+        let inside = rel
+            .components()
+            .all(|c| matches!(c, std::path::Component::Normal(_)));
+        if inside {
+            let _ = std::fs::remove_file(out.join(rel));
+        }
+    }
+    Ok(())
+}
+
+/// Writes every layout's files (see the module doc); the scene names.
+fn write_layouts(
+    config: &SynthConfig,
+    out: &Path,
+    on_step: &(dyn Fn() + Sync),
+) -> Result<Vec<String>> {
     let names: Vec<String> = (1..=config.scenes).map(|k| format!("scan{k}")).collect();
     let (dtu, test, blended) = (out.join("dtu"), out.join("test"), out.join("blended"));
 

@@ -1,0 +1,235 @@
+//! Checked helpers for configuration fields and input counts, and the upper
+//! bounds every count read from a file or a flag is held to before anything
+//! is allocated.
+//!
+//! Each helper returns [`MvsError::InvalidArgument`] naming the field, the
+//! allowed range and the value found (`num_depth: need 2..=4096, got 0`), so
+//! the loaders' and the generator's `validate` functions read as one line per
+//! field and say the same thing the same way.
+
+use crate::error::{MvsError, Result};
+use std::fmt::Display;
+
+/// Views of one scene, sample or pair-file block (DTU has 49, the largest
+/// BlendedMVS scene a few hundred; a count above this is a corrupt header).
+pub const MAX_VIEWS: usize = 4096;
+/// Largest image side in pixels anywhere (flags, headers, manifests).
+pub const MAX_SIDE: usize = 16384;
+/// Largest number of depth hypotheses of a list `L` (the reference uses 192).
+pub const MAX_DEPTH_HYPOTHESES: usize = 4096;
+/// Largest `N_t` a network is built for (its `conv0` takes `N_t − 1` channels).
+pub const MAX_TRAIN_VIEWS: usize = 64;
+
+/// `value ≥ min`.
+pub fn at_least(field: &'static str, value: usize, min: usize) -> Result<()> {
+    if value < min {
+        return Err(MvsError::invalid(
+            field,
+            format!("need >= {min}, got {value}"),
+        ));
+    }
+    Ok(())
+}
+
+/// `lo ≤ value ≤ hi` for a count.
+pub fn count_in(field: &'static str, value: usize, lo: usize, hi: usize) -> Result<()> {
+    if !(lo..=hi).contains(&value) {
+        return Err(MvsError::invalid(
+            field,
+            format!("need {lo}..={hi}, got {value}"),
+        ));
+    }
+    Ok(())
+}
+
+/// A finite number `> 0`.
+pub fn positive(field: &'static str, value: f64) -> Result<()> {
+    if !(value > 0.0 && value.is_finite()) {
+        return Err(MvsError::invalid(
+            field,
+            format!("need a positive finite number, got {value}"),
+        ));
+    }
+    Ok(())
+}
+
+/// A finite number in `lo..=hi` (NaN is refused).
+pub fn number_in<T: Into<f64> + Copy + Display>(
+    field: &'static str,
+    value: T,
+    lo: f64,
+    hi: f64,
+) -> Result<()> {
+    let v: f64 = value.into();
+    if !(lo..=hi).contains(&v) {
+        return Err(MvsError::invalid(
+            field,
+            format!("need a number in {lo}..={hi}, got {value}"),
+        ));
+    }
+    Ok(())
+}
+
+/// A list that must hold at least one entry (`what` names an entry).
+pub fn non_empty(field: &'static str, len: usize, what: &str) -> Result<()> {
+    if len == 0 {
+        return Err(MvsError::invalid(field, format!("no {what} given")));
+    }
+    Ok(())
+}
+
+/// The product of `factors` (element counts, byte sizes) without wrapping:
+/// an overflow is an error naming `field` instead of a wrapped small number.
+pub fn product(field: &'static str, factors: &[usize]) -> Result<usize> {
+    factors
+        .iter()
+        .try_fold(1usize, |acc, &f| acc.checked_mul(f))
+        .ok_or_else(|| {
+            MvsError::invalid(
+                field,
+                format!("the size {factors:?} overflows the address space"),
+            )
+        })
+}
+
+/// A float list (depth hypotheses) that is finite and strictly increasing:
+/// `v_0 < v_1 < … < v_{L−1}`, all finite. `what` names the list and its
+/// source in the error (`cams/00000003_cam.txt depth hypotheses`).
+pub fn increasing_finite(field: &'static str, values: &[f32], what: &str) -> Result<()> {
+    if let Some(i) = values.iter().position(|v| !v.is_finite()) {
+        return Err(MvsError::invalid(
+            field,
+            format!(
+                "{what}: value {i} of {} is {} (need every value finite)",
+                values.len(),
+                values[i]
+            ),
+        ));
+    }
+    if let Some(i) = values.windows(2).position(|w| w[1] <= w[0]) {
+        return Err(MvsError::invalid(
+            field,
+            format!(
+                "{what}: values {i} and {} are {} and {} (need a strictly increasing list; \
+                 the step is too small for f32 at this depth)",
+                i + 1,
+                values[i],
+                values[i + 1]
+            ),
+        ));
+    }
+    Ok(())
+}
+
+/// Environment variable that sets the memory a run may plan for, in MiB,
+/// instead of the machine's `MemTotal`.
+pub const MEMORY_LIMIT_ENV: &str = "LAMVS_MEMORY_LIMIT_MIB";
+
+/// A rough estimate of the peak bytes of one network pass over `batch`
+/// samples of `views` images at `height × width` (`train`: with the tape and
+/// gradients). Per stage `s` (`h_s × w_s`, `D_s` hypotheses, `C_s` feature
+/// channels) with `V_s = D_s h_s w_s` it counts f32 values
+///
+/// `N C_s h_s w_s` (features) `+ V_s (N_t − 1)` (the view-preserved volume)
+/// `+ k V_s` (the 3-D U-Net's activations and the probability volume),
+///
+/// `k = 12` in eval mode (about 13 volumes of U-Net activations summed over
+/// its levels, most freed as it goes) and `k = 40` in train mode (every
+/// activation kept for backward, and its gradient), plus the `N × 3 × H × W`
+/// images. It is meant to catch sizes that cannot fit (8192 × 8192 needs
+/// tens of GB), not to predict the peak to a few percent. `None` on overflow.
+pub fn network_bytes(
+    config: &crate::model::LamvsConfig,
+    batch: usize,
+    views: usize,
+    height: usize,
+    width: usize,
+    train: bool,
+) -> Option<u64> {
+    use crate::model::{FEATURE_CHANNELS, STAGE_SCALE};
+    let k: u64 = if train { 40 } else { 12 };
+    let (n, nt) = (views as u64, config.train_views as u64);
+    let mut values = n
+        .checked_mul(3)?
+        .checked_mul(height as u64)?
+        .checked_mul(width as u64)?;
+    for s in 0..3 {
+        let hw = (height / STAGE_SCALE[s]) as u64 * (width / STAGE_SCALE[s]) as u64;
+        let volume = (config.ndepths[s] as u64).checked_mul(hw)?;
+        let features = n.checked_mul(FEATURE_CHANNELS[s] as u64)?.checked_mul(hw)?;
+        let stage = volume
+            .checked_mul(nt.saturating_sub(1) + k)?
+            .checked_add(features)?;
+        values = values.checked_add(stage)?;
+    }
+    values.checked_mul(4)?.checked_mul(batch as u64)
+}
+
+/// The memory a run may plan for: `LAMVS_MEMORY_LIMIT_MIB` if set, else the
+/// machine's `MemTotal` (`/proc/meminfo`); `None` where neither is known.
+pub fn memory_limit_bytes() -> Option<u64> {
+    if let Some(mib) = std::env::var(MEMORY_LIMIT_ENV)
+        .ok()
+        .and_then(|v| v.trim().parse::<u64>().ok())
+    {
+        return Some(mib.saturating_mul(1 << 20));
+    }
+    let info = std::fs::read_to_string("/proc/meminfo").ok()?;
+    let line = info.lines().find(|l| l.starts_with("MemTotal:"))?;
+    let kib: u64 = line.split_whitespace().nth(1)?.parse().ok()?;
+    Some(kib.saturating_mul(1024))
+}
+
+/// Refuses a run whose estimate ([`network_bytes`]) exceeds the memory
+/// limit ([`memory_limit_bytes`]), before anything is allocated. `what`
+/// names the run in the error (`bench infer at 8192x8192, 5 views`).
+pub fn fits_in_memory(field: &'static str, what: &str, estimate: Option<u64>) -> Result<()> {
+    let Some(limit) = memory_limit_bytes() else {
+        return Ok(());
+    };
+    let mib = |b: u64| b / (1 << 20);
+    match estimate {
+        Some(bytes) if bytes <= limit => Ok(()),
+        Some(bytes) => Err(MvsError::invalid(
+            field,
+            format!(
+                "{what} needs about {} MiB, more than the {} MiB of memory \
+                 (set {MEMORY_LIMIT_ENV} to plan for another amount)",
+                mib(bytes),
+                mib(limit)
+            ),
+        )),
+        None => Err(MvsError::invalid(
+            field,
+            format!("{what}: the memory estimate overflows 64 bits"),
+        )),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn helpers_name_the_field_range_and_value() {
+        let e = count_in("num_depth", 0, 2, 4096).unwrap_err().to_string();
+        assert_eq!(e, "num_depth: need 2..=4096, got 0");
+        assert!(positive("distance", f64::NAN).is_err());
+        assert!(positive("distance", 1e-300).is_ok());
+        assert!(number_in("tie_gap", f32::NAN, 0.0, 1.0).is_err());
+        assert!(number_in("tie_gap", 0.5f32, 0.0, 1.0).is_ok());
+        assert!(product("size", &[usize::MAX, 2]).is_err());
+        assert_eq!(product("size", &[3, 4, 5]).unwrap(), 60);
+        assert!(increasing_finite("d", &[1.0, 2.0, 2.0], "x").is_err());
+        assert!(increasing_finite("d", &[1.0, f32::INFINITY], "x").is_err());
+        assert!(increasing_finite("d", &[1.0, 2.0, 3.0], "x").is_ok());
+        assert!(at_least("views", 1, 2).is_err());
+        assert!(non_empty("scans", 0, "scans").is_err());
+        let config = crate::model::LamvsConfig::default();
+        let small = network_bytes(&config, 1, 5, 128, 160, false).unwrap();
+        assert!(small < 200 << 20, "{small}");
+        let huge = network_bytes(&config, 1, 5, 8192, 8192, false).unwrap();
+        assert!(huge > 32 << 30, "{huge}");
+        assert!(network_bytes(&config, usize::MAX, usize::MAX, 16384, 16384, true).is_none());
+    }
+}
