@@ -189,6 +189,7 @@ impl<T: Element> Checkpoint<T> {
         if body.len() < 4 {
             return Err(err("truncated: the format version is cut off"));
         }
+        // invariant: a slice of fixed length.
         let version = u32::from_le_bytes(body[..4].try_into().expect("4 bytes"));
         if version != CHECKPOINT_FORMAT_VERSION && version != 1 {
             return Err(LayersError::Incompatible {

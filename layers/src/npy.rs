@@ -178,6 +178,7 @@ pub fn parse(bytes: &[u8]) -> Result<Array> {
                 return Err(err("truncated: the 4-byte header length is cut off"));
             }
             (
+                // invariant: a slice of fixed length.
                 u32::from_le_bytes(bytes[8..12].try_into().expect("4 bytes")) as usize,
                 12,
             )
@@ -247,6 +248,7 @@ pub fn parse(bytes: &[u8]) -> Result<Array> {
     fn chunks<const N: usize>(bytes: &[u8]) -> impl Iterator<Item = [u8; N]> + '_ {
         bytes
             .chunks_exact(N)
+            // invariant: a slice of fixed length.
             .map(|c| c.try_into().expect("chunks_exact yields N bytes"))
     }
     let values = match descr.as_str() {

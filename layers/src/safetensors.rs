@@ -86,6 +86,7 @@ fn decode(name: &str, dtype: &str, bytes: &[u8]) -> Result<ArrayData> {
     fn chunks<const N: usize>(bytes: &[u8]) -> impl Iterator<Item = [u8; N]> + '_ {
         bytes
             .chunks_exact(N)
+            // invariant: a slice of fixed length.
             .map(|c| c.try_into().expect("chunks_exact yields N bytes"))
     }
     Ok(match dtype {
@@ -132,6 +133,7 @@ pub fn parse(bytes: &[u8]) -> Result<SafeTensors> {
             bytes.len()
         )));
     }
+    // invariant: a slice of fixed length.
     let header_len = u64::from_le_bytes(bytes[..8].try_into().expect("8 bytes"));
     let available = (bytes.len() - 8) as u64;
     if header_len > MAX_HEADER_LEN {

@@ -431,6 +431,7 @@ impl GoldenCase {
             )?)?);
         }
         let depth_values = self.read_depth_values()?;
+        // invariant: the list was built with one entry per stage.
         let [p1, p2, p3]: [Tensor; 3] = proj.try_into().expect("three stages");
         Ok(Inputs {
             images: batch(images)?,
@@ -487,6 +488,7 @@ impl GoldenCase {
                 "(1, h, w) supervision mask (> 0.5 = supervised)",
             )?);
         }
+        // invariant: the list was built with one entry per stage.
         let three = |v: Vec<Tensor>| -> [Tensor; 3] { v.try_into().expect("three stages") };
         Ok(Some(Targets {
             depth: three(depth),

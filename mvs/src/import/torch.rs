@@ -102,6 +102,7 @@ pub fn read_checkpoint(path: &Path) -> Result<TorchCheckpoint> {
             ));
         }
     }
+    // invariant: the entry was found in the listing above.
     let pickle = unpickle(path, pkl, zip.data(zip.entry(pkl).expect("listed above"))?)?;
     let root = pickle.root;
     let top: Vec<(String, Value)> = pickle

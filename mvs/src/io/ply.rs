@@ -350,6 +350,7 @@ impl Body<'_> {
                 }
                 let mut values = Vec::with_capacity(props.len());
                 for (_, t) in props {
+                    // invariant: list properties are rejected before records are read.
                     let t = t.expect("list properties are rejected before records are read");
                     values.push(t.decode(&self.bytes[self.pos..self.pos + t.size()], little));
                     self.pos += t.size();
