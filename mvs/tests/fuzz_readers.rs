@@ -217,8 +217,10 @@ fn fuzz_text_formats() {
         };
         // The derived hypothesis list too: finite, increasing or an error.
         c.depth.is_some_and(|d| {
-            d.hypotheses(cam::DepthStepRule::Rescaled, 192, 1.06).is_ok()
-                && d.hypotheses(cam::DepthStepRule::FirstTwo, 192, 1.06).is_ok()
+            d.hypotheses(cam::DepthStepRule::Rescaled, 192, 1.06)
+                .is_ok()
+                && d.hypotheses(cam::DepthStepRule::FirstTwo, 192, 1.06)
+                    .is_ok()
         })
     });
     fuzz("pair", &[read(&format!("{TEMPLE}/pair.txt"))], 12, &|b| {
@@ -240,7 +242,9 @@ fn fuzz_text_formats() {
         "middlebury par",
         &[read("middlebury_par/templeSR_par.txt")],
         15,
-        &via_file(d, "par.txt", |p| mvs::import::middlebury::read_par(p).is_ok()),
+        &via_file(d, "par.txt", |p| {
+            mvs::import::middlebury::read_par(p).is_ok()
+        }),
     );
     let settings = br#"{"scan1": {"views": 5, "max_size": "512x640", "conf": [0.1, 0.2, 0.3]}}"#;
     fuzz(
@@ -290,9 +294,12 @@ fn fuzz_binary_formats() {
     fuzz("safetensors", &st, 24, &|b| {
         layers::safetensors::parse(b).is_ok()
     });
-    fuzz("npy", &[read("golden/s0_64x96_v5/eval_loss.npy")], 25, &|b| {
-        layers::npy::parse(b).is_ok()
-    });
+    fuzz(
+        "npy",
+        &[read("golden/s0_64x96_v5/eval_loss.npy")],
+        25,
+        &|b| layers::npy::parse(b).is_ok(),
+    );
     let mut params = layers::Params::<f32>::new();
     let mut init = layers::Init::new(1);
     init.add_conv(&mut params, "c", &[2, 1, 3, 3], false, true)
@@ -355,8 +362,11 @@ fn fuzz_imports() {
         let model = d.join(format);
         std::fs::create_dir_all(&model).unwrap();
         for n in names {
-            std::fs::copy(fixture(&format!("colmap_temple/sparse_{format}/{n}")), model.join(n))
-                .unwrap();
+            std::fs::copy(
+                fixture(&format!("colmap_temple/sparse_{format}/{n}")),
+                model.join(n),
+            )
+            .unwrap();
         }
         for (k, n) in names.iter().enumerate() {
             let original = read(&format!("colmap_temple/sparse_{format}/{n}"));
@@ -419,11 +429,27 @@ fn fuzz_dataset_loaders() {
     };
     let targets: [(&str, PathBuf, &dyn Fn(&Path) -> bool); 6] = [
         ("test pair.txt", test_scene.join("pair.txt"), &load_test),
-        ("test cam", test_scene.join("cams/00000000_cam.txt"), &load_test),
+        (
+            "test cam",
+            test_scene.join("cams/00000000_cam.txt"),
+            &load_test,
+        ),
         ("dtu pair.txt", d.join("dtu/Cameras/pair.txt"), &load_dtu),
-        ("dtu depth pfm", d.join("dtu/Depths_raw/scan1/depth_map_0000.pfm"), &load_dtu),
-        ("blended cam", d.join("blended/scan1/cams/00000000_cam.txt"), &load_blended),
-        ("blended image", d.join("blended/scan1/blended_images/00000000.jpg"), &load_blended),
+        (
+            "dtu depth pfm",
+            d.join("dtu/Depths_raw/scan1/depth_map_0000.pfm"),
+            &load_dtu,
+        ),
+        (
+            "blended cam",
+            d.join("blended/scan1/cams/00000000_cam.txt"),
+            &load_blended,
+        ),
+        (
+            "blended image",
+            d.join("blended/scan1/blended_images/00000000.jpg"),
+            &load_blended,
+        ),
     ];
     for (k, (what, path, load)) in targets.iter().enumerate() {
         let original = std::fs::read(path).unwrap();
@@ -451,16 +477,78 @@ enum Cli {
 #[test]
 fn fuzz_numeric_flags() {
     let flags: &[(&str, &[&str])] = &[
-        ("bench", &["infer", "--size", "--views", "--warmup", "--repeats", "--calib-size", "--wait-idle"]),
+        (
+            "bench",
+            &[
+                "infer",
+                "--size",
+                "--views",
+                "--warmup",
+                "--repeats",
+                "--calib-size",
+                "--wait-idle",
+            ],
+        ),
         ("demo", &["--size", "--views", "--temple-size", "--seed"]),
-        ("forward", &["case", "--tie-gap", "--prob-tol", "--bn-tol", "--grad-rel-tol"]),
-        ("infer", &["scene", "--model", "m", "--out", "o", "--views", "--max-size", "--num-depth", "--interval-scale", "--batch", "--train-views"]),
-        ("train", &["--layout", "synth", "--out", "o", "--batch-size", "--crop", "--threads", "--max-steps", "--views"]),
+        (
+            "forward",
+            &[
+                "case",
+                "--tie-gap",
+                "--prob-tol",
+                "--bn-tol",
+                "--grad-rel-tol",
+            ],
+        ),
+        (
+            "infer",
+            &[
+                "scene",
+                "--model",
+                "m",
+                "--out",
+                "o",
+                "--views",
+                "--max-size",
+                "--num-depth",
+                "--interval-scale",
+                "--batch",
+                "--train-views",
+            ],
+        ),
+        (
+            "train",
+            &[
+                "--layout",
+                "synth",
+                "--out",
+                "o",
+                "--batch-size",
+                "--crop",
+                "--threads",
+                "--max-steps",
+                "--views",
+            ],
+        ),
         ("fuse", &["scene", "--out", "o.ply"]),
     ];
     let values = [
-        "0", "1", "5", "32", "64x96", "40x40", "0x0", "8192x8192", "99999x99999",
-        "18446744073709551615", "-1", "nan", "inf", "1e308", "1e-300", "2.5",
+        "0",
+        "1",
+        "5",
+        "32",
+        "64x96",
+        "40x40",
+        "0x0",
+        "8192x8192",
+        "99999x99999",
+        "18446744073709551615",
+        "-1",
+        "nan",
+        "inf",
+        "1e308",
+        "1e-300",
+        "2.5",
     ];
     let mut rng = XorShift(0xF1A6);
     let n = cases();

@@ -159,7 +159,7 @@ fn forward_with_nan_tolerances_is_an_error() {
         "tie_gap: need a number in 0..=1000000, got NaN",
     );
     assert_refused(
-        &["forward", case, "--prob-tol", "-1"],
+        &["forward", case, "--prob-tol=-1"],
         "prob_tol: need a number in 0..=1000000, got -1",
     );
 }
@@ -172,7 +172,10 @@ fn cam_text(k: Matrix3<f64>, depth: &str) -> String {
         intrinsic: k,
         depth: None,
     };
-    format!("{}\n{depth}\n", format_cam(&cam).trim_end())
+    // The first 11 lines (extrinsic, blank, intrinsic, blank), then our depth line.
+    let full = format_cam(&cam);
+    let head: Vec<&str> = full.lines().take(11).collect();
+    format!("{}\n{depth}\n", head.join("\n"))
 }
 
 fn good_k() -> Matrix3<f64> {
@@ -189,7 +192,10 @@ fn hypotheses(line: &str, rule: DepthStepRule) -> mvs::Result<Vec<f32>> {
 fn cam_depth_line_1e308_1e308_is_an_error() {
     assert!(hypotheses("425 2.5", DepthStepRule::Rescaled).is_ok());
     let e = err_text(hypotheses("1e308 1e308", DepthStepRule::FirstTwo));
-    assert!(e.starts_with("depth line: the hypotheses of depth_min 1e308"), "{e}");
+    assert!(
+        e.starts_with("depth line: the hypotheses of depth_min 1e308 interval 1e308"),
+        "{e}"
+    );
     assert!(e.contains("need every value finite"), "{e}");
 }
 
@@ -242,7 +248,11 @@ fn crc32(bytes: &[u8]) -> u32 {
     for &b in bytes {
         c ^= u32::from(b);
         for _ in 0..8 {
-            c = if c & 1 != 0 { 0xEDB8_8320 ^ (c >> 1) } else { c >> 1 };
+            c = if c & 1 != 0 {
+                0xEDB8_8320 ^ (c >> 1)
+            } else {
+                c >> 1
+            };
         }
     }
     !c
@@ -264,7 +274,11 @@ fn png_claiming(w: u32, h: u32) -> Vec<u8> {
     ihdr.extend([8, 0, 0, 0, 0]);
     chunk(&mut png, b"IHDR", &ihdr);
     // A deflate stream of a few zero rows (truncated image data).
-    chunk(&mut png, b"IDAT", &[0x78, 0x9c, 0x63, 0x00, 0x00, 0x00, 0x01, 0x00, 0x01]);
+    chunk(
+        &mut png,
+        b"IDAT",
+        &[0x78, 0x9c, 0x63, 0x00, 0x00, 0x00, 0x01, 0x00, 0x01],
+    );
     chunk(&mut png, b"IEND", &[]);
     png
 }
@@ -297,7 +311,11 @@ fn temp_files_of_interrupted_writes_are_removed_on_the_next_write() {
     // PID 999999999 is above Linux's pid_max (4194304): never alive.
     let dead = d.join(".depth.pfm.999999999-0.tmp");
     let live = d.join(format!(".depth.pfm.{me}-7.tmp"));
-    let others = [d.join(".notours.tmp"), d.join("x.12-3.tmp"), d.join(".a.b-c.tmp")];
+    let others = [
+        d.join(".notours.tmp"),
+        d.join("x.12-3.tmp"),
+        d.join(".a.b-c.tmp"),
+    ];
     for p in others.iter().chain([&dead, &live]) {
         std::fs::write(p, b"partial").unwrap();
     }
@@ -341,8 +359,14 @@ fn an_interrupted_scene_overwrite_is_recognised_and_redone() {
     config.views = 3;
     mvs::synth::generate(&config, &out, &|| {}).unwrap();
     assert!(mvs::synth::is_complete(&out));
-    assert!(!view3.exists(), "an old view was left mixed with the new set");
+    assert!(
+        !view3.exists(),
+        "an old view was left mixed with the new set"
+    );
     let listed = std::fs::read_to_string(&marker).unwrap();
-    assert!(listed.contains("test/scan1/cams/00000002_cam.txt"), "{listed}");
+    assert!(
+        listed.contains("test/scan1/cams/00000002_cam.txt"),
+        "{listed}"
+    );
     assert!(!listed.contains("00000003"), "{listed}");
 }

@@ -15,7 +15,7 @@
 //! seeded from `(shuffle_seed, index, view slot)`.
 
 use super::augment::Augmentation;
-use super::sample::{assemble, k_f32, scale_k, GroundTruth, PreparedView, Sample};
+use super::sample::{assemble, check_same_size, k_f32, scale_k, GroundTruth, PreparedView, Sample};
 use super::views::mix;
 use super::views::{shuffle_sources, training_sources};
 use super::MvsDataset;
@@ -184,18 +184,7 @@ impl MvsDataset for BlendedDataset {
             } else {
                 read_rgb(&image_path)?
             };
-            if let Some(first) = views.first() {
-                if first.image.shape() != image.shape() {
-                    return Err(MvsError::dataset(
-                        &image_path,
-                        format!(
-                            "image is {:?}, the reference image {:?}",
-                            image.shape(),
-                            first.image.shape()
-                        ),
-                    ));
-                }
-            }
+            check_same_size(&views, &image, &image_path)?;
             views.push(PreparedView {
                 image,
                 extrinsic: cam.extrinsic,

@@ -17,7 +17,7 @@
 //! columns 80…719.
 
 use super::resize::{crop, nearest_every_nth};
-use super::sample::{assemble, k_f32, GroundTruth, PreparedView, Sample};
+use super::sample::{assemble, check_same_size, k_f32, GroundTruth, PreparedView, Sample};
 use super::views::{shuffle_sources, training_sources};
 use super::MvsDataset;
 use crate::check;
@@ -263,19 +263,7 @@ impl MvsDataset for DtuTrainDataset {
             }
             let image_path = self.image_path(scan, vid, meta.light);
             let image = read_rgb(&image_path)?;
-            if let Some(first) = views.first() {
-                let first: &PreparedView = first;
-                if first.image.shape() != image.shape() {
-                    return Err(MvsError::dataset(
-                        &image_path,
-                        format!(
-                            "image is {:?}, the reference image {:?}",
-                            image.shape(),
-                            first.image.shape()
-                        ),
-                    ));
-                }
-            }
+            check_same_size(&views, &image, &image_path)?;
             // Training cameras already refer to ¼ of the image size: stage 1 as read.
             views.push(PreparedView {
                 image,

@@ -3,6 +3,7 @@
 use super::resize::nearest_every_nth;
 use crate::error::{MvsError, Result};
 use nalgebra::{Matrix3, Matrix4};
+use std::path::Path;
 use tensor::Tensor;
 
 /// Ground truth of the reference view, per stage (coarse → fine):
@@ -174,6 +175,22 @@ impl Sample {
             scene: self.scene.clone(),
             light: self.light,
         })
+    }
+}
+
+/// Every source image must have the reference's shape (the first view
+/// prepared); the error names the image file and both shapes.
+pub(crate) fn check_same_size(views: &[PreparedView], image: &Tensor, path: &Path) -> Result<()> {
+    match views.first() {
+        Some(first) if first.image.shape() != image.shape() => Err(MvsError::dataset(
+            path,
+            format!(
+                "image is {:?}, the reference image {:?}",
+                image.shape(),
+                first.image.shape()
+            ),
+        )),
+        _ => Ok(()),
     }
 }
 

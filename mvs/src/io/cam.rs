@@ -85,7 +85,7 @@ impl DepthLine {
             "depth line",
             &values,
             &format!(
-                "the hypotheses of depth_min {} interval {} (num {:?}, scale {interval_scale})",
+                "the hypotheses of depth_min {:?} interval {:?} (num {:?}, scale {interval_scale})",
                 self.depth_min, self.interval, self.num
             ),
         )?;

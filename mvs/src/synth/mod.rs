@@ -221,7 +221,7 @@ impl SynthConfig {
                 "depth_min",
                 &crate::io::cam::arange_f32(self.depth_min, step, self.num_depth),
                 &format!(
-                    "the hypotheses from depth_min {} and interval {}",
+                    "the hypotheses from depth_min {:?} and interval {:?}",
                     self.depth_min, self.depth_interval
                 ),
             )?;
