@@ -60,10 +60,10 @@ fn generation_is_deterministic_and_seeded() {
     let list = files(a.path());
     assert_eq!(list, files(b.path()));
     // dtu: 12 cams + pair + 84 images + 24 GT + list; test: 12·4 + pair + list + gt_points.ply;
-    // blended: 12·3 + pair + list; synth.txt
+    // blended: 12·3 + pair + list; synth.txt, synth.complete
     assert_eq!(
         list.len(),
-        12 + 1 + 84 + 24 + 1 + 48 + 1 + 1 + 1 + 36 + 1 + 1 + 1
+        12 + 1 + 84 + 24 + 1 + 48 + 1 + 1 + 1 + 36 + 1 + 1 + 1 + 1
     );
     for f in &list {
         assert_eq!(
