@@ -427,7 +427,8 @@ fn fuzz_dataset_loaders() {
             })
             .is_ok()
     };
-    let targets: [(&str, PathBuf, &dyn Fn(&Path) -> bool); 6] = [
+    type Loader<'a> = &'a dyn Fn(&Path) -> bool;
+    let targets: [(&str, PathBuf, Loader); 6] = [
         ("test pair.txt", test_scene.join("pair.txt"), &load_test),
         (
             "test cam",
@@ -465,6 +466,7 @@ fn fuzz_dataset_loaders() {
 /// Every subcommand's numeric flags: parsed by clap, then the validation the
 /// command runs first (no long work is started).
 #[derive(Parser)]
+#[allow(clippy::large_enum_variant)]
 enum Cli {
     Bench(mvs::cli::bench::BenchArgs),
     Demo(mvs::cli::demo::DemoArgs),

@@ -103,7 +103,7 @@ pub fn parse_pair(path: &Path, text: &str) -> Result<PairFile> {
         };
         // Compared as `(len − 1) / 2` so that a huge `M` cannot wrap `1 + 2M`;
         // the check also bounds the allocation below by the line's length.
-        if tokens.len() % 2 == 0 || m != (tokens.len() - 1) / 2 {
+        if tokens.len().is_multiple_of(2) || m != (tokens.len() - 1) / 2 {
             return Err(MvsError::parse(
                 path,
                 format!("line {}", src_line + 1),
