@@ -19,6 +19,7 @@
 
 pub mod analyze;
 pub mod audit;
+pub mod check;
 #[cfg(feature = "cli")]
 pub mod cli;
 pub mod data;
