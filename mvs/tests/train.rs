@@ -266,7 +266,7 @@ fn killing_the_process_during_a_checkpoint_write_leaves_the_last_one_loadable() 
     let last = last_checkpoint(&out);
     let ckpt = Checkpoint::<f32>::load(&last).expect("the previous checkpoint must load");
     assert!(ckpt.step >= 1);
-    // The run resumes from it (the stale temporary file is ignored) and finishes.
+    // The run resumes from it and finishes.
     let run = args(&["--resume", last.to_str().unwrap(), "--stop-after", "10"])
         .output()
         .unwrap();
@@ -276,6 +276,14 @@ fn killing_the_process_during_a_checkpoint_write_leaves_the_last_one_loadable() 
         String::from_utf8_lossy(&run.stderr)
     );
     assert_eq!(Checkpoint::<f32>::load(&last).unwrap().step, 10);
+    // The killed writer's temporary file was removed by the resumed run's first
+    // checkpoint write into the folder.
+    let leftovers: Vec<String> = std::fs::read_dir(out.join("checkpoints"))
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .filter(|n| n.ends_with(".tmp"))
+        .collect();
+    assert!(leftovers.is_empty(), "left behind: {leftovers:?}");
 }
 
 #[test]

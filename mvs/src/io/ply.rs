@@ -102,7 +102,34 @@ pub fn read_ply(path: &Path) -> Result<PointCloud> {
 
 /// [`read_ply`] on bytes in memory (`path` is only used in errors).
 pub fn parse_ply(path: &Path, bytes: &[u8]) -> Result<PointCloud> {
-    // 1. Header: lines up to `end_header`.
+    let header = read_header(path, bytes)?;
+    let vertex_index = header
+        .elements
+        .iter()
+        .position(|e| e.name == "vertex")
+        .ok_or_else(|| MvsError::parse(path, "header", "expected an `element vertex <count>`"))?;
+    let mut body = Body {
+        bytes,
+        pos: header.body_start,
+        line: 0,
+        format: header.format,
+    };
+    skip_elements(path, &mut body, &header.elements[..vertex_index])?;
+    let vertex = &header.elements[vertex_index];
+    let layout = vertex_layout(path, vertex)?;
+    read_vertices(path, &mut body, vertex, &layout)
+}
+
+/// What the header says: the body's format, its elements in order, and the
+/// byte where the body starts.
+struct Header {
+    format: PlyFormat,
+    elements: Vec<Element>,
+    body_start: usize,
+}
+
+/// Step 1: the header, lines `ply` … `end_header`.
+fn read_header(path: &Path, bytes: &[u8]) -> Result<Header> {
     let mut pos = 0;
     let mut line_no = 0;
     let mut next_line = |pos: &mut usize| -> Result<(usize, String)> {
@@ -138,58 +165,103 @@ pub fn parse_ply(path: &Path, bytes: &[u8]) -> Result<PointCloud> {
     loop {
         let (n, line) = next_line(&mut pos)?;
         let loc = format!("header line {n}");
-        let words: Vec<&str> = line.split_whitespace().collect();
-        match words.as_slice() {
-            ["end_header"] => break,
-            ["comment", ..] | ["obj_info", ..] | [] => {}
-            ["format", f, "1.0"] => {
-                format = Some(match *f {
-                    "ascii" => PlyFormat::Ascii,
-                    "binary_little_endian" => PlyFormat::BinaryLittleEndian,
-                    "binary_big_endian" => PlyFormat::BinaryBigEndian,
-                    other => return Err(MvsError::parse(path, loc, format!("expected format ascii, binary_little_endian or binary_big_endian, got `{}`", shorten(other)))),
-                })
-            }
-            ["element", name, count] => {
-                let count = count.parse::<usize>().map_err(|_| {
-                    MvsError::parse(path, loc.clone(), format!("expected an element count, got `{}`", shorten(count)))
-                })?;
-                elements.push(Element { name: name.to_string(), count, properties: Vec::new() });
-            }
-            ["property", "list", _, _, name] => match elements.last_mut() {
-                Some(e) => e.properties.push((name.to_string(), None)),
-                None => return Err(MvsError::parse(path, loc, "expected `element` before `property`")),
-            },
-            ["property", ty, name] => {
-                let scalar = Scalar::from_name(ty).ok_or_else(|| {
-                    MvsError::parse(path, loc.clone(), format!("expected a PLY scalar type (uchar, float, …), got `{}`", shorten(ty)))
-                })?;
-                match elements.last_mut() {
-                    Some(e) => e.properties.push((name.to_string(), Some(scalar))),
-                    None => return Err(MvsError::parse(path, loc, "expected `element` before `property`")),
-                }
-            }
-            _ => return Err(MvsError::parse(path, loc, format!("expected a PLY header keyword, got `{}`", shorten(&line)))),
+        if header_line(path, &loc, &line, &mut format, &mut elements)? {
+            break;
         }
     }
     let format =
         format.ok_or_else(|| MvsError::parse(path, "header", "expected a `format` line"))?;
-
-    // 2. Skip elements before `vertex` (scalar-only), then decode the vertices.
-    let vertex_index = elements
-        .iter()
-        .position(|e| e.name == "vertex")
-        .ok_or_else(|| MvsError::parse(path, "header", "expected an `element vertex <count>`"))?;
-    let mut body = Body {
-        bytes,
-        pos,
-        line: 0,
+    Ok(Header {
         format,
-    };
-    for e in &elements[..vertex_index] {
+        elements,
+        body_start: pos,
+    })
+}
+
+/// One header line after `ply`: records a `format`, `element` or `property`;
+/// `Ok(true)` at `end_header`.
+fn header_line(
+    path: &Path,
+    loc: &str,
+    line: &str,
+    format: &mut Option<PlyFormat>,
+    elements: &mut Vec<Element>,
+) -> Result<bool> {
+    let words: Vec<&str> = line.split_whitespace().collect();
+    let before_element = || MvsError::parse(path, loc, "expected `element` before `property`");
+    match words.as_slice() {
+        ["end_header"] => return Ok(true),
+        ["comment", ..] | ["obj_info", ..] | [] => {}
+        ["format", f, "1.0"] => {
+            *format = Some(match *f {
+                "ascii" => PlyFormat::Ascii,
+                "binary_little_endian" => PlyFormat::BinaryLittleEndian,
+                "binary_big_endian" => PlyFormat::BinaryBigEndian,
+                other => {
+                    return Err(MvsError::parse(
+                        path,
+                        loc,
+                        format!(
+                    "expected format ascii, binary_little_endian or binary_big_endian, got `{}`",
+                    shorten(other)
+                ),
+                    ))
+                }
+            })
+        }
+        ["element", name, count] => {
+            let count = count.parse::<usize>().map_err(|_| {
+                MvsError::parse(
+                    path,
+                    loc,
+                    format!("expected an element count, got `{}`", shorten(count)),
+                )
+            })?;
+            elements.push(Element {
+                name: name.to_string(),
+                count,
+                properties: Vec::new(),
+            });
+        }
+        ["property", "list", _, _, name] => elements
+            .last_mut()
+            .ok_or_else(before_element)?
+            .properties
+            .push((name.to_string(), None)),
+        ["property", ty, name] => {
+            let scalar = Scalar::from_name(ty).ok_or_else(|| {
+                MvsError::parse(
+                    path,
+                    loc,
+                    format!(
+                        "expected a PLY scalar type (uchar, float, …), got `{}`",
+                        shorten(ty)
+                    ),
+                )
+            })?;
+            elements
+                .last_mut()
+                .ok_or_else(before_element)?
+                .properties
+                .push((name.to_string(), Some(scalar)));
+        }
+        _ => {
+            return Err(MvsError::parse(
+                path,
+                loc,
+                format!("expected a PLY header keyword, got `{}`", shorten(line)),
+            ))
+        }
+    }
+    Ok(false)
+}
+
+/// Step 2: reads past the (scalar-only) elements stored before `vertex`.
+fn skip_elements(path: &Path, body: &mut Body<'_>, elements: &[Element]) -> Result<()> {
+    for e in elements {
         // Each record takes at least one line or byte (or none, for a
         // property-less element): a count beyond the file size is corrupt.
-        if e.count > bytes.len() {
+        if e.count > body.bytes.len() {
             return Err(MvsError::parse(
                 path,
                 "header",
@@ -197,7 +269,7 @@ pub fn parse_ply(path: &Path, bytes: &[u8]) -> Result<PointCloud> {
                     "element `{}` of {} records cannot fit in {} bytes",
                     e.name,
                     e.count,
-                    bytes.len()
+                    body.bytes.len()
                 ),
             ));
         }
@@ -215,7 +287,18 @@ pub fn parse_ply(path: &Path, bytes: &[u8]) -> Result<PointCloud> {
             body.record(path, &e.properties)?;
         }
     }
-    let vertex = &elements[vertex_index];
+    Ok(())
+}
+
+/// Where x, y, z (and red, green, blue) sit in a vertex record.
+struct VertexLayout {
+    xyz: [usize; 3],
+    rgb: Option<[usize; 3]>,
+}
+
+/// Step 3: the vertex element's layout; scalar properties only, x/y/z
+/// required, colours all or none.
+fn vertex_layout(path: &Path, vertex: &Element) -> Result<VertexLayout> {
     if vertex.properties.iter().any(|(_, t)| t.is_none()) {
         return Err(MvsError::parse(
             path,
@@ -224,15 +307,12 @@ pub fn parse_ply(path: &Path, bytes: &[u8]) -> Result<PointCloud> {
         ));
     }
     let find = |name: &str| vertex.properties.iter().position(|(n, _)| n == name);
-    let (x, y, z) = match (find("x"), find("y"), find("z")) {
-        (Some(x), Some(y), Some(z)) => (x, y, z),
-        _ => {
-            return Err(MvsError::parse(
-                path,
-                "header",
-                "expected vertex properties x, y and z",
-            ))
-        }
+    let (Some(x), Some(y), Some(z)) = (find("x"), find("y"), find("z")) else {
+        return Err(MvsError::parse(
+            path,
+            "header",
+            "expected vertex properties x, y and z",
+        ));
     };
     let rgb = match (find("red"), find("green"), find("blue")) {
         (Some(r), Some(g), Some(b)) => Some([r, g, b]),
@@ -245,28 +325,46 @@ pub fn parse_ply(path: &Path, bytes: &[u8]) -> Result<PointCloud> {
             ))
         }
     };
+    Ok(VertexLayout {
+        xyz: [x, y, z],
+        rgb,
+    })
+}
+
+/// Step 4: the vertex records, after checking that their count fits the file.
+fn read_vertices(
+    path: &Path,
+    body: &mut Body<'_>,
+    vertex: &Element,
+    layout: &VertexLayout,
+) -> Result<PointCloud> {
     // Every vertex record takes at least one byte: a larger count cannot fit.
-    if vertex.count > bytes.len() {
+    if vertex.count > body.bytes.len() {
         return Err(MvsError::parse(
             path,
             "header",
             format!(
                 "{} vertices cannot fit in a file of {} bytes",
                 vertex.count,
-                bytes.len()
+                body.bytes.len()
             ),
         ));
     }
     let mut cloud = PointCloud {
         points: Vec::with_capacity(vertex.count),
-        colors: Vec::with_capacity(if rgb.is_some() { vertex.count } else { 0 }),
+        colors: Vec::with_capacity(if layout.rgb.is_some() {
+            vertex.count
+        } else {
+            0
+        }),
     };
+    let [x, y, z] = layout.xyz;
     for _ in 0..vertex.count {
         let values = body.record(path, &vertex.properties)?;
         cloud
             .points
             .push([values[x] as f32, values[y] as f32, values[z] as f32]);
-        if let Some(c) = rgb {
+        if let Some(c) = layout.rgb {
             let mut colour = [0u8; 3];
             for (k, &i) in c.iter().enumerate() {
                 let v = values[i];

@@ -85,7 +85,9 @@ pub fn save_checkpoint(
         optimizer: Some(adam.clone()),
         trainer_state: Some(text),
     };
-    ckpt.save(path)?;
+    // Through mvs::io::write_atomic: the first write into the folder also removes
+    // the temporary files a killed run left there.
+    crate::io::write_atomic(path, &ckpt.to_bytes()?)?;
     Ok(())
 }
 

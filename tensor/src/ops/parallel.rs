@@ -50,6 +50,22 @@ impl<'a, T> SharedMut<'a, T> {
         }
     }
 
+    /// A raw pointer to `buffer[offset]`, for a task whose piece is strided
+    /// (e.g. a tile's rows in every output channel, written by a GEMM or a
+    /// SIMD kernel with a row stride) and so is not one slice. Writing through
+    /// it is `unsafe`: every element written must lie inside the buffer and
+    /// belong to this task alone (the contract of [`new`](Self::new), per
+    /// element). Panics if `offset` is past the end.
+    #[inline]
+    pub(crate) fn ptr_at(self, offset: usize) -> *mut T {
+        assert!(
+            offset <= self.len,
+            "SharedMut::ptr_at: {offset} outside a buffer of {}",
+            self.len
+        );
+        self.ptr.wrapping_add(offset)
+    }
+
     /// `buffer[offset..offset + len]`. Panics if the range leaves the buffer.
     #[inline]
     pub(crate) fn slice(self, offset: usize, len: usize) -> &'a mut [T] {

@@ -4,6 +4,8 @@
 //! checked by the callers in `mod.rs`; a mismatch here is an internal bug.
 
 use crate::element::Element;
+use crate::ops::parallel::SharedMut;
+use crate::ops::simd::simd_dispatch;
 use crate::ops::strided::{fold_groups, sum_partials};
 use rayon::prelude::*;
 
@@ -115,18 +117,6 @@ impl Geometry {
             0
         };
         (lo, hi.max(lo))
-    }
-}
-
-/// A raw pointer that rayon tasks may share; every use writes a region no
-/// other task touches (stated at each use).
-#[derive(Clone, Copy)]
-pub(super) struct SharedMut<T>(pub(super) *mut T);
-unsafe impl<T: Send> Send for SharedMut<T> {}
-unsafe impl<T: Send> Sync for SharedMut<T> {}
-impl<T> SharedMut<T> {
-    pub(super) fn get(self) -> *mut T {
-        self.0
     }
 }
 
@@ -304,7 +294,9 @@ pub(super) fn conv_forward<T: Element>(g: &Geometry, x: &[T], w: &[T], y: &mut [
     } else {
         x
     };
-    let y_ptr = SharedMut(y.as_mut_ptr());
+    // SAFETY: each tile writes its own rows of every output channel (below);
+    // no two tiles' elements overlap.
+    let y_ptr = unsafe { SharedMut::new(y) };
     (0..tiles).into_par_iter().for_each_init(
         || vec![T::zero(); col_rows * rows * w_out],
         |col, index| {
@@ -318,9 +310,7 @@ pub(super) fn conv_forward<T: Element>(g: &Geometry, x: &[T], w: &[T], y: &mut [
             // SAFETY: `y` holds B·c_out·out_plane elements; this task writes the
             // rows of tile `t` in every output channel, which no other tile covers.
             unsafe {
-                let c = y_ptr
-                    .get()
-                    .add(t.b * g.c_out * out_plane + g.tile_offset(t));
+                let c = y_ptr.ptr_at(t.b * g.c_out * out_plane + g.tile_offset(t));
                 T::gemm(
                     g.c_out,
                     col_rows,
@@ -557,29 +547,6 @@ pub(super) fn bias_grad<T: Element>(
         .collect()
 }
 
-/// Defines `$name`, which runs the `#[inline(always)]` function `$body` with
-/// the same arguments compiled for AVX2 when the CPU has it (the crate builds
-/// for the x86-64 baseline, where these row loops would only get SSE2). The
-/// arithmetic is identical either way: no FMA contraction happens.
-macro_rules! avx2_dispatch {
-    ($name:ident => $body:ident ($($arg:ident : $ty:ty),* $(,)?)) => {
-        fn $name<T: Element>($($arg: $ty),*) {
-            #[cfg(target_arch = "x86_64")]
-            {
-                #[target_feature(enable = "avx2")]
-                unsafe fn avx2<T: Element>($($arg: $ty),*) {
-                    $body($($arg),*)
-                }
-                if std::is_x86_feature_detected!("avx2") {
-                    // SAFETY: the CPU supports AVX2 (checked just above).
-                    return unsafe { avx2($($arg),*) };
-                }
-            }
-            $body($($arg),*)
-        }
-    };
-}
-
 /// `out += a · x`, element-wise.
 #[inline(always)]
 fn axpy<T: Element>(out: &mut [T], a: T, x: &[T]) {
@@ -668,7 +635,7 @@ fn forward_plane<T: Element>(
         }
     }
 }
-avx2_dispatch!(forward_plane_simd => forward_plane(
+simd_dispatch!(avx2: forward_plane_simd => forward_plane(
     g: &Geometry, x_b: &[T], w_o: &[T], od: usize, runs: &Runs, out: &mut [T],
 ));
 
@@ -711,7 +678,7 @@ fn adjoint_plane<T: Element>(
         }
     }
 }
-avx2_dispatch!(adjoint_plane_simd => adjoint_plane(
+simd_dispatch!(avx2: adjoint_plane_simd => adjoint_plane(
     g: &Geometry, dy_b: &[T], w: &[T], ci: usize, runs: &Runs, dx_ci: &mut [T],
 ));
 
@@ -762,7 +729,7 @@ fn weight_grad_plane<T: Element>(
         }
     }
 }
-avx2_dispatch!(weight_grad_plane_simd => weight_grad_plane(
+simd_dispatch!(avx2: weight_grad_plane_simd => weight_grad_plane(
     g: &Geometry, x_b: &[T], dy_b: &[T], od: usize, runs: &Runs, acc: &mut [T],
 ));
 

@@ -27,7 +27,8 @@
 //! portable path (separate multiply and add, GEMM's own order) by float32
 //! rounding only; `tests.rs` bounds the difference against the f64 oracle.
 
-use super::kernels::{phase_start, split_rows, Geometry, SharedMut};
+use super::kernels::{phase_start, split_rows, Geometry};
+use crate::ops::parallel::SharedMut;
 use rayon::prelude::*;
 use std::arch::x86_64::*;
 
@@ -135,7 +136,9 @@ pub(super) fn forward_f32(g: &Geometry, x: &[f32], w: &[f32], y: &mut [f32]) {
         }
     };
 
-    let y_ptr = SharedMut(y.as_mut_ptr());
+    // SAFETY: each tile stores only its own slots (below); no two tiles'
+    // elements overlap.
+    let y_ptr = unsafe { SharedMut::new(y) };
     let (x_ptr, w_ptr) = (x.as_ptr() as usize, wp.as_ptr() as usize);
     (0..tiles).into_par_iter().for_each_init(
         || Vec::with_capacity(k_vol),
@@ -198,7 +201,7 @@ pub(super) fn forward_f32(g: &Geometry, x: &[f32], w: &[f32], y: &mut [f32]) {
                         taps,
                         (w_ptr as *const f32).add(blk * g.c_in * k_vol * COB),
                         k_vol,
-                        y_ptr.get().add(blk * COB * out_plane),
+                        y_ptr.ptr_at(blk * COB * out_plane),
                         out_plane,
                         co,
                         &store,
