@@ -146,10 +146,7 @@ fn write_json(path: &Path, value: &Value) -> Result<()> {
 }
 
 fn scene_views(scene: &Path) -> Result<Vec<usize>> {
-    let pair = read_pair(&scene.join("pair.txt"))?;
-    let mut ids: Vec<usize> = pair.entries.iter().map(|e| e.ref_id).collect();
-    ids.dedup();
-    Ok(ids)
+    Ok(read_pair(&scene.join("pair.txt"))?.reference_ids())
 }
 
 fn scene_name(scene: &Path) -> String {

@@ -219,12 +219,7 @@ pub struct CameraAlignment {
 /// matched by the ids of `scene`'s pair.txt; each must exist in `gt/cams/`)
 /// and measures each view's centre and axis error after it.
 pub fn camera_alignment(scene: &Path, gt: &Path) -> Result<CameraAlignment> {
-    let mut ids: Vec<usize> = read_pair(&scene.join("pair.txt"))?
-        .entries
-        .iter()
-        .map(|e| e.ref_id)
-        .collect();
-    ids.dedup();
+    let ids = read_pair(&scene.join("pair.txt"))?.reference_ids();
     let mut cams = Vec::with_capacity(ids.len());
     for &id in &ids {
         let name = format!("{id:08}_cam.txt");

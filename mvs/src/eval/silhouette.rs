@@ -174,12 +174,7 @@ pub fn silhouette_scores(
 /// the mask's resolution), for [`silhouette_scores`].
 pub fn silhouette_views(scene: &Path, mask_dir: &Path) -> Result<Vec<SilhouetteView>> {
     let mut views = Vec::new();
-    let mut ids: Vec<usize> = read_pair(&scene.join("pair.txt"))?
-        .entries
-        .iter()
-        .map(|e| e.ref_id)
-        .collect();
-    ids.dedup();
+    let ids = read_pair(&scene.join("pair.txt"))?.reference_ids();
     for id in ids {
         let mask = read_gray(&mask_dir.join(format!("{id:08}.png")))?;
         let cam = read_cam(&scene.join("cams").join(format!("{id:08}_cam.txt")))?;

@@ -33,6 +33,16 @@ pub struct PairFile {
     pub entries: Vec<PairEntry>,
 }
 
+impl PairFile {
+    /// The reference view ids in file order (repeats next to each other
+    /// dropped): the views a scene's tools iterate over.
+    pub fn reference_ids(&self) -> Vec<usize> {
+        let mut ids: Vec<usize> = self.entries.iter().map(|e| e.ref_id).collect();
+        ids.dedup();
+        ids
+    }
+}
+
 /// Reads a pair file. The count line, every id and every `M` must be
 /// non-negative integers, each source line must hold exactly `1 + 2M` tokens
 /// and scores must be finite numbers. Lines after the `V` blocks must be blank.
