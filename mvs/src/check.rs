@@ -133,11 +133,14 @@ pub const MEMORY_LIMIT_ENV: &str = "LAMVS_MEMORY_LIMIT_MIB";
 /// `N C_s h_s w_s` (features) `+ V_s (N_t − 1)` (the view-preserved volume)
 /// `+ k V_s` (the 3-D U-Net's activations and the probability volume),
 ///
-/// `k = 12` in eval mode (about 13 volumes of U-Net activations summed over
-/// its levels, most freed as it goes) and `k = 40` in train mode (every
-/// activation kept for backward, and its gradient), plus the `N × 3 × H × W`
-/// images. It is meant to catch sizes that cannot fit (8192 × 8192 needs
-/// tens of GB), not to predict the peak to a few percent. `None` on overflow.
+/// plus the `N × 3 × H × W` images, with `k` fitted to the peak RSS the
+/// README's performance table measured (5 views, D = 48/32/8): `k = 24` in
+/// eval mode (512×640: 771 MiB estimated, 700 MiB measured; 864×1152:
+/// 2343 MiB against 1955 MiB) and `k = 200` in train mode, where every
+/// activation and its gradient stay alive for backward (128×160: 309 MiB
+/// against 387 MiB; 512×640: 4951 MiB against 5770 MiB). It is meant to
+/// catch sizes that cannot fit (8192 × 8192 needs tens of GB), not to
+/// predict the peak to a few percent. `None` on overflow.
 pub fn network_bytes(
     config: &crate::model::LamvsConfig,
     batch: usize,
@@ -147,7 +150,7 @@ pub fn network_bytes(
     train: bool,
 ) -> Option<u64> {
     use crate::model::{FEATURE_CHANNELS, STAGE_SCALE};
-    let k: u64 = if train { 40 } else { 12 };
+    let k: u64 = if train { 200 } else { 24 };
     let (n, nt) = (views as u64, config.train_views as u64);
     let mut values = n
         .checked_mul(3)?
