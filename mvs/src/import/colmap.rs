@@ -517,13 +517,7 @@ fn read_cameras_text(path: &Path) -> Result<BTreeMap<u32, Camera>> {
             .map(|k| finite(path, n, &t, k, "a camera parameter"))
             .collect::<Result<Vec<_>>>()?;
         let cam = camera_from_parts(path, format!("line {n}"), id, model, width, height, params)?;
-        if cameras.insert(id, cam).is_some() {
-            return Err(MvsError::parse(
-                path,
-                format!("line {n}"),
-                format!("camera {id} appears twice"),
-            ));
-        }
+        insert_once(&mut cameras, id, cam, path, format!("line {n}"), "camera")?;
     }
     Ok(cameras)
 }
@@ -619,13 +613,7 @@ fn read_images_text(path: &Path) -> Result<BTreeMap<u32, Image>> {
             name,
             points2d,
         };
-        if images.insert(id, image).is_some() {
-            return Err(MvsError::parse(
-                path,
-                format!("line {n}"),
-                format!("image {id} appears twice"),
-            ));
-        }
+        insert_once(&mut images, id, image, path, format!("line {n}"), "image")?;
     }
     Ok(images)
 }
@@ -668,13 +656,7 @@ fn read_points_text(path: &Path) -> Result<BTreeMap<u64, Point3D>> {
             error,
             track,
         };
-        if points.insert(id, point).is_some() {
-            return Err(MvsError::parse(
-                path,
-                format!("line {n}"),
-                format!("point {id} appears twice"),
-            ));
-        }
+        insert_once(&mut points, id, point, path, format!("line {n}"), "point")?;
     }
     Ok(points)
 }
@@ -683,6 +665,26 @@ fn read_points_text(path: &Path) -> Result<BTreeMap<u64, Point3D>> {
 
 /// A little-endian reader over a whole file; errors name the file, the byte
 /// offset and the record.
+/// Adds record `id` of a model file; a second record with the same id is
+/// an error at `location` naming the `kind` (camera, image, point).
+fn insert_once<K: Ord + Copy + std::fmt::Display, V>(
+    map: &mut BTreeMap<K, V>,
+    id: K,
+    value: V,
+    path: &Path,
+    location: String,
+    kind: &str,
+) -> Result<()> {
+    if map.insert(id, value).is_some() {
+        return Err(MvsError::parse(
+            path,
+            location,
+            format!("{kind} {id} appears twice"),
+        ));
+    }
+    Ok(())
+}
+
 struct Bin<'a> {
     path: &'a Path,
     bytes: &'a [u8],
@@ -690,6 +692,14 @@ struct Bin<'a> {
 }
 
 impl<'a> Bin<'a> {
+    fn new(path: &'a Path, bytes: &'a [u8]) -> Self {
+        Bin {
+            path,
+            bytes,
+            pos: 0,
+        }
+    }
+
     fn take(&mut self, n: usize, what: &dyn Fn() -> String) -> Result<&'a [u8]> {
         let left = self.bytes.len() - self.pos;
         if n > left {
@@ -763,11 +773,7 @@ impl<'a> Bin<'a> {
 
 fn read_cameras_binary(path: &Path) -> Result<BTreeMap<u32, Camera>> {
     let bytes = crate::io::read_bytes(path)?;
-    let mut b = Bin {
-        path,
-        bytes: &bytes,
-        pos: 0,
-    };
+    let mut b = Bin::new(path, &bytes);
     let n = b.count(24, &|| "the number of cameras".into())?;
     let mut cameras = BTreeMap::new();
     for k in 0..n {
@@ -793,13 +799,7 @@ fn read_cameras_binary(path: &Path) -> Result<BTreeMap<u32, Camera>> {
             .map(|_| b.f64(&what))
             .collect::<Result<Vec<_>>>()?;
         let cam = camera_from_parts(path, format!("byte {at}"), id, model, width, height, params)?;
-        if cameras.insert(id, cam).is_some() {
-            return Err(MvsError::parse(
-                path,
-                format!("byte {at}"),
-                format!("camera {id} appears twice"),
-            ));
-        }
+        insert_once(&mut cameras, id, cam, path, format!("byte {at}"), "camera")?;
     }
     b.end()?;
     Ok(cameras)
@@ -807,11 +807,7 @@ fn read_cameras_binary(path: &Path) -> Result<BTreeMap<u32, Camera>> {
 
 fn read_images_binary(path: &Path) -> Result<BTreeMap<u32, Image>> {
     let bytes = crate::io::read_bytes(path)?;
-    let mut b = Bin {
-        path,
-        bytes: &bytes,
-        pos: 0,
-    };
+    let mut b = Bin::new(path, &bytes);
     // id 4 + pose 56 + camera 4 + name ≥ 1 + count 8.
     let n = b.count(73, &|| "the number of images".into())?;
     let mut images = BTreeMap::new();
@@ -871,13 +867,7 @@ fn read_images_binary(path: &Path) -> Result<BTreeMap<u32, Image>> {
             name,
             points2d,
         };
-        if images.insert(id, image).is_some() {
-            return Err(MvsError::parse(
-                path,
-                format!("byte {at}"),
-                format!("image {id} appears twice"),
-            ));
-        }
+        insert_once(&mut images, id, image, path, format!("byte {at}"), "image")?;
     }
     b.end()?;
     Ok(images)
@@ -885,11 +875,7 @@ fn read_images_binary(path: &Path) -> Result<BTreeMap<u32, Image>> {
 
 fn read_points_binary(path: &Path) -> Result<BTreeMap<u64, Point3D>> {
     let bytes = crate::io::read_bytes(path)?;
-    let mut b = Bin {
-        path,
-        bytes: &bytes,
-        pos: 0,
-    };
+    let mut b = Bin::new(path, &bytes);
     // id 8 + xyz 24 + rgb 3 + error 8 + track length 8.
     let n = b.count(51, &|| "the number of points".into())?;
     let mut points = BTreeMap::new();
@@ -915,13 +901,7 @@ fn read_points_binary(path: &Path) -> Result<BTreeMap<u64, Point3D>> {
             error,
             track,
         };
-        if points.insert(id, point).is_some() {
-            return Err(MvsError::parse(
-                path,
-                format!("byte {at}"),
-                format!("point {id} appears twice"),
-            ));
-        }
+        insert_once(&mut points, id, point, path, format!("byte {at}"), "point")?;
     }
     b.end()?;
     Ok(points)
