@@ -180,6 +180,7 @@ ops! {
     BatchNormEval(nn::BatchNormEval<T>),
     GridSample(nn::GridSample<T>),
     UpsampleNearest2x(nn::UpsampleNearest2x),
+    FpnMerge(nn::FpnMerge<T>),
     ResizeBilinear(nn::ResizeBilinear),
     // cost_volume.rs
     CostVolume(cost_volume::CostVolume<T>),

@@ -146,6 +146,22 @@ fn upsample_and_bilinear_resize() {
 }
 
 #[test]
+fn fpn_merge_with_and_without_bias() {
+    let coarse = uniform(&[2, 3, 2, 3], 30, -1.0, 1.0);
+    let lateral = uniform(&[2, 2, 4, 6], 31, -1.0, 1.0);
+    let weight = uniform(&[3, 2, 1, 1], 32, -0.5, 0.5);
+    let bias = uniform(&[3], 33, -0.5, 0.5);
+    check(
+        |v| v[0].fpn_merge(&v[1], &v[2], Some(&v[3])),
+        [coarse.clone(), lateral.clone(), weight.clone(), bias],
+    );
+    check(
+        |v| v[0].fpn_merge(&v[1], &v[2], None),
+        [coarse, lateral, weight],
+    );
+}
+
+#[test]
 fn a_small_network_block() {
     // conv3d → batch norm (train) → relu → conv_transpose3d → resize of a
     // slice: the shape of a cost-regularisation step, end to end.

@@ -15,7 +15,7 @@ use crate::var::{OpCtx, Var};
 use std::rc::Rc;
 use tensor::ops::batch_norm as bn;
 use tensor::ops::conv::{self, Conv2dParams, Conv3dParams};
-use tensor::ops::{grid_sample as gs, interpolate, reduce};
+use tensor::ops::{fpn, grid_sample as gs, interpolate, reduce};
 use tensor::{Element, Tensor};
 
 /// Which convolution ran, with its parameters.
@@ -419,6 +419,59 @@ impl<T: Element> Backward<T> for UpsampleNearest2x {
         Ok(vec![Some(interpolate::upsample_nearest2x_backward(
             &d_out,
         )?)])
+    }
+
+    fn attributes(&self) -> String {
+        String::new()
+    }
+}
+
+impl<T: Element> Var<T> {
+    /// The FPN's top-down merge in one pass, with `self` the coarse map
+    /// `[B, C, h, w]`: `up2(self) + conv1x1(lateral, weight) + bias`, `lateral
+    /// [B, C_l, 2h, 2w]`, `weight [C, C_l, 1, 1]`, `bias [C]`. PyTorch:
+    /// `F.interpolate(self, scale_factor=2, mode="nearest") + F.conv2d(lateral,
+    /// weight, bias)`; see `tensor::ops::fpn`.
+    pub fn fpn_merge(
+        &self,
+        lateral: &Var<T>,
+        weight: &Var<T>,
+        bias: Option<&Var<T>>,
+    ) -> Result<Var<T>> {
+        let mut inputs = vec![self, lateral, weight];
+        inputs.extend(bias);
+        let ctx = OpCtx::new("fpn_merge", &inputs)?;
+        let out = fpn::fpn_merge(
+            self.value(),
+            lateral.value(),
+            weight.value(),
+            bias.map(|b| b.value()),
+        );
+        let out = Rc::new(ctx.check(out)?);
+        Ok(ctx.finish(out, || FpnMerge {
+            lateral: lateral.shared_value().clone(),
+            weight: weight.shared_value().clone(),
+        }))
+    }
+}
+
+/// The merge keeps `lateral` (for `d_weight`) and `weight` (for `d_lateral`);
+/// both are alive anyway as inputs of other ops or parameters.
+pub(crate) struct FpnMerge<T: Element> {
+    lateral: Saved<T>,
+    weight: Saved<T>,
+}
+
+impl<T: Element> Backward<T> for FpnMerge<T> {
+    fn vjp(self, inputs: &[Input], d_out: Tensor<T>) -> tensor::Result<Grads<T>> {
+        let (d_coarse, d_lateral, d_weight, d_bias) =
+            fpn::fpn_merge_backward(&self.lateral, &self.weight, &d_out)?;
+        let grads = [d_coarse, d_lateral, d_weight, d_bias];
+        Ok(inputs
+            .iter()
+            .zip(grads)
+            .map(|(input, grad)| input.map(|_| grad))
+            .collect())
     }
 
     fn attributes(&self) -> String {

@@ -85,15 +85,31 @@ impl FeatureNet {
         }
         // 2. Stage-1 head.
         let f1 = self.out1.forward(vars, &c2)?; // [B, 32, H/4, W/4]
-                                                // 3. Top-down: nearest ×2 plus lateral 1×1, no activation.
-        let t2 = c2
-            .upsample_nearest2x()?
-            .add(&self.inner1.forward(vars, &c1)?)?; // [B, 32, H/2, W/2]
+
+        // 3. Top-down: nearest ×2 plus lateral 1×1, no activation.
+        let t2 = top_down(vars, &c2, &self.inner1, &c1)?; // [B, 32, H/2, W/2]
         let f2 = self.out2.forward(vars, &t2)?; // [B, 16, H/2, W/2]
-        let t3 = t2
-            .upsample_nearest2x()?
-            .add(&self.inner2.forward(vars, &c0)?)?; // [B, 32, H, W]
+        let t3 = top_down(vars, &t2, &self.inner2, &c0)?; // [B, 32, H, W]
         let f3 = self.out3.forward(vars, &t3)?; // [B, 8, H, W]
         Ok([f1, f2, f3])
     }
+}
+
+/// `up2(coarse) + inner(lateral)`: one fused pass (`fpn_merge`), except under
+/// an audit, which records the lateral convolution's own output as the
+/// module `inner*` (PyTorch's module hooks see it too) and so runs the parts.
+fn top_down<T: Element>(
+    vars: &ParamVars<T>,
+    coarse: &Var<T>,
+    inner: &Conv,
+    lateral: &Var<T>,
+) -> Result<Var<T>> {
+    if autograd::is_auditing() {
+        return Ok(coarse
+            .upsample_nearest2x()?
+            .add(&inner.forward(vars, lateral)?)?);
+    }
+    let weight = vars.get(inner.weight())?;
+    let bias = inner.bias().map(|id| vars.get(id)).transpose()?;
+    Ok(coarse.fpn_merge(lateral, weight, bias)?)
 }

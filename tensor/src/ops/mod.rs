@@ -7,6 +7,7 @@ pub(crate) mod bilinear;
 pub mod conv;
 pub mod cost_volume;
 pub mod elementwise;
+pub mod fpn;
 pub mod grid_sample;
 pub mod index;
 pub mod interpolate;
