@@ -464,9 +464,8 @@ pub(crate) struct FpnMerge<T: Element> {
 
 impl<T: Element> Backward<T> for FpnMerge<T> {
     fn vjp(self, inputs: &[Input], d_out: Tensor<T>) -> tensor::Result<Grads<T>> {
-        let (d_coarse, d_lateral, d_weight, d_bias) =
-            fpn::fpn_merge_backward(&self.lateral, &self.weight, &d_out)?;
-        let grads = [d_coarse, d_lateral, d_weight, d_bias];
+        let d = fpn::fpn_merge_backward(&self.lateral, &self.weight, &d_out)?;
+        let grads = [d.coarse, d.lateral, d.weight, d.bias];
         Ok(inputs
             .iter()
             .zip(grads)

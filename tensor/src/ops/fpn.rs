@@ -174,16 +174,25 @@ pub fn naive_fpn_merge<T: Element>(
     crate::ops::elementwise::add(&up, &side)
 }
 
-/// Gradients of [`fpn_merge`]: `(d_coarse, d_lateral, d_weight, d_bias)`.
-/// `lateral` is needed for `d_weight`, `weight` for `d_lateral`.
+/// The gradients of [`fpn_merge`] with respect to each of its inputs.
+#[derive(Debug, Clone)]
+pub struct FpnMergeGrads<T: Element> {
+    pub coarse: Tensor<T>,
+    pub lateral: Tensor<T>,
+    pub weight: Tensor<T>,
+    pub bias: Tensor<T>,
+}
+
+/// Backward of [`fpn_merge`]. `lateral` is needed for `d_weight`, `weight`
+/// for `d_lateral`.
 pub fn fpn_merge_backward<T: Element>(
     lateral: &Tensor<T>,
     weight: &Tensor<T>,
     d_out: &Tensor<T>,
-) -> Result<(Tensor<T>, Tensor<T>, Tensor<T>, Tensor<T>)> {
+) -> Result<FpnMergeGrads<T>> {
     let op = "fpn_merge_backward";
     let d = d_out.shape();
-    if d.len() != 4 || d[2] % 2 != 0 || d[3] % 2 != 0 {
+    if d.len() != 4 || !d[2].is_multiple_of(2) || !d[3].is_multiple_of(2) {
         return Err(TensorError::InvalidArgument {
             op,
             message: format!("d_out {d:?} must be [B, C, 2h, 2w]"),
@@ -192,10 +201,13 @@ pub fn fpn_merge_backward<T: Element>(
     let coarse_shape = [d[0], d[1], d[2] / 2, d[3] / 2];
     check(op, &coarse_shape, lateral.shape(), weight.shape(), None)?;
     let params = Conv2dParams::uniform(1, 0);
-    let d_coarse = upsample_nearest2x_backward(d_out)?;
-    let d_lateral = conv::conv2d_backward_input(lateral.shape(), weight, &params, d_out)?;
     let (d_weight, d_bias) = conv::conv2d_backward_weight(lateral, weight.shape(), &params, d_out)?;
-    Ok((d_coarse, d_lateral, d_weight, d_bias))
+    Ok(FpnMergeGrads {
+        coarse: upsample_nearest2x_backward(d_out)?,
+        lateral: conv::conv2d_backward_input(lateral.shape(), weight, &params, d_out)?,
+        weight: d_weight,
+        bias: d_bias,
+    })
 }
 
 #[cfg(test)]
@@ -258,8 +270,12 @@ mod tests {
         let lateral = values(&[2, 3, 4, 6], 9);
         let weight = values(&[5, 3, 1, 1], 10);
         let d_out = values(&[2, 5, 4, 6], 11);
-        let (d_coarse, d_lateral, d_weight, d_bias) =
-            fpn_merge_backward(&lateral, &weight, &d_out).unwrap();
+        let FpnMergeGrads {
+            coarse: d_coarse,
+            lateral: d_lateral,
+            weight: d_weight,
+            bias: d_bias,
+        } = fpn_merge_backward(&lateral, &weight, &d_out).unwrap();
         assert_eq!(d_coarse.shape(), [2, 5, 2, 3]);
         // d_coarse[b, o, y, x] = Σ of the 2×2 block; d_bias = Σ d_out per channel.
         let at = |t: &Tensor<f64>, i: [usize; 4]| {
