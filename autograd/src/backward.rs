@@ -54,6 +54,7 @@ impl<T: Element> Var<T> {
                 let mut grads: Vec<Option<Tensor<T>>> = Vec::new();
                 grads.resize_with(nodes.len(), || None);
                 grads[id.0] = Some(seed);
+                let timing = crate::tape::is_timing_backward();
                 // Creation order is topological: by the time a node is
                 // popped, every consumer of it has already been processed.
                 while let Some(node) = nodes.pop() {
@@ -61,7 +62,13 @@ impl<T: Element> Var<T> {
                     let Some(d_out) = grads[node_id.0].take() else {
                         continue; // does not lead to the output
                     };
-                    step(node_id, node, d_out, &nodes, &mut grads)?;
+                    if timing {
+                        let (tag, start) = (node.tag, std::time::Instant::now());
+                        step(node_id, node, d_out, &nodes, &mut grads)?;
+                        crate::tape::add_backward_time(tag, start.elapsed().as_secs_f64());
+                    } else {
+                        step(node_id, node, d_out, &nodes, &mut grads)?;
+                    }
                     // `node` (and the tensors it saved) was dropped by `step`.
                 }
                 Ok(())

@@ -35,6 +35,10 @@
 //!   [`record_ops`] hands every op's output (and, in `backward`, every node's
 //!   output gradient) to a [`Recorder`], labelled by the [`scope`] /
 //!   [`module_scope`] stack (`lamvs audit`); off, each op reads one flag.
+//! - **Tags**: [`tag`] marks the nodes recorded under a guard with a number
+//!   (a part of the model); [`time_backward`] returns `backward`'s time per
+//!   tag (`lamvs bench train --parts`). Off, a node stores the current tag
+//!   and `backward` reads one flag.
 //! - **Threads**: tapes are per thread (see [`tape`]); `Var` is `!Send`.
 //! - **Checking**: [`gradcheck`] compares `backward` with finite differences;
 //!   [`check_finite`] finds the op and node that first produced a NaN or an
@@ -54,7 +58,8 @@ mod var;
 pub use check::{check_finite, is_checking_finite, FiniteReport, NonFinite, Phase};
 pub use error::{AutogradError, OpFailure, Operand, Result};
 pub use tape::{
-    dump, is_auditing, is_recording, module_scope, no_grad, probe, record_ops, scope, scope_with,
-    NoGradGuard, NodeId, OpEvent, Recorder, Scope, ScopeGuard, Values,
+    current_tag, dump, is_auditing, is_recording, module_scope, no_grad, probe, record_ops, scope,
+    scope_with, tag, time_backward, NoGradGuard, NodeId, OpEvent, Recorder, Scope, ScopeGuard,
+    TagGuard, TagTimes, Values,
 };
 pub use var::Var;

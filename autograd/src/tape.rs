@@ -30,11 +30,12 @@ impl fmt::Display for NodeId {
     }
 }
 
-/// One recorded step: what ran (with the tensors its backward needs) and the
-/// shape it produced.
+/// One recorded step: what ran (with the tensors its backward needs), the
+/// shape it produced and the [`tag`] that was current when it was recorded.
 pub(crate) struct Node<T: Element> {
     pub(crate) op: Op<T>,
     pub(crate) shape: Vec<usize>,
+    pub(crate) tag: u16,
 }
 
 /// The arena. `serial` tells tapes apart (a leaf caches its node id per tape
@@ -51,7 +52,8 @@ pub(crate) type TapeRef<T> = Rc<RefCell<Tape<T>>>;
 impl<T: Element> Tape<T> {
     pub(crate) fn push(&mut self, op: Op<T>, shape: Vec<usize>) -> NodeId {
         let id = NodeId(self.nodes.len());
-        self.nodes.push(Node { op, shape });
+        let tag = current_tag();
+        self.nodes.push(Node { op, shape, tag });
         id
     }
 
@@ -417,4 +419,112 @@ fn emit<T: Element>(
     if let Ok(mut r) = recorder.try_borrow_mut() {
         r.record(&event);
     };
+}
+
+// ---------------------------------------------------------------------------
+// Tags: backward time per part of a model
+// ---------------------------------------------------------------------------
+
+thread_local! {
+    /// The tag new nodes get (0 = untagged).
+    static TAG: Cell<u16> = const { Cell::new(0) };
+    /// Backward seconds and node counts per tag while [`time_backward`] runs.
+    static TAG_TIMES: RefCell<Option<TagTimes>> = const { RefCell::new(None) };
+}
+
+/// Per tag (the index), the time `backward` spent in the VJPs of the nodes
+/// recorded under that tag, and how many such nodes ran; index 0 holds the
+/// untagged nodes. Each node's share is its whole step: the VJP, adding its
+/// input gradients into the accumulators, and freeing its saved tensors.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct TagTimes {
+    pub seconds: Vec<f64>,
+    pub nodes: Vec<usize>,
+}
+
+impl TagTimes {
+    fn add(&mut self, tag: u16, seconds: f64) {
+        let i = usize::from(tag);
+        if self.seconds.len() <= i {
+            self.seconds.resize(i + 1, 0.0);
+            self.nodes.resize(i + 1, 0);
+        }
+        self.seconds[i] += seconds;
+        self.nodes[i] += 1;
+    }
+
+    /// Seconds of tag `tag` (0 if no node of it ran).
+    pub fn seconds_of(&self, tag: u16) -> f64 {
+        self.seconds.get(usize::from(tag)).copied().unwrap_or(0.0)
+    }
+
+    /// Nodes of tag `tag` whose VJP ran.
+    pub fn nodes_of(&self, tag: u16) -> usize {
+        self.nodes.get(usize::from(tag)).copied().unwrap_or(0)
+    }
+}
+
+/// The tag nodes recorded now get (0 unless inside a [`tag`] guard).
+#[inline]
+pub fn current_tag() -> u16 {
+    TAG.with(|t| t.get())
+}
+
+/// Restores the previous tag when dropped.
+#[must_use = "the tag ends when the guard is dropped"]
+pub struct TagGuard {
+    previous: u16,
+}
+
+impl Drop for TagGuard {
+    fn drop(&mut self) {
+        TAG.with(|t| t.set(self.previous));
+    }
+}
+
+/// Every node recorded on this thread until the guard drops carries `tag`
+/// (`let _t = autograd::tag(3);`), so [`time_backward`] can attribute its
+/// backward time to the part of the model that created it. Nests; tags mean
+/// nothing to autograd itself and never change a value.
+pub fn tag(tag: u16) -> TagGuard {
+    TagGuard {
+        previous: TAG.with(|t| t.replace(tag)),
+    }
+}
+
+/// `true` while [`time_backward`] runs on this thread.
+#[inline]
+pub(crate) fn is_timing_backward() -> bool {
+    TAG_TIMES.with(|t| t.borrow().is_some())
+}
+
+/// Adds one node's backward step to the running [`time_backward`].
+pub(crate) fn add_backward_time(tag: u16, seconds: f64) {
+    TAG_TIMES.with(|t| {
+        if let Some(times) = t.borrow_mut().as_mut() {
+            times.add(tag, seconds);
+        }
+    });
+}
+
+/// Runs `f` (typically `loss.backward()`) and returns its result with the
+/// backward time per node tag. Off (the default), `backward` reads one flag
+/// per call and no clock. Nested calls record into the innermost.
+pub fn time_backward<R>(f: impl FnOnce() -> R) -> (R, TagTimes) {
+    struct Restore(Option<Option<TagTimes>>);
+    impl Drop for Restore {
+        fn drop(&mut self) {
+            if let Some(outer) = self.0.take() {
+                TAG_TIMES.with(|t| *t.borrow_mut() = outer);
+            }
+        }
+    }
+    let outer = TAG_TIMES.with(|t| t.borrow_mut().replace(TagTimes::default()));
+    let mut restore = Restore(Some(outer));
+    let result = f();
+    let times = TAG_TIMES.with(|t| t.borrow_mut().take());
+    if let Some(outer) = restore.0.take() {
+        TAG_TIMES.with(|t| *t.borrow_mut() = outer);
+    }
+    (result, times.unwrap_or_default())
 }

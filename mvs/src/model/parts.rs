@@ -8,6 +8,11 @@
 //! (hypotheses, cameras, softmax, winner-take-all) is its total minus those.
 //! Nothing is recorded unless the pass runs inside [`record`]; then each
 //! timed step costs two clock reads.
+//!
+//! Backward: inside [`record`], every autograd node a part records carries
+//! the part's [`autograd::tag`]; [`record_backward`] runs `backward` under
+//! [`autograd::time_backward`] and sums the VJP time of each part's nodes, so
+//! a train step splits per part too, with no second copy of the backward.
 
 use std::cell::RefCell;
 use std::time::Instant;
@@ -28,7 +33,41 @@ pub struct PartTimes {
     pub costregnet: [f64; 3],
 }
 
+impl Part {
+    /// The part's autograd tag: 1 FeatureNet, 2–4 cost construction of stage
+    /// 1–3, 5–7 CostRegNet of stage 1–3 (0 stays "untagged": the rest).
+    pub fn tag(self) -> u16 {
+        match self {
+            Part::FeatureNet => 1,
+            Part::CostConstruction(s) => 2 + s.min(2) as u16,
+            Part::CostRegNet(s) => 5 + s.min(2) as u16,
+        }
+    }
+
+    /// Every part, in the order of the table.
+    pub fn all() -> [Part; 7] {
+        [
+            Part::FeatureNet,
+            Part::CostConstruction(0),
+            Part::CostConstruction(1),
+            Part::CostConstruction(2),
+            Part::CostRegNet(0),
+            Part::CostRegNet(1),
+            Part::CostRegNet(2),
+        ]
+    }
+}
+
 impl PartTimes {
+    /// The seconds of `part`.
+    pub fn get(&self, part: Part) -> f64 {
+        match part {
+            Part::FeatureNet => self.featurenet,
+            Part::CostConstruction(s) => self.cost_construction[s.min(2)],
+            Part::CostRegNet(s) => self.costregnet[s.min(2)],
+        }
+    }
+
     fn add(&mut self, part: Part, seconds: f64) {
         match part {
             Part::FeatureNet => self.featurenet += seconds,
@@ -58,11 +97,25 @@ pub fn record<R>(f: impl FnOnce() -> R) -> (R, PartTimes) {
     (result, times.unwrap_or_default())
 }
 
-/// Adds the time until it is dropped to `part` (when inside [`record`]).
+/// Backward time per part of the graphs recorded inside [`record`]: runs
+/// `f` (typically `loss.backward()`) and returns its result, the seconds of
+/// each part's nodes and those of the untagged rest (loss, softmax, …).
+pub fn record_backward<R>(f: impl FnOnce() -> R) -> (R, PartTimes, f64) {
+    let (result, tags) = autograd::time_backward(f);
+    let mut times = PartTimes::default();
+    for part in Part::all() {
+        times.add(part, tags.seconds_of(part.tag()));
+    }
+    (result, times, tags.seconds_of(0))
+}
+
+/// Adds the time until it is dropped to `part` (when inside [`record`]) and
+/// tags the autograd nodes recorded meanwhile with the part.
 #[must_use = "the part's time ends when the guard is dropped"]
 pub struct PartGuard {
     part: Part,
     start: Option<Instant>,
+    _tag: Option<autograd::TagGuard>,
 }
 
 /// Starts timing `part`: `let _t = parts::time(Part::FeatureNet);`.
@@ -70,6 +123,7 @@ pub fn time(part: Part) -> PartGuard {
     let on = ACTIVE.with(|a| a.borrow().is_some());
     PartGuard {
         part,
+        _tag: on.then(|| autograd::tag(part.tag())),
         start: on.then(Instant::now),
     }
 }
