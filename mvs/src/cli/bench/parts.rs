@@ -287,14 +287,8 @@ fn forward_table(table: &[(String, f64, f64)], peak: f64, print: bool) -> Map<St
 /// Prints the train-step table (part: forward s, backward s, step s, step
 /// GFLOP, GFLOP/s, % of `peak`) and returns its fields: `parts_backward_s`,
 /// `parts_step_s`, `parts_step_gflop`, `parts_step_gflops_per_s`.
-fn step_table(
-    step: &StepParts,
-    flops: &PartFlops,
-    total_s: f64,
-    peak: f64,
-) -> Map<String, Value> {
-    let (mut bwd, mut both, mut gflop, mut rate) =
-        (Map::new(), Map::new(), Map::new(), Map::new());
+fn step_table(step: &StepParts, flops: &PartFlops, total_s: f64, peak: f64) -> Map<String, Value> {
+    let (mut bwd, mut both, mut gflop, mut rate) = (Map::new(), Map::new(), Map::new(), Map::new());
     eprintln!(
         "  {:<26} {:>9} {:>9} {:>9} {:>9} {:>9} {:>7}",
         "part (train step)", "fwd s", "bwd s", "step s", "GFLOP", "GFLOP/s", "% peak"
