@@ -4,12 +4,20 @@
 # thread count, same warm-up / repeat counts), each under the benchmark lock;
 # then a table of medians and ratios (PyTorch time / lamvs time, so > 1 means
 # lamvs is faster; peak RSS lamvs / PyTorch, so < 1 means lamvs uses less).
+# Both sides run with --parts: infer cases split one extra eval pass per part
+# (lamvs: the model's part timers; PyTorch: bench_torch.py's module hooks),
+# train cases one extra train step, forward and backward per part (lamvs:
+# part timers + autograd node tags; PyTorch: scripts/torch_parts.py, which
+# imports bench_torch.py's model and timed step and hooks the autograd nodes).
+# Per case a parts table follows: seconds of each side, PyTorch / lamvs, and
+# lamvs's GFLOP/s with its share of the FMA peak lamvs measured.
 #
 #   scripts/bench_vs_torch.sh [-t THREADS] [-r REPEATS] [-w WARMUP] [-o OUT.jsonl]
 #                             [-p BENCH_TORCH_PY] [-l LAMVS_BIN] [CASE...]
 #   CASE: micro | infer:HxW | train:HxW   (default: micro infer:512x640 train:128x160)
 #
-# bench_torch.py defaults to ../shared/ref/bench_torch.py relative to the repo.
+# bench_torch.py defaults to ../shared/ref/bench_torch.py relative to the repo;
+# torch_parts.py (train cases) imports it from the same folder.
 # Environment: BENCH_LOCK (lock file; default /tmp/lamvs_bench.lock),
 # WAIT_IDLE (seconds each runner may wait for a quiet machine; default 20),
 # VIEWS (default 5). This is a benchmark, not a test: it asserts nothing.
@@ -21,7 +29,7 @@ while getopts "t:r:w:o:p:l:" opt; do
   case $opt in
     t) THREADS=$OPTARG ;; r) REPEATS=$OPTARG ;; w) WARMUP=$OPTARG ;;
     o) OUT=$OPTARG ;; p) TORCH_PY=$OPTARG ;; l) LAMVS=$OPTARG ;;
-    *) sed -n 2,16p "$0"; exit 2 ;;
+    *) sed -n 2,24p "$0"; exit 2 ;;
   esac
 done
 shift $((OPTIND - 1))
@@ -41,14 +49,20 @@ for c in "${CASES[@]}"; do
   if [ "$kind" = micro ]; then
     L=(micro --wait-idle "$WAIT_IDLE"); T=(--case micro --wait-idle "$WAIT_IDLE")
   else
-    extra=(--parts)  # bench_torch.py splits inference only; lamvs also train steps
+    extra=(--parts)
     L=("$kind" --size "$size" --views "$VIEWS" --warmup "$WARMUP" --repeats "$REPEATS" --wait-idle "$WAIT_IDLE" "${extra[@]}")
     T=(--case "$kind" --size "$size" --views "$VIEWS" --warmup "$WARMUP" --reps "$REPEATS" --wait-idle "$WAIT_IDLE" "${extra[@]}")
   fi
   echo "== $c: lamvs (load $(cut -d' ' -f1 /proc/loadavg))" >&2
   flock "$LOCK" "$LAMVS" bench "${L[@]}" --json "$OUT" > /dev/null
   echo "== $c: pytorch (load $(cut -d' ' -f1 /proc/loadavg))" >&2
-  flock "$LOCK" python3 "$TORCH_PY" "${T[@]}" --threads "$THREADS" --json "$OUT" > /dev/null
+  if [ "$kind" = train ]; then
+    # torch_parts.py: bench_torch.py's timed step, then one step split per part.
+    T=(--size "$size" --views "$VIEWS" --warmup "$WARMUP" --reps "$REPEATS" --wait-idle "$WAIT_IDLE" --ref "$(dirname "$TORCH_PY")")
+    flock "$LOCK" python3 "$REPO/scripts/torch_parts.py" "${T[@]}" --threads "$THREADS" --json "$OUT" > /dev/null
+  else
+    flock "$LOCK" python3 "$TORCH_PY" "${T[@]}" --threads "$THREADS" --json "$OUT" > /dev/null
+  fi
 done
 echo "# records: $OUT" >&2
 
@@ -61,6 +75,49 @@ for r in recs:
     pairs.setdefault(key, {})["lamvs" if r.get("impl") == "lamvs" else "torch"] = r
 def f(x, fmt="%.3f"):
     return "–" if x is None else fmt % x
+def ratio(a, b):
+    return a / b if a is not None and b else None
+PARTS = ["featurenet"] + ["cost_construction_stage%d" % s for s in (1, 2, 3)] + [
+    "costregnet_stage%d" % s for s in (1, 2, 3)]
+def parts_table(case, size, l, t, threads):
+    """Per part: seconds of each side, PyTorch / lamvs, lamvs GFLOP/s and % of its FMA peak
+    (measured by lamvs on all its threads)."""
+    peak_n = l.get("fma_peak_gflops", {}).get(str(threads))
+    lp, tp = l.get("parts_s", {}), dict(t.get("parts_s", {}))
+    if case == "train":
+        lb, tb = l.get("parts_backward_s", {}), t.get("parts_backward_s", {})
+        ls, ts = l.get("parts_step_s", {}), t.get("parts_step_s", {})
+        lg = l.get("parts_step_gflops_per_s", {})
+        print("\n  parts of one train step (%s): seconds forward / backward / step; speed-up = PyTorch / lamvs;"
+              " lamvs GFLOP/s of the step (FMA peak %s GFLOP/s)\n" % (size, f(peak_n, "%.1f")))
+        print("| part | lamvs fwd | lamvs bwd | lamvs step | PyTorch fwd | PyTorch bwd | PyTorch step | speed-up fwd | bwd | step | lamvs GFLOP/s | % peak |")
+        print("|---|---|---|---|---|---|---|---|---|---|---|---|")
+        for k in PARTS + ["rest", "total"]:
+            lf = ls.get(k) - lb.get(k, 0) if ls.get(k) is not None else None
+            tf = ts.get(k) - tb.get(k, 0) if ts.get(k) is not None else None
+            g = lg.get(k)
+            print("| %s | %s | %s | %s | %s | %s | %s | %s | %s | **%s×** | %s | %s |" % (
+                k, f(lf), f(lb.get(k)), f(ls.get(k)), f(tf), f(tb.get(k)), f(ts.get(k)),
+                f(ratio(tf, lf), "%.2f"), f(ratio(tb.get(k), lb.get(k)), "%.2f"),
+                f(ratio(ts.get(k), ls.get(k)), "%.2f"), f(g, "%.1f"),
+                f(100 * g / peak_n if g and peak_n else None, "%.0f%%")))
+    else:
+        cc = tp.pop("cost_construction", None)
+        lg = l.get("parts_gflops_per_s", {})
+        print("\n  parts of one eval pass (%s): seconds; speed-up = PyTorch / lamvs; lamvs GFLOP/s"
+              " (FMA peak %s GFLOP/s)\n" % (size, f(peak_n, "%.1f")))
+        print("| part | lamvs s | PyTorch s | speed-up | lamvs GFLOP/s | % peak |")
+        print("|---|---|---|---|---|---|")
+        rows = [(k, lp.get(k), tp.get(k), lg.get(k)) for k in PARTS]
+        if cc is not None:  # bench_torch.py times the three stages' cost construction as one
+            lcc = sum(lp.get(k, 0) for k in PARTS if k.startswith("cost_construction"))
+            rows.append(("cost_construction (all stages)", lcc, cc, None))
+        rows += [(k, lp.get(k), tp.get(k), lg.get(k)) for k in ("rest", "total")]
+        for k, a, b, g in rows:
+            print("| %s | %s | %s | **%s×** | %s | %s |" % (
+                k, f(a), f(b), f(ratio(b, a), "%.2f"), f(g, "%.1f"),
+                f(100 * g / peak_n if g and peak_n else None, "%.0f%%")))
+    print()
 print("| case | size | lamvs median [min–max] | PyTorch median [min–max] | speed-up (torch/lamvs) | peak RSS lamvs / torch (MiB) | RSS ratio | load (start) |")
 print("|---|---|---|---|---|---|---|---|")
 micro = []
@@ -76,16 +133,7 @@ for (case, size, views), p in pairs.items():
         f(t.get("max_s")), f(tm / lm if lm and tm else None, "%.2f"), f(lr, "%.0f"), f(tr, "%.0f"),
         f(lr / tr if lr and tr else None, "%.2f"), f(load, "%.2f")))
     if "parts_s" in l or "parts_s" in t:
-        lp, tp = l.get("parts_s", {}), t.get("parts_s", {})
-        tp = dict(tp); cc = tp.pop("cost_construction", None)
-        lg, peak = l.get("parts_gflops_per_s", {}), l.get("fma_peak_gflops", {})
-        print("\n  parts (%s %s): lamvs vs PyTorch, seconds; lamvs GFLOP/s (FMA peak %s)" % (case, size, peak))
-        for k in sorted(set(lp) | set(tp)):
-            print("    %-28s %8s %8s %9s" % (k, f(lp.get(k)), f(tp.get(k)), f(lg.get(k), "%.1f")))
-        if cc is not None:
-            print("    %-28s %8s %8s" % ("cost_construction (all)",
-                  f(sum(v for k, v in lp.items() if k.startswith("cost_construction"))), f(cc)))
-        print()
+        parts_table(case, size, l, t, p.get("lamvs", {}).get("threads"))
 for p in micro:
     l, t = p.get("lamvs", {}).get("result", {}), p.get("torch", {}).get("result", {})
     print("\n| kernel | lamvs ms | lamvs GFLOP/s | PyTorch ms | PyTorch GFLOP/s | speed (torch ms / lamvs ms) |")
