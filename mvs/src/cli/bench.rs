@@ -9,7 +9,8 @@
 //! * `infer --size HxW --views N`: `Mode::Eval` forward, no graph.
 //! * `--parts` (train and infer) adds, from one extra pass of the model, the
 //!   wall time of each part (FeatureNet, cost construction per stage,
-//!   CostRegNet per stage, rest; for train also loss and backward), each
+//!   CostRegNet per stage, rest; for train the loss, and each part's forward,
+//!   backward and step time, the backward from the autograd node tags), each
 //!   part's GFLOP/s and the machine's measured FMA peak ([`parts`]).
 //!   `--composed-cost` runs the model with its composed warp + product +
 //!   conv3d twin instead of the fused cost kernel.
@@ -104,7 +105,8 @@ pub struct BenchArgs {
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
     /// train / infer: add, from one extra pass, each part's wall time (s) and
-    /// GFLOP/s beside the measured FMA peak (printed to stderr too).
+    /// GFLOP/s beside the measured FMA peak (printed to stderr too); for train
+    /// each part's forward, backward and step (default off).
     #[arg(long)]
     pub parts: bool,
     /// train / infer: build the pairwise costs with the model's composed
