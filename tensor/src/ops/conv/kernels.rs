@@ -390,6 +390,17 @@ pub(super) fn conv_adjoint<T: Element>(g: &Geometry, dy: &[T], w: &[T], dx: &mut
             return super::simd::forward_f32(&adjoint, dy, &flipped, dx);
         }
     }
+    #[cfg(target_arch = "x86_64")]
+    if simd
+        && g.stride != [1; 3]
+        && g.c_in >= super::simd::MIN_C_OUT
+        && super::simd::available()
+        && super::simd_backward::strided_adjoint_supported(g)
+    {
+        if let (Some(dy), Some(w), Some(dx)) = (as_f32(dy), as_f32(w), as_f32_mut(dx)) {
+            return super::simd_backward::adjoint_strided_f32(g, dy, w, dx);
+        }
+    }
     let _ = simd;
     if g.c_out <= DIRECT_MAX_C_OUT {
         // same (b, c_in) parallelism as the GEMM path, so always direct
@@ -458,10 +469,25 @@ pub(super) fn conv_adjoint<T: Element>(g: &Geometry, dy: &[T], w: &[T], dx: &mut
 }
 
 /// `dW [c_out, c_in, kernel] = Σ_b Σ_tiles dy_tile · col(x)_tileᵀ`.
-pub(super) fn conv_weight_grad<T: Element>(g: &Geometry, x: &[T], dy: &[T]) -> Vec<T> {
+///
+/// With `simd`, f32 gradients with at least 8 output channels and more than
+/// one tap run on the direct AVX-512 kernel (`simd_backward.rs`).
+pub(super) fn conv_weight_grad<T: Element>(g: &Geometry, x: &[T], dy: &[T], simd: bool) -> Vec<T> {
     if use_direct(g, g.batch * g.output[0]) {
         return direct_weight_grad(g, x, dy);
     }
+    #[cfg(target_arch = "x86_64")]
+    if simd
+        && g.c_out >= super::simd::MIN_C_OUT
+        && g.kernel_volume() > 1
+        && super::simd::available()
+    {
+        if let (Some(x), Some(dy)) = (as_f32(x), as_f32(dy)) {
+            let d_w = super::simd_backward::weight_grad_f32(g, x, dy);
+            return d_w.into_iter().map(|v| T::of(v as f64)).collect();
+        }
+    }
+    let _ = simd;
     let k_vol = g.kernel_volume();
     let col_rows = g.c_in * k_vol;
     let rows = g.rows_per_tile(col_rows);

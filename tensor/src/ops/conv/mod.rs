@@ -59,6 +59,8 @@ mod kernels;
 mod naive;
 #[cfg(target_arch = "x86_64")]
 mod simd;
+#[cfg(target_arch = "x86_64")]
+mod simd_backward;
 #[cfg(test)]
 mod tests;
 
@@ -397,6 +399,7 @@ fn conv_nd_backward_weight<T: Element, const N: usize>(
     weight_shape: &[usize],
     p: &ConvParams<N>,
     d_out: &Tensor<T>,
+    imp: ConvImpl,
 ) -> Result<(Tensor<T>, Tensor<T>)> {
     let g = conv_geometry(op, x.shape(), weight_shape, p)?;
     check_same(
@@ -405,7 +408,7 @@ fn conv_nd_backward_weight<T: Element, const N: usize>(
         d_out.shape(),
         &shape_of::<N>(g.batch, g.c_out, g.output),
     )?;
-    let d_w = kernels::conv_weight_grad(&g, x.data(), d_out.data());
+    let d_w = kernels::conv_weight_grad(&g, x.data(), d_out.data(), imp == ConvImpl::Auto);
     let d_b = kernels::bias_grad(d_out.data(), g.batch, g.c_out, g.out_plane());
     Ok((
         Tensor::from_vec(weight_shape, d_w)?,
@@ -419,11 +422,12 @@ fn conv_transpose_nd<T: Element, const N: usize>(
     weight: &Tensor<T>,
     bias: Option<&Tensor<T>>,
     p: &ConvParams<N>,
+    imp: ConvImpl,
 ) -> Result<Tensor<T>> {
     let g = conv_transpose_geometry(op, x.shape(), weight.shape(), p)?;
     check_bias(op, bias, g.c_in)?;
     let mut out = vec![T::zero(); g.batch * g.c_in * g.in_plane()];
-    kernels::conv_adjoint(&g, x.data(), weight.data(), &mut out, true);
+    kernels::conv_adjoint(&g, x.data(), weight.data(), &mut out, imp == ConvImpl::Auto);
     if let Some(b) = bias {
         kernels::add_bias(&mut out, b.data(), g.in_plane());
     }
@@ -455,6 +459,7 @@ fn conv_transpose_nd_backward_weight<T: Element, const N: usize>(
     weight_shape: &[usize],
     p: &ConvParams<N>,
     d_out: &Tensor<T>,
+    imp: ConvImpl,
 ) -> Result<(Tensor<T>, Tensor<T>)> {
     let g = conv_transpose_geometry(op, x.shape(), weight_shape, p)?;
     check_same(
@@ -464,7 +469,7 @@ fn conv_transpose_nd_backward_weight<T: Element, const N: usize>(
         &shape_of::<N>(g.batch, g.c_in, g.input),
     )?;
     // The adjoint conv's "input" is d_out and its "output gradient" is x.
-    let d_w = kernels::conv_weight_grad(&g, d_out.data(), x.data());
+    let d_w = kernels::conv_weight_grad(&g, d_out.data(), x.data(), imp == ConvImpl::Auto);
     let d_b = kernels::bias_grad(d_out.data(), g.batch, g.c_in, g.in_plane());
     Ok((
         Tensor::from_vec(weight_shape, d_w)?,
@@ -476,7 +481,8 @@ macro_rules! conv_family {
     (
         $n:literal, $params:ident,
         $fwd:ident, $fwd_with:ident, $bwd:ident, $bwd_in:ident, $bwd_in_with:ident, $bwd_w:ident,
-        $tfwd:ident, $tbwd:ident, $tbwd_in:ident, $tbwd_w:ident,
+        $bwd_w_with:ident, $tfwd:ident, $tfwd_with:ident, $tbwd:ident, $tbwd_in:ident, $tbwd_w:ident,
+        $tbwd_w_with:ident,
         $torch:literal, $torch_t:literal, $x:literal, $w:literal, $wt:literal
     ) => {
         #[doc = concat!("Convolution forward, `", $torch, "(x, weight, bias, stride, padding)`.")]
@@ -547,7 +553,18 @@ macro_rules! conv_family {
             params: &$params,
             d_out: &Tensor<T>,
         ) -> Result<(Tensor<T>, Tensor<T>)> {
-            conv_nd_backward_weight::<T, $n>(stringify!($bwd_w), x, weight_shape, params, d_out)
+            conv_nd_backward_weight::<T, $n>(stringify!($bwd_w), x, weight_shape, params, d_out, ConvImpl::Auto)
+        }
+
+        #[doc = concat!("[`", stringify!($bwd_w), "`] on the chosen kernel family ([`ConvImpl::Portable`]: the portable twin).")]
+        pub fn $bwd_w_with<T: Element>(
+            x: &Tensor<T>,
+            weight_shape: &[usize],
+            params: &$params,
+            d_out: &Tensor<T>,
+            imp: ConvImpl,
+        ) -> Result<(Tensor<T>, Tensor<T>)> {
+            conv_nd_backward_weight::<T, $n>(stringify!($bwd_w), x, weight_shape, params, d_out, imp)
         }
 
         #[doc = concat!("Transposed convolution forward, `", $torch_t, "(x, weight, bias, stride, padding, output_padding)`.")]
@@ -563,7 +580,18 @@ macro_rules! conv_family {
             bias: Option<&Tensor<T>>,
             params: &$params,
         ) -> Result<Tensor<T>> {
-            conv_transpose_nd::<T, $n>(stringify!($tfwd), x, weight, bias, params)
+            conv_transpose_nd::<T, $n>(stringify!($tfwd), x, weight, bias, params, ConvImpl::Auto)
+        }
+
+        #[doc = concat!("[`", stringify!($tfwd), "`] on the chosen kernel family ([`ConvImpl::Portable`]: the portable twin).")]
+        pub fn $tfwd_with<T: Element>(
+            x: &Tensor<T>,
+            weight: &Tensor<T>,
+            bias: Option<&Tensor<T>>,
+            params: &$params,
+            imp: ConvImpl,
+        ) -> Result<Tensor<T>> {
+            conv_transpose_nd::<T, $n>(stringify!($tfwd), x, weight, bias, params, imp)
         }
 
         #[doc = concat!("Backward of [`", stringify!($tfwd), "`]: returns `(d_x, d_weight, d_bias)`.")]
@@ -595,7 +623,18 @@ macro_rules! conv_family {
             params: &$params,
             d_out: &Tensor<T>,
         ) -> Result<(Tensor<T>, Tensor<T>)> {
-            conv_transpose_nd_backward_weight::<T, $n>(stringify!($tbwd_w), x, weight_shape, params, d_out)
+            conv_transpose_nd_backward_weight::<T, $n>(stringify!($tbwd_w), x, weight_shape, params, d_out, ConvImpl::Auto)
+        }
+
+        #[doc = concat!("[`", stringify!($tbwd_w), "`] on the chosen kernel family ([`ConvImpl::Portable`]: the portable twin).")]
+        pub fn $tbwd_w_with<T: Element>(
+            x: &Tensor<T>,
+            weight_shape: &[usize],
+            params: &$params,
+            d_out: &Tensor<T>,
+            imp: ConvImpl,
+        ) -> Result<(Tensor<T>, Tensor<T>)> {
+            conv_transpose_nd_backward_weight::<T, $n>(stringify!($tbwd_w), x, weight_shape, params, d_out, imp)
         }
     };
 }
@@ -609,10 +648,13 @@ conv_family!(
     conv2d_backward_input,
     conv2d_backward_input_with,
     conv2d_backward_weight,
+    conv2d_backward_weight_with,
     conv_transpose2d,
+    conv_transpose2d_with,
     conv_transpose2d_backward,
     conv_transpose2d_backward_input,
     conv_transpose2d_backward_weight,
+    conv_transpose2d_backward_weight_with,
     "F.conv2d",
     "F.conv_transpose2d",
     "[B, C_in, H, W]",
@@ -629,10 +671,13 @@ conv_family!(
     conv3d_backward_input,
     conv3d_backward_input_with,
     conv3d_backward_weight,
+    conv3d_backward_weight_with,
     conv_transpose3d,
+    conv_transpose3d_with,
     conv_transpose3d_backward,
     conv_transpose3d_backward_input,
     conv_transpose3d_backward_weight,
+    conv_transpose3d_backward_weight_with,
     "F.conv3d",
     "F.conv_transpose3d",
     "[B, C_in, D, H, W]",

@@ -424,3 +424,242 @@ fn simd_adjoint_matches_naive_and_portable() {
         );
     }
 }
+
+/// (x [B, C_in, D, H, W], c_out, kernel, stride, padding, output_padding)
+type BackwardCase = (
+    [usize; 5],
+    usize,
+    [usize; 3],
+    [usize; 3],
+    [usize; 3],
+    [usize; 3],
+);
+
+/// Shapes for the direct backward kernels (`simd_backward.rs`): 2-D and 3-D,
+/// strides 1 and 2 (also on one axis only), padding 0–2, kernels 1–5 and
+/// non-cubic, odd sizes, batch 2, partial channel blocks (12, 19), widths
+/// below, at and across the 16-lane vector.
+fn backward_cases() -> Vec<BackwardCase> {
+    vec![
+        (
+            [1, 8, 4, 7, 9],
+            16,
+            [3, 3, 3],
+            [2, 2, 2],
+            [1, 1, 1],
+            [1, 0, 1],
+        ),
+        (
+            [2, 8, 5, 6, 20],
+            12,
+            [3, 3, 3],
+            [2, 2, 2],
+            [1, 1, 1],
+            [0, 1, 1],
+        ),
+        (
+            [1, 16, 3, 5, 33],
+            8,
+            [3, 3, 3],
+            [1, 2, 2],
+            [1, 1, 1],
+            [0, 1, 0],
+        ),
+        (
+            [2, 3, 1, 11, 17],
+            8,
+            [1, 5, 5],
+            [1, 2, 2],
+            [0, 2, 2],
+            [0, 1, 1],
+        ),
+        (
+            [1, 19, 1, 9, 50],
+            8,
+            [1, 3, 3],
+            [1, 2, 2],
+            [0, 0, 0],
+            [0, 1, 1],
+        ),
+        (
+            [1, 8, 1, 6, 5],
+            19,
+            [1, 3, 3],
+            [1, 1, 2],
+            [0, 1, 1],
+            [0, 0, 1],
+        ),
+        (
+            [2, 9, 3, 4, 16],
+            8,
+            [2, 3, 1],
+            [2, 1, 2],
+            [0, 1, 0],
+            [1, 0, 1],
+        ),
+        (
+            [1, 8, 3, 4, 7],
+            8,
+            [3, 1, 3],
+            [1, 1, 1],
+            [1, 0, 2],
+            [0, 0, 0],
+        ),
+        (
+            [2, 4, 2, 5, 1],
+            8,
+            [1, 3, 3],
+            [1, 1, 1],
+            [0, 1, 1],
+            [0, 0, 0],
+        ),
+        (
+            [1, 12, 3, 6, 18],
+            8,
+            [3, 3, 3],
+            [3, 2, 2],
+            [1, 1, 1],
+            [2, 1, 0],
+        ),
+    ]
+}
+
+/// Runs `f` on a fresh pool of `threads` threads.
+fn on_threads<R: Send>(threads: usize, f: impl FnOnce() -> R + Send) -> R {
+    rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build()
+        .unwrap()
+        .install(f)
+}
+
+/// Strided input gradients and stride-2 transposed convs (the phase
+/// decomposition on the direct kernel) and the direct weight gradient, plain
+/// and transposed, against the f64 oracle and the portable twin; bit-identical
+/// on 1, 2 and 3 threads.
+#[test]
+fn simd_backward_matches_naive_and_portable() {
+    let mut differ = 0;
+    let cases = backward_cases();
+    for (i, &(shape, c_out, kernel, stride, padding, op)) in cases.iter().enumerate() {
+        let p = Conv3dParams::new(stride, padding);
+        let x = random(&shape, 800 + i as u64, -1.0, 1.0);
+        let w = random(
+            &[c_out, shape[1], kernel[0], kernel[1], kernel[2]],
+            900 + i as u64,
+            -0.5,
+            0.5,
+        );
+        let y_shape = naive_conv3d(&x, &w, None, &p).unwrap().shape().to_vec();
+        let d_out = random(&y_shape, 1000 + i as u64, -1.0, 1.0);
+        let (ex, ew, eb) = naive_conv3d_backward(&x, &w, &p, &d_out).unwrap();
+        let (x32, w32, d32) = (x.cast::<f32>(), w.cast::<f32>(), d_out.cast::<f32>());
+        let name =
+            format!("case {i} {shape:?} c_out {c_out} k {kernel:?} s {stride:?} p {padding:?}");
+        let run = |threads, imp| {
+            on_threads(threads, || {
+                let dx = conv3d_backward_input_with(&shape, &w32, &p, &d32, imp).unwrap();
+                let (dw, db) =
+                    conv3d_backward_weight_with(&x32, w32.shape(), &p, &d32, imp).unwrap();
+                (dx, dw, db)
+            })
+        };
+        let (dx, dw, db) = run(2, ConvImpl::Auto);
+        let (tx, tw, _) = run(2, ConvImpl::Portable);
+        assert_close(&format!("d_x vs f64, {name}"), &dx.cast::<f64>(), &ex, 1e-5);
+        assert_close(&format!("d_w vs f64, {name}"), &dw.cast::<f64>(), &ew, 1e-4);
+        assert_close(&format!("d_b vs f64, {name}"), &db.cast::<f64>(), &eb, 1e-5);
+        assert_close(&format!("d_x vs portable, {name}"), &dx, &tx, 1e-5);
+        assert_close(&format!("d_w vs portable, {name}"), &dw, &tw, 1e-4);
+        differ += usize::from(dx.data() != tx.data()) + usize::from(dw.data() != tw.data());
+        // the kernels themselves, whatever the dispatch picks
+        #[cfg(target_arch = "x86_64")]
+        if super::simd::available() {
+            let g = conv_geometry("simd", &shape, w32.shape(), &p).unwrap();
+            let dw_k = super::simd_backward::weight_grad_f32(&g, x32.data(), d32.data());
+            let dw_k = Tensor::from_vec(w32.shape(), dw_k).unwrap();
+            assert_close(
+                &format!("d_w kernel vs f64, {name}"),
+                &dw_k.cast::<f64>(),
+                &ew,
+                1e-4,
+            );
+            if super::simd_backward::strided_adjoint_supported(&g) {
+                let mut dx_k = vec![0.0f32; x32.data().len()];
+                super::simd_backward::adjoint_strided_f32(&g, d32.data(), w32.data(), &mut dx_k);
+                let dx_k = Tensor::from_vec(&shape, dx_k).unwrap();
+                assert_close(
+                    &format!("d_x kernel vs f64, {name}"),
+                    &dx_k.cast::<f64>(),
+                    &ex,
+                    1e-5,
+                );
+            }
+        }
+        for threads in [1, 3] {
+            let (dx_t, dw_t, _) = run(threads, ConvImpl::Auto);
+            assert_eq!(dx_t.data(), dx.data(), "d_x on {threads} threads, {name}");
+            assert_eq!(dw_t.data(), dw.data(), "d_w on {threads} threads, {name}");
+        }
+
+        // the transposed conv with x as its input: forward (= the adjoint
+        // above, with output padding) and weight gradient
+        let pt = p.with_output_padding(std::array::from_fn(|a| op[a].min(stride[a] - 1)));
+        let wt = random(
+            &[shape[1], c_out, kernel[0], kernel[1], kernel[2]],
+            1100 + i as u64,
+            -0.5,
+            0.5,
+        );
+        let bt = random(&[c_out], 1200 + i as u64, -1.0, 1.0);
+        let Ok(yt_expected) = naive_conv_transpose3d(&x, &wt, Some(&bt), &pt) else {
+            continue;
+        };
+        let (wt32, bt32) = (wt.cast::<f32>(), bt.cast::<f32>());
+        let yt = conv_transpose3d_with(&x32, &wt32, Some(&bt32), &pt, ConvImpl::Auto).unwrap();
+        let yt_twin =
+            conv_transpose3d_with(&x32, &wt32, Some(&bt32), &pt, ConvImpl::Portable).unwrap();
+        assert_close(
+            &format!("transpose vs f64, {name}"),
+            &yt.cast::<f64>(),
+            &yt_expected,
+            1e-5,
+        );
+        assert_close(
+            &format!("transpose vs portable, {name}"),
+            &yt,
+            &yt_twin,
+            1e-5,
+        );
+        let dyt = random(yt.shape(), 1300 + i as u64, -1.0, 1.0);
+        let (_, ewt, _) = naive_conv_transpose3d_backward(&x, &wt, &pt, &dyt).unwrap();
+        let dyt32 = dyt.cast::<f32>();
+        let (dwt, _) =
+            conv_transpose3d_backward_weight_with(&x32, wt.shape(), &pt, &dyt32, ConvImpl::Auto)
+                .unwrap();
+        assert_close(
+            &format!("transpose d_w vs f64, {name}"),
+            &dwt.cast::<f64>(),
+            &ewt,
+            1e-4,
+        );
+        let dwt_1 = on_threads(1, || {
+            conv_transpose3d_backward_weight_with(&x32, wt.shape(), &pt, &dyt32, ConvImpl::Auto)
+                .unwrap()
+        });
+        assert_eq!(
+            dwt_1.0.data(),
+            dwt.data(),
+            "transpose d_w on 1 thread, {name}"
+        );
+    }
+    #[cfg(target_arch = "x86_64")]
+    if super::simd::available() {
+        assert!(
+            differ > cases.len(),
+            "Auto matched Portable bitwise in {} of {} results",
+            2 * cases.len() - differ,
+            2 * cases.len()
+        );
+    }
+}

@@ -1,0 +1,393 @@
+//! Direct AVX-512F kernels for the backward passes of f32 convolutions
+//! (runtime-detected; the portable GEMM kernels in `kernels.rs` are their
+//! twins).
+//!
+//! # Strided adjoint by phases (sub-pixel decomposition)
+//!
+//! The adjoint of a stride-`s` convolution (its input gradient, and the
+//! transposed convolution's forward) is, along one axis,
+//!
+//! ```text
+//! dx[z] = Σ_{j, κ : j·s − p + κ = z} dy[j] · w[κ]
+//! ```
+//!
+//! Split the outputs by phase, `z = q + s·m` (`q < s`): only the taps
+//! `κ = κ₀ + s·t` with `κ₀ = (q + p) mod s` reach phase `q`, and they read
+//! `j = c + m − t` with `c = ⌊(q + p)/s⌋`. With the taps flipped
+//! (`u = T − 1 − t`, `T = ⌈(k − κ₀)/s⌉` taps) that is a stride-1 correlation
+//!
+//! ```text
+//! dx_q[m] = Σ_u dy[m − pad + u] · w[κ₀ + s·(T − 1 − u)],     pad = T − 1 − c
+//! ```
+//!
+//! so each phase (one per axis combination, `s³` in 3-D) runs on the direct
+//! forward kernel of `simd.rs` with its own small flipped, channel-swapped
+//! weight; no zero is inserted and no multiply is wasted. The phases of the
+//! last axis are computed into buffers and interleaved row by row into `dx`
+//! (for stride 2, `dx row = p₀[0], p₁[0], p₀[1], …`). A phase with `pad < 0`
+//! (padding larger than the kernel reaches) is not supported here and the
+//! caller falls back to the portable path.
+//!
+//! # Weight gradient
+//!
+//! ```text
+//! dW[o, i, kd, kh, kw] = Σ_{b, od, oh, ow} dy[b, o, od, oh, ow] · x[b, i, od·s_d + kd − p_d, oh·s_h + kh − p_h, ow·s_w + kw − p_w]
+//! ```
+//!
+//! A register block holds 8 output channels × up to 3 taps `kw` (24 `zmm`
+//! accumulators of 16 column lanes). Per 16 output columns of one output row
+//! it loads the 8 `dy` vectors and the 3 shifted input vectors (masked to the
+//! columns whose tap lies inside the input; strided convs read phase-split
+//! rows as the forward does) and does 24 FMAs. The rows of `(b, od, oh)` are
+//! cut into fixed chunks (a size from the geometry only); a chunk sums its
+//! rows in order, reduces the lanes (a fixed tree) and adds into its group's
+//! partial `dW`; the fixed groups of `fold_groups` are summed in group order.
+//! So the result is the same on any thread count.
+
+use super::kernels::{phase_start, split_rows, Geometry};
+use super::simd;
+use crate::ops::strided::{fold_groups, sum_partials};
+use rayon::prelude::*;
+use std::arch::x86_64::*;
+
+const LANES: usize = 16;
+/// Output channels per weight-gradient register block.
+const COB: usize = 8;
+/// Taps `kw` per weight-gradient register block.
+const KWB: usize = 3;
+/// `dy` elements (all output channels) per weight-gradient chunk: the chunk's
+/// `dy` rows stay in L2 while every (input channel, tap) pass re-reads them.
+const CHUNK_ELEMENTS: usize = 1 << 17;
+
+/// One phase `q` of one axis of a strided adjoint (see the module docs).
+#[derive(Clone, Copy, Debug)]
+struct AxisPhase {
+    q: usize,
+    /// `κ₀`: the first tap reaching this phase.
+    first_tap: usize,
+    /// `T`: taps reaching this phase (0: the phase is all zeros).
+    taps: usize,
+    /// Padding of the phase's stride-1 correlation.
+    pad: usize,
+    /// Outputs of this phase, `⌈(n − q)/s⌉`.
+    len: usize,
+}
+
+/// The phases of axis `a`, or `None` if one needs a negative padding.
+fn axis_phases(g: &Geometry, a: usize) -> Option<Vec<AxisPhase>> {
+    let (s, p, k, n) = (g.stride[a], g.padding[a], g.kernel[a], g.input[a]);
+    let mut out = Vec::with_capacity(s);
+    for q in 0..s.min(n) {
+        let first_tap = (q + p) % s;
+        let taps = if first_tap < k {
+            (k - first_tap).div_ceil(s)
+        } else {
+            0
+        };
+        let c = (q + p) / s;
+        if taps > 0 && c > taps - 1 {
+            return None;
+        }
+        out.push(AxisPhase {
+            q,
+            first_tap,
+            taps,
+            pad: if taps > 0 { taps - 1 - c } else { 0 },
+            len: (n - q).div_ceil(s),
+        });
+    }
+    Some(out)
+}
+
+/// Whether [`adjoint_strided_f32`] handles this geometry (every phase has a
+/// non-negative padding).
+pub(super) fn strided_adjoint_supported(g: &Geometry) -> bool {
+    (0..3).all(|a| axis_phases(g, a).is_some())
+}
+
+/// `dx [B, c_in, input] = convᵀ(dy [B, c_out, output], w [c_out, c_in, kernel])`
+/// for any stride, by phases on the direct forward kernel. `dx` must come in
+/// zeroed (phases no tap reaches are left as they are). Requires
+/// `simd::available()`, `g.c_in >= simd::MIN_C_OUT` and
+/// [`strided_adjoint_supported`].
+pub(super) fn adjoint_strided_f32(g: &Geometry, dy: &[f32], w: &[f32], dx: &mut [f32]) {
+    let phases: Vec<Vec<AxisPhase>> = (0..3)
+        .map(|a| axis_phases(g, a).expect("caller checked strided_adjoint_supported"))
+        .collect();
+    let k_vol: usize = g.kernel.iter().product();
+    let [_, h_in, w_in] = g.input;
+    let s_w = g.stride[2];
+    for pd in &phases[0] {
+        for ph in &phases[1] {
+            if pd.taps == 0 || ph.taps == 0 {
+                continue;
+            }
+            // every phase of the last axis into its own buffer [B, c_in, pd.len, ph.len, pw.len]
+            let bufs: Vec<Option<Vec<f32>>> = phases[2]
+                .iter()
+                .map(|pw| {
+                    (pw.taps > 0).then(|| {
+                        let ax = [pd, ph, pw];
+                        let pg = Geometry {
+                            batch: g.batch,
+                            c_in: g.c_out,
+                            c_out: g.c_in,
+                            input: g.output,
+                            kernel: [pd.taps, ph.taps, pw.taps],
+                            stride: [1; 3],
+                            padding: [pd.pad, ph.pad, pw.pad],
+                            output: [pd.len, ph.len, pw.len],
+                        };
+                        // w̃[i, o, u] = w[o, i, κ₀ + s·(T − 1 − u)] per axis
+                        let sub_vol = pd.taps * ph.taps * pw.taps;
+                        let mut sub = vec![0.0f32; g.c_in * g.c_out * sub_vol];
+                        let tap_of = |a: usize, u: usize| {
+                            ax[a].first_tap + g.stride[a] * (ax[a].taps - 1 - u)
+                        };
+                        for o in 0..g.c_out {
+                            for i in 0..g.c_in {
+                                let src = &w[(o * g.c_in + i) * k_vol..][..k_vol];
+                                let dst = &mut sub[(i * g.c_out + o) * sub_vol..][..sub_vol];
+                                let mut t = 0;
+                                for ud in 0..pd.taps {
+                                    for uh in 0..ph.taps {
+                                        for uw in 0..pw.taps {
+                                            let kappa = (tap_of(0, ud) * g.kernel[1]
+                                                + tap_of(1, uh))
+                                                * g.kernel[2]
+                                                + tap_of(2, uw);
+                                            dst[t] = src[kappa];
+                                            t += 1;
+                                        }
+                                    }
+                                }
+                            }
+                        }
+                        let mut y = vec![0.0f32; g.batch * g.c_in * pg.out_plane()];
+                        simd::forward_f32(&pg, dy, &sub, &mut y);
+                        y
+                    })
+                })
+                .collect();
+            // interleave: dx row (b, i, pd.q + s_d·md, ph.q + s_h·mh) from the phase rows
+            let srcs: Vec<(usize, Option<&[f32]>)> = phases[2]
+                .iter()
+                .zip(&bufs)
+                .map(|(pw, b)| (pw.len, b.as_deref()))
+                .collect();
+            let (s_d, s_h) = (g.stride[0], g.stride[1]);
+            dx.par_chunks_mut(h_in * w_in)
+                .enumerate()
+                .for_each(|(index, dx_plane)| {
+                    // index runs over (b, i, z_d)
+                    let z_d = index % g.input[0];
+                    if z_d % s_d != pd.q {
+                        return;
+                    }
+                    let (bi, md) = (index / g.input[0], z_d / s_d);
+                    for (mh, dx_row) in dx_plane
+                        .chunks_exact_mut(w_in)
+                        .skip(ph.q)
+                        .step_by(s_h)
+                        .enumerate()
+                    {
+                        let row = (bi * pd.len + md) * ph.len + mh;
+                        interleave_row(dx_row, &srcs, row, s_w);
+                    }
+                });
+        }
+    }
+}
+
+/// `dst[z] = src[z mod s][row, z div s]` where the phase exists; phases no
+/// tap reaches keep `dst`'s zeros.
+fn interleave_row(dst: &mut [f32], srcs: &[(usize, Option<&[f32]>)], row: usize, s: usize) {
+    if s == 1 {
+        if let Some(src) = srcs[0].1 {
+            dst.copy_from_slice(&src[row * dst.len()..][..dst.len()]);
+        }
+        return;
+    }
+    if let (2, [(l0, Some(p0)), (l1, Some(p1))]) = (s, srcs) {
+        let (p0, p1) = (&p0[row * l0..][..*l0], &p1[row * l1..][..*l1]);
+        let mut pairs = dst.chunks_exact_mut(2);
+        for ((pair, &a), &b) in (&mut pairs).zip(p0).zip(p1) {
+            pair[0] = a;
+            pair[1] = b;
+        }
+        if let [last] = pairs.into_remainder() {
+            *last = p0[l0 - 1];
+        }
+        return;
+    }
+    for (q, &(len, src)) in srcs.iter().enumerate() {
+        let Some(src) = src else { continue };
+        for (d, &v) in dst[q..].iter_mut().step_by(s).zip(&src[row * len..][..len]) {
+            *d = v;
+        }
+    }
+}
+
+/// `dW [c_out, c_in, kernel] = Σ dy ⊗ x` (see the module docs). Requires
+/// `simd::available()`.
+pub(super) fn weight_grad_f32(g: &Geometry, x: &[f32], dy: &[f32]) -> Vec<f32> {
+    let [kd_n, kh_n, kw_n] = g.kernel;
+    let k_vol = kd_n * kh_n * kw_n;
+    let (in_plane, out_plane) = (g.in_plane(), g.out_plane());
+    let [d_out, h_out, w_out] = g.output;
+    let [_, h_in, w_in] = g.input;
+    let split;
+    let x = if g.stride[2] > 1 {
+        split = split_rows(x, w_in, g.stride[2]);
+        &split[..]
+    } else {
+        x
+    };
+    // Per 16-column vector j of an output row and tap kw: the offset of its
+    // first lane in the (phase-split) input row and the mask of the lanes
+    // whose tap lies inside the input.
+    let per_row = w_out.div_ceil(LANES);
+    let mut cols = vec![(0isize, 0u16); per_row * kw_n];
+    for kw in 0..kw_n {
+        let (lo, hi) = g.valid_columns(kw);
+        let col0 = if lo < hi {
+            phase_start(g, kw, lo) as isize - lo as isize
+        } else {
+            0
+        };
+        for j in 0..per_row {
+            let ow0 = j * LANES;
+            let lanes = (w_out - ow0).min(LANES);
+            let first = lo.saturating_sub(ow0).min(LANES);
+            let end = hi.saturating_sub(ow0).min(lanes);
+            if first < end {
+                let m = ((1u32 << end) - 1) & !((1u32 << first) - 1);
+                cols[j * kw_n + kw] = (col0 + ow0 as isize, m as u16);
+            }
+        }
+    }
+    let row_masks: Vec<u16> = (0..per_row)
+        .map(|j| ((1u32 << (w_out - j * LANES).min(LANES)) - 1) as u16)
+        .collect();
+
+    let rows = g.batch * d_out * h_out;
+    let chunk_rows = (CHUNK_ELEMENTS / g.c_out / w_out).max(1);
+    let chunks = rows.div_ceil(chunk_rows);
+    let blocks = g.c_out.div_ceil(COB);
+    let w_len = g.c_out * g.c_in * k_vol;
+    let partials = fold_groups(
+        chunks,
+        || vec![Vec::new(); kd_n * kh_n],
+        || vec![0.0f32; w_len],
+        |row_lists: &mut Vec<Vec<(usize, usize)>>, acc: &mut Vec<f32>, chunk| {
+            // Per (kd, kh): the chunk's rows whose tap row lies inside the
+            // input, as (x offset at channel 0, dy offset at channel 0).
+            for (kdh, list) in row_lists.iter_mut().enumerate() {
+                let (kd, kh) = (kdh / kh_n, kdh % kh_n);
+                list.clear();
+                for r in chunk * chunk_rows..((chunk + 1) * chunk_rows).min(rows) {
+                    let oh = r % h_out;
+                    let od = (r / h_out) % d_out;
+                    let b = r / (h_out * d_out);
+                    let (Some(id), Some(ih)) = (g.input_index(0, od, kd), g.input_index(1, oh, kh))
+                    else {
+                        continue;
+                    };
+                    list.push((
+                        b * g.c_in * in_plane + (id * h_in + ih) * w_in,
+                        b * g.c_out * out_plane + (od * h_out + oh) * w_out,
+                    ));
+                }
+            }
+            for blk in 0..blocks {
+                let co = (g.c_out - blk * COB).min(COB);
+                for ci in 0..g.c_in {
+                    for (kdh, list) in row_lists.iter().enumerate() {
+                        if list.is_empty() {
+                            continue;
+                        }
+                        for kw0 in (0..kw_n).step_by(KWB) {
+                            let nk = (kw_n - kw0).min(KWB);
+                            // SAFETY: the CPU has AVX-512F (caller checked);
+                            // every row offset plus an unmasked lane lies
+                            // inside `x` / `dy` (the masks keep exactly the
+                            // in-row, in-input lanes), and channel reads stop
+                            // at `co`.
+                            let sums = unsafe {
+                                let xp = x.as_ptr().add(ci * in_plane);
+                                let yp = dy.as_ptr().add(blk * COB * out_plane);
+                                let cols = &cols[kw0..];
+                                match nk {
+                                    3 => block_kernel::<3>(
+                                        xp, yp, out_plane, co, list, cols, kw_n, &row_masks,
+                                    ),
+                                    2 => block_kernel::<2>(
+                                        xp, yp, out_plane, co, list, cols, kw_n, &row_masks,
+                                    ),
+                                    _ => block_kernel::<1>(
+                                        xp, yp, out_plane, co, list, cols, kw_n, &row_masks,
+                                    ),
+                                }
+                            };
+                            for (c, s) in sums.iter().enumerate().take(co) {
+                                let o = blk * COB + c;
+                                let base = (o * g.c_in + ci) * k_vol + kdh * kw_n + kw0;
+                                for (k, &v) in s.iter().enumerate().take(nk) {
+                                    acc[base + k] += v;
+                                }
+                            }
+                        }
+                    }
+                }
+            }
+        },
+    );
+    sum_partials(partials)
+}
+
+/// One register block of the weight gradient: for `co ≤ 8` output channels
+/// and `NK` taps `kw0 .. kw0 + NK` (`cols` starts at `kw0`, row stride
+/// `kw_n`), `Σ_rows Σ_columns dy[c, row, col] · x[row + tap shift]`, lanes
+/// reduced at the end. Returns `[channel][tap]` (channels ≥ `co` are 0).
+#[allow(clippy::too_many_arguments)]
+#[target_feature(enable = "avx512f")]
+unsafe fn block_kernel<const NK: usize>(
+    x: *const f32,
+    dy: *const f32,
+    out_plane: usize,
+    co: usize,
+    rows: &[(usize, usize)],
+    cols: &[(isize, u16)],
+    kw_n: usize,
+    row_masks: &[u16],
+) -> [[f32; KWB]; COB] {
+    let mut acc = [[_mm512_setzero_ps(); NK]; COB];
+    for &(x_off, y_off) in rows {
+        let xr = x.add(x_off);
+        let yr = dy.add(y_off);
+        for (j, &m) in row_masks.iter().enumerate() {
+            let mut xv = [_mm512_setzero_ps(); NK];
+            for (k, v) in xv.iter_mut().enumerate() {
+                let (off, mask) = *cols.get_unchecked(j * kw_n + k);
+                // masked-out lanes are not accessed (address may lie outside)
+                *v = _mm512_maskz_loadu_ps(mask, xr.wrapping_offset(off));
+            }
+            for (c, acc_c) in acc.iter_mut().enumerate() {
+                if c >= co {
+                    break;
+                }
+                let d = _mm512_maskz_loadu_ps(m, yr.add(c * out_plane + j * LANES));
+                for k in 0..NK {
+                    acc_c[k] = _mm512_fmadd_ps(d, xv[k], acc_c[k]);
+                }
+            }
+        }
+    }
+    let mut out = [[0.0f32; KWB]; COB];
+    for (o, a) in out.iter_mut().zip(&acc) {
+        for k in 0..NK {
+            o[k] = _mm512_reduce_add_ps(a[k]);
+        }
+    }
+    out
+}
