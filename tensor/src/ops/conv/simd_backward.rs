@@ -117,63 +117,63 @@ pub(super) fn adjoint_strided_f32(g: &Geometry, dy: &[f32], w: &[f32], dx: &mut 
     let k_vol: usize = g.kernel.iter().product();
     let [_, h_in, w_in] = g.input;
     let s_w = g.stride[2];
+    // One buffer per phase of the last axis [B, c_in, len_d, len_h, len_w],
+    // sized for the longest phases (q = 0) and reused by every (qd, qh).
+    let mut bufs: Vec<Vec<f32>> = phases[2]
+        .iter()
+        .map(|pw| vec![0.0f32; g.batch * g.c_in * phases[0][0].len * phases[1][0].len * pw.len])
+        .collect();
     for pd in &phases[0] {
         for ph in &phases[1] {
             if pd.taps == 0 || ph.taps == 0 {
                 continue;
             }
-            // every phase of the last axis into its own buffer [B, c_in, pd.len, ph.len, pw.len]
-            let bufs: Vec<Option<Vec<f32>>> = phases[2]
-                .iter()
-                .map(|pw| {
-                    (pw.taps > 0).then(|| {
-                        let ax = [pd, ph, pw];
-                        let pg = Geometry {
-                            batch: g.batch,
-                            c_in: g.c_out,
-                            c_out: g.c_in,
-                            input: g.output,
-                            kernel: [pd.taps, ph.taps, pw.taps],
-                            stride: [1; 3],
-                            padding: [pd.pad, ph.pad, pw.pad],
-                            output: [pd.len, ph.len, pw.len],
-                        };
-                        // w̃[i, o, u] = w[o, i, κ₀ + s·(T − 1 − u)] per axis
-                        let sub_vol = pd.taps * ph.taps * pw.taps;
-                        let mut sub = vec![0.0f32; g.c_in * g.c_out * sub_vol];
-                        let tap_of = |a: usize, u: usize| {
-                            ax[a].first_tap + g.stride[a] * (ax[a].taps - 1 - u)
-                        };
-                        for o in 0..g.c_out {
-                            for i in 0..g.c_in {
-                                let src = &w[(o * g.c_in + i) * k_vol..][..k_vol];
-                                let dst = &mut sub[(i * g.c_out + o) * sub_vol..][..sub_vol];
-                                let mut t = 0;
-                                for ud in 0..pd.taps {
-                                    for uh in 0..ph.taps {
-                                        for uw in 0..pw.taps {
-                                            let kappa = (tap_of(0, ud) * g.kernel[1]
-                                                + tap_of(1, uh))
-                                                * g.kernel[2]
-                                                + tap_of(2, uw);
-                                            dst[t] = src[kappa];
-                                            t += 1;
-                                        }
-                                    }
+            for (pw, buf) in phases[2].iter().zip(bufs.iter_mut()) {
+                if pw.taps == 0 {
+                    continue;
+                }
+                let ax = [pd, ph, pw];
+                let pg = Geometry {
+                    batch: g.batch,
+                    c_in: g.c_out,
+                    c_out: g.c_in,
+                    input: g.output,
+                    kernel: [pd.taps, ph.taps, pw.taps],
+                    stride: [1; 3],
+                    padding: [pd.pad, ph.pad, pw.pad],
+                    output: [pd.len, ph.len, pw.len],
+                };
+                // w̃[i, o, u] = w[o, i, κ₀ + s·(T − 1 − u)] per axis
+                let sub_vol = pd.taps * ph.taps * pw.taps;
+                let mut sub = vec![0.0f32; g.c_in * g.c_out * sub_vol];
+                let tap_of =
+                    |a: usize, u: usize| ax[a].first_tap + g.stride[a] * (ax[a].taps - 1 - u);
+                for o in 0..g.c_out {
+                    for i in 0..g.c_in {
+                        let src = &w[(o * g.c_in + i) * k_vol..][..k_vol];
+                        let dst = &mut sub[(i * g.c_out + o) * sub_vol..][..sub_vol];
+                        let mut t = 0;
+                        for ud in 0..pd.taps {
+                            for uh in 0..ph.taps {
+                                for uw in 0..pw.taps {
+                                    let kappa = (tap_of(0, ud) * g.kernel[1] + tap_of(1, uh))
+                                        * g.kernel[2]
+                                        + tap_of(2, uw);
+                                    dst[t] = src[kappa];
+                                    t += 1;
                                 }
                             }
                         }
-                        let mut y = vec![0.0f32; g.batch * g.c_in * pg.out_plane()];
-                        simd::forward_f32(&pg, dy, &sub, &mut y);
-                        y
-                    })
-                })
-                .collect();
+                    }
+                }
+                let n = g.batch * g.c_in * pg.out_plane();
+                simd::forward_f32(&pg, dy, &sub, &mut buf[..n]);
+            }
             // interleave: dx row (b, i, pd.q + s_d·md, ph.q + s_h·mh) from the phase rows
             let srcs: Vec<(usize, Option<&[f32]>)> = phases[2]
                 .iter()
                 .zip(&bufs)
-                .map(|(pw, b)| (pw.len, b.as_deref()))
+                .map(|(pw, b)| (pw.len, (pw.taps > 0).then_some(&b[..])))
                 .collect();
             let (s_d, s_h) = (g.stride[0], g.stride[1]);
             dx.par_chunks_mut(h_in * w_in)
@@ -299,9 +299,11 @@ pub(super) fn weight_grad_f32(g: &Geometry, x: &[f32], dy: &[f32]) -> Vec<f32> {
                     ));
                 }
             }
-            for blk in 0..blocks {
-                let co = (g.c_out - blk * COB).min(COB);
-                for ci in 0..g.c_in {
+            // input channel outer: its rows stay in L2 while every block of
+            // output channels (whose dy rows the chunk keeps in L2) reads them
+            for ci in 0..g.c_in {
+                for blk in 0..blocks {
+                    let co = (g.c_out - blk * COB).min(COB);
                     for (kdh, list) in row_lists.iter().enumerate() {
                         if list.is_empty() {
                             continue;
@@ -348,7 +350,7 @@ pub(super) fn weight_grad_f32(g: &Geometry, x: &[f32], dy: &[f32]) -> Vec<f32> {
 /// One register block of the weight gradient: for `co ≤ 8` output channels
 /// and `NK` taps `kw0 .. kw0 + NK` (`cols` starts at `kw0`, row stride
 /// `kw_n`), `Σ_rows Σ_columns dy[c, row, col] · x[row + tap shift]`, lanes
-/// reduced at the end. Returns `[channel][tap]` (channels ≥ `co` are 0).
+/// reduced at the end. Returns `[channel][tap]` (channels ≥ `co`: unused).
 #[allow(clippy::too_many_arguments)]
 #[target_feature(enable = "avx512f")]
 unsafe fn block_kernel<const NK: usize>(
@@ -361,32 +363,59 @@ unsafe fn block_kernel<const NK: usize>(
     kw_n: usize,
     row_masks: &[u16],
 ) -> [[f32; KWB]; COB] {
-    let mut acc = [[_mm512_setzero_ps(); NK]; COB];
+    // acc[c·NK + k]: channel c, tap k (a flat array keeps LLVM from spilling)
+    let mut acc = [_mm512_setzero_ps(); COB * KWB];
+    // channels past `co` re-read channel co − 1 (their sums are dropped), so
+    // the block has no branches
+    let ch: [usize; COB] = std::array::from_fn(|c| c.min(co - 1) * out_plane);
     for &(x_off, y_off) in rows {
         let xr = x.add(x_off);
         let yr = dy.add(y_off);
-        for (j, &m) in row_masks.iter().enumerate() {
-            let mut xv = [_mm512_setzero_ps(); NK];
-            for (k, v) in xv.iter_mut().enumerate() {
-                let (off, mask) = *cols.get_unchecked(j * kw_n + k);
-                // masked-out lanes are not accessed (address may lie outside)
-                *v = _mm512_maskz_loadu_ps(mask, xr.wrapping_offset(off));
-            }
-            for (c, acc_c) in acc.iter_mut().enumerate() {
-                if c >= co {
-                    break;
+        for j in 0..row_masks.len() {
+            let m = *row_masks.get_unchecked(j);
+            let cj = cols.as_ptr().add(j * kw_n);
+            let x0 = _mm512_maskz_loadu_ps((*cj).1, xr.wrapping_offset((*cj).0));
+            let x1 = if NK > 1 {
+                let t = *cj.add(1);
+                _mm512_maskz_loadu_ps(t.1, xr.wrapping_offset(t.0))
+            } else {
+                x0
+            };
+            let x2 = if NK > 2 {
+                let t = *cj.add(2);
+                _mm512_maskz_loadu_ps(t.1, xr.wrapping_offset(t.0))
+            } else {
+                x0
+            };
+            let yj = yr.add(j * LANES);
+            for c in 0..COB {
+                let d = _mm512_maskz_loadu_ps(m, yj.add(ch[c]));
+                acc[c * NK] = _mm512_fmadd_ps(d, x0, acc[c * NK]);
+                if NK > 1 {
+                    acc[c * NK + 1] = _mm512_fmadd_ps(d, x1, acc[c * NK + 1]);
                 }
-                let d = _mm512_maskz_loadu_ps(m, yr.add(c * out_plane + j * LANES));
-                for k in 0..NK {
-                    acc_c[k] = _mm512_fmadd_ps(d, xv[k], acc_c[k]);
+                if NK > 2 {
+                    acc[c * NK + 2] = _mm512_fmadd_ps(d, x2, acc[c * NK + 2]);
                 }
             }
         }
     }
+    // Lanes summed from memory in a fixed pairwise order: reducing in
+    // registers would use 128/256-bit instructions, which without AVX-512VL
+    // reach only zmm0–15 and make LLVM spill the accumulators.
     let mut out = [[0.0f32; KWB]; COB];
-    for (o, a) in out.iter_mut().zip(&acc) {
+    let mut lanes = [0.0f32; LANES];
+    for (c, o) in out.iter_mut().enumerate() {
         for k in 0..NK {
-            o[k] = _mm512_reduce_add_ps(a[k]);
+            _mm512_storeu_ps(lanes.as_mut_ptr(), acc[c * NK + k]);
+            let mut n = LANES;
+            while n > 1 {
+                n /= 2;
+                for l in 0..n {
+                    lanes[l] += lanes[l + n];
+                }
+            }
+            o[k] = lanes[0];
         }
     }
     out
