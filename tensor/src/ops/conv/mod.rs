@@ -50,11 +50,20 @@
 //! padding, no column buffer); [`ConvImpl::Portable`] forces the portable
 //! path above, its twin. Stride-1 input gradients (and stride-1 transposed
 //! convs) with at least 8 input channels run on the same kernel, as the
-//! convolution of `dy` with the flipped, channel-swapped weight.
+//! convolution of `dy` with the flipped, channel-swapped weight; strided ones
+//! (the DBR3d transposed convs, the strided convs' input gradients) run on it
+//! phase by phase (`simd_backward.rs`: each output phase `z mod s` is a
+//! stride-1 correlation with its subset of the taps). Weight gradients with
+//! at least 8 output channels run on a direct register-blocked kernel
+//! (`simd_backward.rs`: 8 output channels × 3 taps of accumulators over fixed
+//! chunks of output rows, summed in chunk order). Without AVX-512F, CPUs with
+//! AVX2 + FMA run the same schemes on 8-lane vectors (`avx2.rs`).
 //!
 //! The `naive_*` functions are direct loops straight from the formulas above;
 //! they are the oracle of the tests.
 
+#[cfg(target_arch = "x86_64")]
+mod avx2;
 mod kernels;
 mod naive;
 #[cfg(target_arch = "x86_64")]

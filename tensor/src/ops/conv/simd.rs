@@ -33,18 +33,41 @@ use rayon::prelude::*;
 use std::arch::x86_64::*;
 
 /// Output channels per register block.
-const COB: usize = 8;
+pub(super) const COB: usize = 8;
 /// Slots (vectors of 16 output columns) per register block.
-const NV: usize = 3;
+pub(super) const NV: usize = 3;
 const LANES: usize = 16;
 
 /// Output channels from which this kernel is used (below it a block of 8
 /// would be mostly padding; 1–2 channels have their own direct kernel).
 pub(super) const MIN_C_OUT: usize = 8;
 
-/// Whether the CPU runs this kernel (cached by `is_x86_feature_detected!`).
+/// Whether the CPU runs this kernel, on AVX-512F or on its AVX2 + FMA twin
+/// (`avx2.rs`) (cached by `is_x86_feature_detected!`).
 pub(super) fn available() -> bool {
-    std::is_x86_feature_detected!("avx512f")
+    Isa::best().is_some()
+}
+
+/// The instruction set a direct kernel runs on.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub(super) enum Isa {
+    /// 16-lane `zmm` kernels.
+    Avx512,
+    /// 8-lane `ymm` kernels (`avx2.rs`), the same schemes.
+    Avx2,
+}
+
+impl Isa {
+    /// The widest the CPU has, if any.
+    pub(super) fn best() -> Option<Isa> {
+        if std::is_x86_feature_detected!("avx512f") {
+            Some(Isa::Avx512)
+        } else if super::avx2::available() {
+            Some(Isa::Avx2)
+        } else {
+            None
+        }
+    }
 }
 
 /// One slot: where its output goes and which columns it covers.
@@ -64,15 +87,20 @@ struct Slot {
 /// One tap of one tile: its weight index and, per slot, the input offset
 /// (relative to channel 0 of the slot's image) and the lane mask.
 #[derive(Clone, Copy)]
-struct Tap {
-    tap: usize,
-    off: [isize; NV],
-    mask: [u16; NV],
+pub(super) struct Tap {
+    pub(super) tap: usize,
+    pub(super) off: [isize; NV],
+    pub(super) mask: [u16; NV],
 }
 
 /// `y [B, c_out, output] = conv(x, w)` (no bias), fully overwritten.
 /// Requires `available()` and `g.c_out >= MIN_C_OUT` (checked by the caller).
 pub(super) fn forward_f32(g: &Geometry, x: &[f32], w: &[f32], y: &mut [f32]) {
+    forward_f32_on(g, x, w, y, Isa::best().expect("caller checked available()"));
+}
+
+/// [`forward_f32`] on the given instruction set (which the CPU must have).
+pub(super) fn forward_f32_on(g: &Geometry, x: &[f32], w: &[f32], y: &mut [f32], isa: Isa) {
     let [kd_n, kh_n, kw_n] = g.kernel;
     let k_vol = kd_n * kh_n * kw_n;
     let (in_plane, out_plane) = (g.in_plane(), g.out_plane());
@@ -188,13 +216,17 @@ pub(super) fn forward_f32(g: &Geometry, x: &[f32], w: &[f32], y: &mut [f32]) {
             let store: [(usize, usize); NV] = std::array::from_fn(|v| (s[v].y_off, s[v].lanes));
             for blk in 0..blocks {
                 let co = (g.c_out - blk * COB).min(COB);
-                // SAFETY: the CPU has AVX-512F (the caller checked `available()`);
+                // SAFETY: the CPU has `isa` (the caller checked `available()`);
                 // every unmasked load lies inside `x` (the masks keep exactly the
                 // lanes whose tap is inside the input), the weight reads inside
                 // `wp`, and the stores cover only this tile's slots in channels
                 // blk·8 .. blk·8 + co, which no other task writes.
                 unsafe {
-                    tile_kernel(
+                    let kernel = match isa {
+                        Isa::Avx512 => tile_kernel,
+                        Isa::Avx2 => super::avx2::tile_kernel,
+                    };
+                    kernel(
                         (x_ptr as *const f32).add(base),
                         in_plane,
                         g.c_in,

@@ -44,8 +44,9 @@
 //! partial `dW`; the fixed groups of `fold_groups` are summed in group order.
 //! So the result is the same on any thread count.
 
+use super::avx2::{self, COB2, LANES2};
 use super::kernels::{phase_start, split_rows, Geometry};
-use super::simd;
+use super::simd::{self, Isa};
 use crate::ops::strided::{fold_groups, sum_partials};
 use rayon::prelude::*;
 use std::arch::x86_64::*;
@@ -111,6 +112,18 @@ pub(super) fn strided_adjoint_supported(g: &Geometry) -> bool {
 /// `simd::available()`, `g.c_in >= simd::MIN_C_OUT` and
 /// [`strided_adjoint_supported`].
 pub(super) fn adjoint_strided_f32(g: &Geometry, dy: &[f32], w: &[f32], dx: &mut [f32]) {
+    let isa = Isa::best().expect("caller checked simd::available()");
+    adjoint_strided_f32_on(g, dy, w, dx, isa);
+}
+
+/// [`adjoint_strided_f32`] on the given instruction set (which the CPU must have).
+pub(super) fn adjoint_strided_f32_on(
+    g: &Geometry,
+    dy: &[f32],
+    w: &[f32],
+    dx: &mut [f32],
+    isa: Isa,
+) {
     let phases: Vec<Vec<AxisPhase>> = (0..3)
         .map(|a| axis_phases(g, a).expect("caller checked strided_adjoint_supported"))
         .collect();
@@ -167,7 +180,7 @@ pub(super) fn adjoint_strided_f32(g: &Geometry, dy: &[f32], w: &[f32], dx: &mut 
                     }
                 }
                 let n = g.batch * g.c_in * pg.out_plane();
-                simd::forward_f32(&pg, dy, &sub, &mut buf[..n]);
+                simd::forward_f32_on(&pg, dy, &sub, &mut buf[..n], isa);
             }
             // interleave: dx row (b, i, pd.q + s_d·md, ph.q + s_h·mh) from the phase rows
             let srcs: Vec<(usize, Option<&[f32]>)> = phases[2]
@@ -231,6 +244,17 @@ fn interleave_row(dst: &mut [f32], srcs: &[(usize, Option<&[f32]>)], row: usize,
 /// `dW [c_out, c_in, kernel] = Σ dy ⊗ x` (see the module docs). Requires
 /// `simd::available()`.
 pub(super) fn weight_grad_f32(g: &Geometry, x: &[f32], dy: &[f32]) -> Vec<f32> {
+    let isa = Isa::best().expect("caller checked simd::available()");
+    weight_grad_f32_on(g, x, dy, isa)
+}
+
+/// [`weight_grad_f32`] on the given instruction set (which the CPU must
+/// have): 8 channels × 16 lanes per block on AVX-512, 4 × 8 on AVX2.
+pub(super) fn weight_grad_f32_on(g: &Geometry, x: &[f32], dy: &[f32], isa: Isa) -> Vec<f32> {
+    let (lanes_n, cob) = match isa {
+        Isa::Avx512 => (LANES, COB),
+        Isa::Avx2 => (LANES2, COB2),
+    };
     let [kd_n, kh_n, kw_n] = g.kernel;
     let k_vol = kd_n * kh_n * kw_n;
     let (in_plane, out_plane) = (g.in_plane(), g.out_plane());
@@ -246,7 +270,7 @@ pub(super) fn weight_grad_f32(g: &Geometry, x: &[f32], dy: &[f32]) -> Vec<f32> {
     // Per 16-column vector j of an output row and tap kw: the offset of its
     // first lane in the (phase-split) input row and the mask of the lanes
     // whose tap lies inside the input.
-    let per_row = w_out.div_ceil(LANES);
+    let per_row = w_out.div_ceil(lanes_n);
     let mut cols = vec![(0isize, 0u16); per_row * kw_n];
     for kw in 0..kw_n {
         let (lo, hi) = g.valid_columns(kw);
@@ -256,9 +280,9 @@ pub(super) fn weight_grad_f32(g: &Geometry, x: &[f32], dy: &[f32]) -> Vec<f32> {
             0
         };
         for j in 0..per_row {
-            let ow0 = j * LANES;
-            let lanes = (w_out - ow0).min(LANES);
-            let first = lo.saturating_sub(ow0).min(LANES);
+            let ow0 = j * lanes_n;
+            let lanes = (w_out - ow0).min(lanes_n);
+            let first = lo.saturating_sub(ow0).min(lanes_n);
             let end = hi.saturating_sub(ow0).min(lanes);
             if first < end {
                 let m = ((1u32 << end) - 1) & !((1u32 << first) - 1);
@@ -267,13 +291,22 @@ pub(super) fn weight_grad_f32(g: &Geometry, x: &[f32], dy: &[f32]) -> Vec<f32> {
         }
     }
     let row_masks: Vec<u16> = (0..per_row)
-        .map(|j| ((1u32 << (w_out - j * LANES).min(LANES)) - 1) as u16)
+        .map(|j| ((1u32 << (w_out - j * lanes_n).min(lanes_n)) - 1) as u16)
         .collect();
+    // the same tables as `vmaskmovps` masks for the AVX2 block
+    let cols2: Vec<(isize, [i32; 8])> = match isa {
+        Isa::Avx2 => cols.iter().map(|&(o, m)| (o, avx2::mask_of(m))).collect(),
+        Isa::Avx512 => Vec::new(),
+    };
+    let row_masks2: Vec<[i32; 8]> = match isa {
+        Isa::Avx2 => row_masks.iter().map(|&m| avx2::mask_of(m)).collect(),
+        Isa::Avx512 => Vec::new(),
+    };
 
     let rows = g.batch * d_out * h_out;
     let chunk_rows = (CHUNK_ELEMENTS / g.c_out / w_out).max(1);
     let chunks = rows.div_ceil(chunk_rows);
-    let blocks = g.c_out.div_ceil(COB);
+    let blocks = g.c_out.div_ceil(cob);
     let w_len = g.c_out * g.c_in * k_vol;
     let partials = fold_groups(
         chunks,
@@ -303,36 +336,62 @@ pub(super) fn weight_grad_f32(g: &Geometry, x: &[f32], dy: &[f32]) -> Vec<f32> {
             // output channels (whose dy rows the chunk keeps in L2) reads them
             for ci in 0..g.c_in {
                 for blk in 0..blocks {
-                    let co = (g.c_out - blk * COB).min(COB);
+                    let co = (g.c_out - blk * cob).min(cob);
                     for (kdh, list) in row_lists.iter().enumerate() {
                         if list.is_empty() {
                             continue;
                         }
                         for kw0 in (0..kw_n).step_by(KWB) {
                             let nk = (kw_n - kw0).min(KWB);
-                            // SAFETY: the CPU has AVX-512F (caller checked);
+                            // SAFETY: the CPU has `isa` (caller checked);
                             // every row offset plus an unmasked lane lies
                             // inside `x` / `dy` (the masks keep exactly the
                             // in-row, in-input lanes), and channel reads stop
                             // at `co`.
-                            let sums = unsafe {
+                            let sums: [[f32; KWB]; COB] = unsafe {
                                 let xp = x.as_ptr().add(ci * in_plane);
-                                let yp = dy.as_ptr().add(blk * COB * out_plane);
-                                let cols = &cols[kw0..];
-                                match nk {
-                                    3 => block_kernel::<3>(
-                                        xp, yp, out_plane, co, list, cols, kw_n, &row_masks,
-                                    ),
-                                    2 => block_kernel::<2>(
-                                        xp, yp, out_plane, co, list, cols, kw_n, &row_masks,
-                                    ),
-                                    _ => block_kernel::<1>(
-                                        xp, yp, out_plane, co, list, cols, kw_n, &row_masks,
-                                    ),
+                                let yp = dy.as_ptr().add(blk * cob * out_plane);
+                                let rm = &row_masks;
+                                match isa {
+                                    Isa::Avx512 => {
+                                        let cols = &cols[kw0..];
+                                        match nk {
+                                            3 => block_kernel::<3>(
+                                                xp, yp, out_plane, co, list, cols, kw_n, rm,
+                                            ),
+                                            2 => block_kernel::<2>(
+                                                xp, yp, out_plane, co, list, cols, kw_n, rm,
+                                            ),
+                                            _ => block_kernel::<1>(
+                                                xp, yp, out_plane, co, list, cols, kw_n, rm,
+                                            ),
+                                        }
+                                    }
+                                    Isa::Avx2 => {
+                                        let (cols, rm) = (&cols2[kw0..], &row_masks2);
+                                        let b = match nk {
+                                            3 => avx2::weight_block::<3>(
+                                                xp, yp, out_plane, co, list, cols, kw_n, rm,
+                                            ),
+                                            2 => avx2::weight_block::<2>(
+                                                xp, yp, out_plane, co, list, cols, kw_n, rm,
+                                            ),
+                                            _ => avx2::weight_block::<1>(
+                                                xp, yp, out_plane, co, list, cols, kw_n, rm,
+                                            ),
+                                        };
+                                        std::array::from_fn(|c| {
+                                            if c < COB2 {
+                                                b[c]
+                                            } else {
+                                                [0.0; KWB]
+                                            }
+                                        })
+                                    }
                                 }
                             };
                             for (c, s) in sums.iter().enumerate().take(co) {
-                                let o = blk * COB + c;
+                                let o = blk * cob + c;
                                 let base = (o * g.c_in + ci) * k_vol + kdh * kw_n + kw0;
                                 for (k, &v) in s.iter().enumerate().take(nk) {
                                     acc[base + k] += v;

@@ -663,3 +663,80 @@ fn simd_backward_matches_naive_and_portable() {
         );
     }
 }
+
+/// The AVX2 + FMA twins (`avx2.rs`), forced on this CPU: the forward block
+/// equals the AVX-512 one bit for bit (same FMA chain per output); the
+/// strided adjoint and the weight gradient on AVX2 match the f64 oracle.
+#[cfg(target_arch = "x86_64")]
+#[test]
+fn avx2_kernels_match_naive_and_avx512() {
+    use super::simd::Isa;
+    if !super::avx2::available() {
+        eprintln!("no AVX2 + FMA: nothing to compare");
+        return;
+    }
+    let avx512 = std::is_x86_feature_detected!("avx512f");
+    for (i, &(shape, c_out, kernel, stride, padding, _)) in backward_cases().iter().enumerate() {
+        let p = Conv3dParams::new(stride, padding);
+        let x = random(&shape, 1400 + i as u64, -1.0, 1.0);
+        let w = random(
+            &[c_out, shape[1], kernel[0], kernel[1], kernel[2]],
+            1500 + i as u64,
+            -0.5,
+            0.5,
+        );
+        let y = naive_conv3d(&x, &w, None, &p).unwrap();
+        let d_out = random(y.shape(), 1600 + i as u64, -1.0, 1.0);
+        let (ex, ew, _) = naive_conv3d_backward(&x, &w, &p, &d_out).unwrap();
+        let (x32, w32, d32) = (x.cast::<f32>(), w.cast::<f32>(), d_out.cast::<f32>());
+        let name =
+            format!("case {i} {shape:?} c_out {c_out} k {kernel:?} s {stride:?} p {padding:?}");
+        let g = conv_geometry("avx2", &shape, w32.shape(), &p).unwrap();
+
+        let mut fwd = vec![f32::NAN; y.data().len()];
+        super::simd::forward_f32_on(&g, x32.data(), w32.data(), &mut fwd, Isa::Avx2);
+        let fwd = Tensor::from_vec(y.shape(), fwd).unwrap();
+        assert_close(
+            &format!("avx2 forward vs f64, {name}"),
+            &fwd.cast::<f64>(),
+            &y,
+            1e-5,
+        );
+        if avx512 {
+            let mut wide = vec![f32::NAN; y.data().len()];
+            super::simd::forward_f32_on(&g, x32.data(), w32.data(), &mut wide, Isa::Avx512);
+            assert_eq!(fwd.data(), &wide[..], "avx2 vs avx512 forward, {name}");
+        }
+
+        let dw = super::simd_backward::weight_grad_f32_on(&g, x32.data(), d32.data(), Isa::Avx2);
+        let dw = Tensor::from_vec(w32.shape(), dw).unwrap();
+        assert_close(
+            &format!("avx2 d_w vs f64, {name}"),
+            &dw.cast::<f64>(),
+            &ew,
+            1e-4,
+        );
+        let dw_1 = on_threads(1, || {
+            super::simd_backward::weight_grad_f32_on(&g, x32.data(), d32.data(), Isa::Avx2)
+        });
+        assert_eq!(&dw_1[..], dw.data(), "avx2 d_w on 1 thread, {name}");
+
+        if g.c_in >= super::simd::MIN_C_OUT && super::simd_backward::strided_adjoint_supported(&g) {
+            let mut dx = vec![0.0f32; x32.data().len()];
+            super::simd_backward::adjoint_strided_f32_on(
+                &g,
+                d32.data(),
+                w32.data(),
+                &mut dx,
+                Isa::Avx2,
+            );
+            let dx = Tensor::from_vec(&shape, dx).unwrap();
+            assert_close(
+                &format!("avx2 d_x vs f64, {name}"),
+                &dx.cast::<f64>(),
+                &ex,
+                1e-5,
+            );
+        }
+    }
+}
