@@ -47,6 +47,9 @@ fn cpu_ms() -> f64 {
     ns as f64 / 1e6
 }
 
+/// A named pass and how to run it on a kernel family.
+type Pass<'a> = (&'static str, Box<dyn Fn(ConvImpl) + 'a>);
+
 fn median(mut v: Vec<f64>) -> f64 {
     v.sort_by(|a, b| a.total_cmp(b));
     v[v.len() / 2]
@@ -205,7 +208,7 @@ fn main() {
         };
         let gflop =
             2.0 * (l.c_in * l.c_out * kernel.iter().product::<usize>() * small) as f64 / 1e9;
-        let passes: Vec<(&str, Box<dyn Fn(ConvImpl)>)> = if l.transposed {
+        let passes: Vec<Pass> = if l.transposed {
             vec![
                 (
                     "tfwd",
