@@ -333,14 +333,14 @@ pub(super) fn conv_forward<T: Element>(g: &Geometry, x: &[T], w: &[T], y: &mut [
 }
 
 /// `x` viewed as `f32` when `T` is `f32`.
-fn as_f32<T: Element>(x: &[T]) -> Option<&[f32]> {
+pub(super) fn as_f32<T: Element>(x: &[T]) -> Option<&[f32]> {
     (std::any::TypeId::of::<T>() == std::any::TypeId::of::<f32>())
         // SAFETY: T is f32 (same type), so the layout and length are the same.
         .then(|| unsafe { std::slice::from_raw_parts(x.as_ptr() as *const f32, x.len()) })
 }
 
 /// `y` viewed as `f32` when `T` is `f32`.
-fn as_f32_mut<T: Element>(y: &mut [T]) -> Option<&mut [f32]> {
+pub(super) fn as_f32_mut<T: Element>(y: &mut [T]) -> Option<&mut [f32]> {
     (std::any::TypeId::of::<T>() == std::any::TypeId::of::<f32>())
         // SAFETY: T is f32 (same type), so the layout and length are the same.
         .then(|| unsafe { std::slice::from_raw_parts_mut(y.as_mut_ptr() as *mut f32, y.len()) })
@@ -387,7 +387,10 @@ pub(super) fn conv_adjoint<T: Element>(g: &Geometry, dy: &[T], w: &[T], dx: &mut
                 padding: std::array::from_fn(|a| g.kernel[a] - 1 - g.padding[a]),
                 output: g.input,
             };
-            return super::simd::forward_f32(&adjoint, dy, &flipped, dx);
+            if !super::winograd::dispatch(&adjoint, dy, &flipped, dx, None, super::ConvImpl::Auto) {
+                super::simd::forward_f32(&adjoint, dy, &flipped, dx);
+            }
+            return;
         }
     }
     let _ = simd;

@@ -61,6 +61,9 @@ mod naive;
 mod simd;
 #[cfg(test)]
 mod tests;
+mod winograd;
+#[cfg(test)]
+mod winograd_tests;
 
 pub use naive::{
     naive_conv2d, naive_conv3d, naive_conv3d_backward, naive_conv_transpose2d,
@@ -125,6 +128,15 @@ pub enum ConvImpl {
     /// Only the portable kernels (im2col + GEMM, row-AXPY): the twin of the
     /// SIMD kernels, for tests and same-process benchmarks.
     Portable,
+    /// [`ConvImpl::Auto`] without Winograd (the direct AVX-512 kernel where it
+    /// applies), for comparisons.
+    Direct,
+    /// Winograd F(2×2, 3×3) wherever it applies (f32 3×3 stride-1 2-D convs,
+    /// padding ≤ 2; AVX-512 when available, else its portable twin), else as
+    /// [`ConvImpl::Direct`].
+    WinogradF2,
+    /// Winograd F(4×4, 3×3), as [`ConvImpl::WinogradF2`].
+    WinogradF4,
 }
 
 fn invalid(op: &'static str, message: String) -> TensorError {
@@ -358,7 +370,11 @@ fn conv_nd<T: Element, const N: usize>(
     let g = conv_geometry(op, x.shape(), weight.shape(), p)?;
     check_bias(op, bias, g.c_out)?;
     let mut out = vec![T::zero(); g.batch * g.c_out * g.out_plane()];
-    kernels::conv_forward(&g, x.data(), weight.data(), &mut out, imp == ConvImpl::Auto);
+    let bias_f32 = bias.and_then(|b| kernels::as_f32(b.data()));
+    if winograd::dispatch(&g, x.data(), weight.data(), &mut out, bias_f32, imp) {
+        return Tensor::from_vec(&shape_of::<N>(g.batch, g.c_out, g.output), out);
+    }
+    kernels::conv_forward(&g, x.data(), weight.data(), &mut out, imp != ConvImpl::Portable);
     if let Some(b) = bias {
         kernels::add_bias(&mut out, b.data(), g.out_plane());
     }
@@ -386,7 +402,7 @@ fn conv_nd_backward_input<T: Element, const N: usize>(
         d_out.data(),
         weight.data(),
         &mut d_x,
-        imp == ConvImpl::Auto,
+        imp != ConvImpl::Portable,
     );
     Tensor::from_vec(x_shape, d_x)
 }
