@@ -326,7 +326,8 @@ fn simd_forward_matches_naive_and_portable() {
         let p = Conv3dParams::new(stride, padding);
         let expected = naive_conv3d(&x, &w, Some(&b), &p).unwrap();
         let (x32, w32, b32) = (x.cast::<f32>(), w.cast::<f32>(), b.cast::<f32>());
-        let fast = conv3d_with(&x32, &w32, Some(&b32), &p, ConvImpl::Auto).unwrap();
+        // Direct: the direct kernel (Auto may pick Winograd, tested in winograd_tests.rs)
+        let fast = conv3d_with(&x32, &w32, Some(&b32), &p, ConvImpl::Direct).unwrap();
         let twin = conv3d_with(&x32, &w32, Some(&b32), &p, ConvImpl::Portable).unwrap();
         let name =
             format!("case {i} {shape:?} c_out {c_out} k {kernel:?} s {stride:?} p {padding:?}");
@@ -356,7 +357,7 @@ fn simd_forward_matches_naive_and_portable() {
                 t.clone().reshape(&[s[0], s[1], s[3], s[4]]).unwrap()
             };
             let p2 = Conv2dParams::new([stride[1], stride[2]], [padding[1], padding[2]]);
-            let y2 = conv2d(&sq(&x32), &sq(&w32), Some(&b32), &p2).unwrap();
+            let y2 = conv2d_with(&sq(&x32), &sq(&w32), Some(&b32), &p2, ConvImpl::Direct).unwrap();
             assert_eq!(y2.data(), fast.data(), "conv2d vs conv3d, {name}");
         }
     }

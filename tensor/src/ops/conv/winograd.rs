@@ -76,10 +76,20 @@ pub(super) fn applies(g: &Geometry) -> bool {
 
 /// The measured rule of [`ConvImpl::Auto`]: which variant (if any) beats the
 /// direct AVX-512 kernel on this shape (see the README's performance section).
+///
+/// F(4,3) on every shape with at least 8 input and 8 output channels (one full
+/// register block of output channels, and enough input channels that the
+/// channel GEMM outweighs the transforms); below that (the RGB input conv,
+/// 3 → 8) the direct kernel measured as fast or faster. F(4,3)'s float32
+/// error (≈ 1.6e-5 of 1 + |y| per layer, about 8× the direct kernel's) passes
+/// every golden case; F(2,3) is more accurate than the direct kernel but
+/// measured slower than F(4,3) on every network shape.
 fn choose(g: &Geometry) -> Option<Variant> {
-    let _ = g;
-    None
+    (g.c_in >= MIN_CHANNELS && g.c_out >= MIN_CHANNELS).then_some(Variant::F4)
 }
+
+/// Input and output channels from which [`ConvImpl::Auto`] uses Winograd.
+const MIN_CHANNELS: usize = 8;
 
 fn simd_available() -> bool {
     #[cfg(target_arch = "x86_64")]
@@ -588,15 +598,17 @@ mod avx512 {
         // SAFETY: each task stores only its own slots' output tiles.
         let y_ptr = unsafe { SharedMut::new(y) };
         let (x_ptr, u_ptr) = (x.as_ptr() as usize, up.as_ptr() as usize);
-        (0..tasks).into_par_iter().for_each_init(
-            || {
-                (
-                    vec![0.0f32; A * A * c_in * NV * LANES],
-                    vec![0.0f32; c_out * A * A * NV * LANES],
-                )
-            },
-            |(vbuf, mbuf), task| {
-                let s: [Slot; NV] = std::array::from_fn(|v| slot(task * NV + v));
+        let (v_len, m_len) = (A * A * c_in * NV * LANES, c_out * A * A * NV * LANES);
+        (0..tasks).into_par_iter().for_each(|task| {
+            let s: [Slot; NV] = std::array::from_fn(|v| slot(task * NV + v));
+            // One scratch per thread, reused across tasks and calls (every
+            // element the kernel reads it wrote first in the same task).
+            SCRATCH.with(|scratch| {
+                let mut scratch = scratch.borrow_mut();
+                if scratch.len() < v_len + m_len {
+                    scratch.resize(v_len + m_len, 0.0);
+                }
+                let (vbuf, mbuf) = scratch.split_at_mut(v_len);
                 // SAFETY: AVX-512F was checked by the caller; the kernel's
                 // loads stay inside `x` (masks), its stores inside this task's
                 // slots of `y`, and its scratch accesses inside the buffers.
@@ -605,21 +617,25 @@ mod avx512 {
                         &p,
                         &s,
                         x_ptr as *const f32,
-                        x.len(),
                         in_plane,
                         c_in,
                         c_out,
                         u_ptr as *const f32,
                         vbuf,
-                        mbuf,
+                        &mut mbuf[..m_len],
                         y_ptr,
                         out_plane,
                         &bias_v,
                         relu,
                     );
                 }
-            },
-        );
+            });
+        });
+    }
+
+    thread_local! {
+        /// Per-thread transform buffers `V` and `M` of the running task.
+        static SCRATCH: std::cell::RefCell<Vec<f32>> = const { std::cell::RefCell::new(Vec::new()) };
     }
 
     #[allow(clippy::too_many_arguments)]
@@ -628,7 +644,6 @@ mod avx512 {
         p: &Plan,
         s: &[Slot; NV],
         x: *const f32,
-        x_len: usize,
         in_plane: usize,
         c_in: usize,
         c_out: usize,
@@ -642,7 +657,6 @@ mod avx512 {
     ) {
         let stride = NV * LANES; // floats per (element, channel) row of vbuf / mbuf
         let nvec = M + 1; // 16-column loads per input row
-        debug_assert!(x_len > 0);
         // 1. input transform: vbuf[(e·c_in + ci)·48 + 16v ..] = V_ci[e] of slot v
         for (v, sl) in s.iter().enumerate() {
             if !sl.live {
