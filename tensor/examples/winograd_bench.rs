@@ -109,7 +109,9 @@ fn main() {
         .build_global()
         .expect("one global pool");
     let peak = fma_peak(threads);
-    println!("threads {threads}, reps {reps}, input {h}x{w}, batch {batch}; FMA peak {peak:.0} GFLOP/s");
+    println!(
+        "threads {threads}, reps {reps}, input {h}x{w}, batch {batch}; FMA peak {peak:.0} GFLOP/s"
+    );
     println!("| layer | shape | direct ms | F2 ms | F4 ms | direct GFLOP/s | F2 eff. GFLOP/s | F4 eff. GFLOP/s | F2 × | F4 × | err direct | err F2 | err F4 |");
     let imps = [ConvImpl::Direct, ConvImpl::WinogradF2, ConvImpl::WinogradF4];
     let mut totals = [0.0f64; 3];

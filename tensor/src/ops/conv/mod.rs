@@ -52,6 +52,12 @@
 //! convs) with at least 8 input channels run on the same kernel, as the
 //! convolution of `dy` with the flipped, channel-swapped weight.
 //!
+//! 3×3 stride-1 2-D f32 convolutions with at least 8 input and output
+//! channels (forward and, through the same entry, stride-1 input gradients)
+//! run on Winograd F(4×4, 3×3) instead (`winograd.rs`: AVX-512 with a
+//! portable twin, also F(2×2, 3×3); [`ConvImpl::Direct`] keeps the direct
+//! kernel, [`ConvImpl::WinogradF2`] / [`ConvImpl::WinogradF4`] force a variant).
+//!
 //! The `naive_*` functions are direct loops straight from the formulas above;
 //! they are the oracle of the tests.
 
@@ -374,7 +380,13 @@ fn conv_nd<T: Element, const N: usize>(
     if winograd::dispatch(&g, x.data(), weight.data(), &mut out, bias_f32, imp) {
         return Tensor::from_vec(&shape_of::<N>(g.batch, g.c_out, g.output), out);
     }
-    kernels::conv_forward(&g, x.data(), weight.data(), &mut out, imp != ConvImpl::Portable);
+    kernels::conv_forward(
+        &g,
+        x.data(),
+        weight.data(),
+        &mut out,
+        imp != ConvImpl::Portable,
+    );
     if let Some(b) = bias {
         kernels::add_bias(&mut out, b.data(), g.out_plane());
     }

@@ -174,7 +174,12 @@ impl Transform<4, 2> for F23 {
     ];
     #[inline(always)]
     fn bt<L: Lane>(d: [L; 4]) -> [L; 4] {
-        [d[0].sub(d[2]), d[1].add(d[2]), d[2].sub(d[1]), d[1].sub(d[3])]
+        [
+            d[0].sub(d[2]),
+            d[1].add(d[2]),
+            d[2].sub(d[1]),
+            d[1].sub(d[3]),
+        ]
     }
     #[inline(always)]
     fn at<L: Lane>(m: [L; 4]) -> [L; 2] {
@@ -489,8 +494,10 @@ mod avx512 {
                 [0i32, 4, 8, 12, 16, 20, 24, 28, 1, 5, 9, 13, 17, 21, 25, 29].as_ptr() as *const _,
             );
             let i23 = _mm512_loadu_si512(
-                [2i32, 6, 10, 14, 18, 22, 26, 30, 3, 7, 11, 15, 19, 23, 27, 31].as_ptr()
-                    as *const _,
+                [
+                    2i32, 6, 10, 14, 18, 22, 26, 30, 3, 7, 11, 15, 19, 23, 27, 31,
+                ]
+                .as_ptr() as *const _,
             );
             let b0 = _mm512_permutex2var_ps(u[0], i01, u[1]);
             let b1 = _mm512_permutex2var_ps(u[0], i23, u[1]);
@@ -514,7 +521,10 @@ mod avx512 {
             [0i32, 16, 1, 17, 2, 18, 3, 19, 4, 20, 5, 21, 6, 22, 7, 23].as_ptr() as *const _,
         );
         let hi = _mm512_loadu_si512(
-            [8i32, 24, 9, 25, 10, 26, 11, 27, 12, 28, 13, 29, 14, 30, 15, 31].as_ptr() as *const _,
+            [
+                8i32, 24, 9, 25, 10, 26, 11, 27, 12, 28, 13, 29, 14, 30, 15, 31,
+            ]
+            .as_ptr() as *const _,
         );
         let mut out = [_mm512_setzero_ps(); 4];
         if M == 2 {
@@ -529,8 +539,10 @@ mod avx512 {
                 [0i32, 1, 16, 17, 2, 3, 18, 19, 4, 5, 20, 21, 6, 7, 22, 23].as_ptr() as *const _,
             );
             let q1 = _mm512_loadu_si512(
-                [8i32, 9, 24, 25, 10, 11, 26, 27, 12, 13, 28, 29, 14, 15, 30, 31].as_ptr()
-                    as *const _,
+                [
+                    8i32, 9, 24, 25, 10, 11, 26, 27, 12, 13, 28, 29, 14, 15, 30, 31,
+                ]
+                .as_ptr() as *const _,
             );
             out[0] = _mm512_permutex2var_ps(z0, q0, w0);
             out[1] = _mm512_permutex2var_ps(z0, q1, w0);
@@ -657,7 +669,7 @@ mod avx512 {
     ) {
         let stride = NV * LANES; // floats per (element, channel) row of vbuf / mbuf
         let nvec = M + 1; // 16-column loads per input row
-        // 1. input transform: vbuf[(e·c_in + ci)·48 + 16v ..] = V_ci[e] of slot v
+                          // 1. input transform: vbuf[(e·c_in + ci)·48 + 16v ..] = V_ci[e] of slot v
         for (v, sl) in s.iter().enumerate() {
             if !sl.live {
                 for e in 0..A * A {
@@ -702,7 +714,9 @@ mod avx512 {
                     let gathered = deinterleave::<A, M>(ti);
                     let row = T::bt::<V>(std::array::from_fn(|c| V(gathered[c])));
                     for (j, val) in row.iter().enumerate() {
-                        let dst = vbuf.as_mut_ptr().add(((i * A + j) * c_in + ci) * stride + v * LANES);
+                        let dst = vbuf
+                            .as_mut_ptr()
+                            .add(((i * A + j) * c_in + ci) * stride + v * LANES);
                         _mm512_storeu_ps(dst, val.0);
                     }
                 }
@@ -717,7 +731,8 @@ mod avx512 {
                 let mut acc = [[_mm512_setzero_ps(); NV]; COB];
                 for ci in 0..c_in {
                     let vc = ve.add(ci * stride);
-                    let xv: [__m512; NV] = std::array::from_fn(|v| _mm512_loadu_ps(vc.add(v * LANES)));
+                    let xv: [__m512; NV] =
+                        std::array::from_fn(|v| _mm512_loadu_ps(vc.add(v * LANES)));
                     let uc = ue.add(ci * COB);
                     for (c, acc_c) in acc.iter_mut().enumerate() {
                         let wv = _mm512_set1_ps(*uc.add(c));
@@ -728,7 +743,9 @@ mod avx512 {
                 }
                 let co_n = (c_out - blk * COB).min(COB);
                 for (c, acc_c) in acc.iter().enumerate().take(co_n) {
-                    let dst = mbuf.as_mut_ptr().add(((blk * COB + c) * A * A + e) * stride);
+                    let dst = mbuf
+                        .as_mut_ptr()
+                        .add(((blk * COB + c) * A * A + e) * stride);
                     for v in 0..NV {
                         _mm512_storeu_ps(dst.add(v * LANES), acc_c[v]);
                     }
@@ -742,13 +759,14 @@ mod avx512 {
                 continue;
             }
             let col0 = sl.tw0 * M;
-            let out_masks: [u16; 4] = std::array::from_fn(|q| {
-                col_mask((col0 + q * LANES) as isize, p.w_out)
-            });
+            let out_masks: [u16; 4] =
+                std::array::from_fn(|q| col_mask((col0 + q * LANES) as isize, p.w_out));
             for co in 0..c_out {
                 let me = mbuf.as_ptr().add(co * A * A * stride + v * LANES);
                 let cols: [[V; M]; A] = std::array::from_fn(|j| {
-                    T::at::<V>(std::array::from_fn(|i| V(_mm512_loadu_ps(me.add((i * A + j) * stride)))))
+                    T::at::<V>(std::array::from_fn(|i| {
+                        V(_mm512_loadu_ps(me.add((i * A + j) * stride)))
+                    }))
                 });
                 let b = _mm512_set1_ps(bias[co]);
                 for a in 0..M {

@@ -59,7 +59,8 @@ fn winograd_matches_naive_with_bias_and_relu() {
         let (x32, w32, b32) = (x.cast::<f32>(), w.cast::<f32>(), b.cast::<f32>());
         for (variant, tol) in [(Variant::F2, 1e-5), (Variant::F4, 4e-5)] {
             for simd in [false, true] {
-                let name = format!("case {i} {shape:?} c_out {c_out} p {pad} {variant:?} simd {simd}");
+                let name =
+                    format!("case {i} {shape:?} c_out {c_out} p {pad} {variant:?} simd {simd}");
                 let y = run(&x32, &w32, Some(b32.data()), false, pad, variant, simd);
                 let e = rel_err(&y, exact.data());
                 assert!(e < tol, "{name}: error {e:.2e}");
@@ -133,8 +134,15 @@ fn winograd_through_conv2d_and_backward_input() {
         t.clone().reshape(&[s[0], s[1], 1, s[2], s[3]]).unwrap()
     };
     let w3 = x3(&w);
-    let (expected, _, _) = naive_conv3d_backward(&x3(&x), &w3, &Conv3dParams::new([1; 3], [0, 1, 1]), &x3(&d_out)).unwrap();
-    let d_x = conv2d_backward_input_with(x.shape(), &w32, &p, &d_out.cast::<f32>(), ConvImpl::Auto).unwrap();
+    let (expected, _, _) = naive_conv3d_backward(
+        &x3(&x),
+        &w3,
+        &Conv3dParams::new([1; 3], [0, 1, 1]),
+        &x3(&d_out),
+    )
+    .unwrap();
+    let d_x = conv2d_backward_input_with(x.shape(), &w32, &p, &d_out.cast::<f32>(), ConvImpl::Auto)
+        .unwrap();
     let e = rel_err(d_x.data(), expected.data());
     assert!(e < 4e-5, "d_x error {e:.2e}");
 }
