@@ -52,7 +52,7 @@
 //! convs) with at least 8 input channels run on the same kernel, as the
 //! convolution of `dy` with the flipped, channel-swapped weight.
 //!
-//! 3×3 stride-1 2-D f32 convolutions with at least 8 input and output
+//! 3×3 stride-1 2-D f32 convolutions with at least 16 input and 8 output
 //! channels (forward and, through the same entry, stride-1 input gradients)
 //! run on Winograd F(4×4, 3×3) instead (`winograd.rs`: AVX-512 with a
 //! portable twin, also F(2×2, 3×3); [`ConvImpl::Direct`] keeps the direct

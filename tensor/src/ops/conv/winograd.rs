@@ -75,21 +75,25 @@ pub(super) fn applies(g: &Geometry) -> bool {
 }
 
 /// The measured rule of [`ConvImpl::Auto`]: which variant (if any) beats the
-/// direct AVX-512 kernel on this shape (see the README's performance section).
+/// direct AVX-512 kernel on this shape (`examples/winograd_bench.rs`, README).
 ///
-/// F(4,3) on every shape with at least 8 input and 8 output channels (one full
-/// register block of output channels, and enough input channels that the
-/// channel GEMM outweighs the transforms); below that (the RGB input conv,
-/// 3 → 8) the direct kernel measured as fast or faster. F(4,3)'s float32
-/// error (≈ 1.6e-5 of 1 + |y| per layer, about 8× the direct kernel's) passes
-/// every golden case; F(2,3) is more accurate than the direct kernel but
-/// measured slower than F(4,3) on every network shape.
+/// F(4,3) on every shape with at least 16 input and 8 output channels (one
+/// full register block of output channels, and enough input channels that the
+/// channel GEMM outweighs the transforms): 1.1–2.5× over the direct kernel on
+/// the network's 16- and 32-channel layers in every run. With 8 input
+/// channels (FeatureNet conv0.1, 8 → 8) it measured 0.88–1.25× across runs,
+/// with 3 (the RGB conv) 0.85×, so those stay direct. F(4,3)'s float32 error
+/// (≤ 1.8e-5 of 1 + |y| per layer, about 8× the direct kernel's) passes every
+/// golden case; F(2,3) is more accurate than the direct kernel and about as
+/// fast as F(4,3) on these shapes, so it is kept for callers that force it.
 fn choose(g: &Geometry) -> Option<Variant> {
-    (g.c_in >= MIN_CHANNELS && g.c_out >= MIN_CHANNELS).then_some(Variant::F4)
+    (g.c_in >= MIN_C_IN && g.c_out >= MIN_C_OUT).then_some(Variant::F4)
 }
 
-/// Input and output channels from which [`ConvImpl::Auto`] uses Winograd.
-const MIN_CHANNELS: usize = 8;
+/// Input channels from which [`ConvImpl::Auto`] uses Winograd.
+const MIN_C_IN: usize = 16;
+/// Output channels from which [`ConvImpl::Auto`] uses Winograd.
+const MIN_C_OUT: usize = 8;
 
 fn simd_available() -> bool {
     #[cfg(target_arch = "x86_64")]
@@ -385,6 +389,8 @@ fn portable_forward<const A: usize, const M: usize, T: Transform<A, M>>(
                     let cols: [[f32; M]; A] =
                         std::array::from_fn(|j| T::at(std::array::from_fn(|i| me[i * A + j])));
                     let b = bias.map_or(0.0, |b| b[co]);
+                    #[allow(clippy::needless_range_loop)]
+                    // the index also addresses other arrays / memory
                     for a in 0..M {
                         let oh = th * M + a;
                         if oh >= p.h_out {
@@ -746,6 +752,8 @@ mod avx512 {
                     let dst = mbuf
                         .as_mut_ptr()
                         .add(((blk * COB + c) * A * A + e) * stride);
+                    #[allow(clippy::needless_range_loop)]
+                    // the index also addresses other arrays / memory
                     for v in 0..NV {
                         _mm512_storeu_ps(dst.add(v * LANES), acc_c[v]);
                     }
@@ -761,6 +769,7 @@ mod avx512 {
             let col0 = sl.tw0 * M;
             let out_masks: [u16; 4] =
                 std::array::from_fn(|q| col_mask((col0 + q * LANES) as isize, p.w_out));
+            #[allow(clippy::needless_range_loop)] // the index also addresses other arrays / memory
             for co in 0..c_out {
                 let me = mbuf.as_ptr().add(co * A * A * stride + v * LANES);
                 let cols: [[V; M]; A] = std::array::from_fn(|j| {
@@ -769,6 +778,8 @@ mod avx512 {
                     }))
                 });
                 let b = _mm512_set1_ps(bias[co]);
+                #[allow(clippy::needless_range_loop)]
+                // the index also addresses other arrays / memory
                 for a in 0..M {
                     let oh = sl.th * M + a;
                     if oh >= p.h_out {
