@@ -51,10 +51,17 @@ pub trait Element:
         rsc: isize,
         csc: isize,
     );
+
+    /// This type's buffer pool ([`crate::pool`]).
+    fn pool() -> &'static crate::pool::Pool<Self>;
 }
 
 impl Element for f32 {
     const NAME: &'static str = "f32";
+    fn pool() -> &'static crate::pool::Pool<Self> {
+        static POOL: crate::pool::Pool<f32> = crate::pool::Pool::new();
+        &POOL
+    }
     fn of(value: f64) -> Self {
         value as f32
     }
@@ -83,6 +90,10 @@ impl Element for f32 {
 
 impl Element for f64 {
     const NAME: &'static str = "f64";
+    fn pool() -> &'static crate::pool::Pool<Self> {
+        static POOL: crate::pool::Pool<f64> = crate::pool::Pool::new();
+        &POOL
+    }
     fn of(value: f64) -> Self {
         value
     }

@@ -9,6 +9,7 @@
 pub mod element;
 pub mod error;
 pub mod ops;
+pub mod pool;
 pub mod shape;
 mod tensor;
 

@@ -14,6 +14,9 @@
 //! two tensors use the same buffer (tests check the no-copy paths with it).
 //! `Arc`, not `Rc`, keeps tensors `Send + Sync` for the parallel kernels and
 //! for moving models across threads.
+//!
+//! When the last reference to a large buffer goes, its `Vec` returns to the
+//! buffer pool ([`crate::pool`]) for the next kernel output of that size.
 
 use std::sync::Arc;
 
@@ -29,7 +32,53 @@ use crate::shape::{numel, strides};
 #[derive(Clone, PartialEq)]
 pub struct Tensor<T: Element = f32> {
     shape: Vec<usize>,
-    data: Arc<Vec<T>>,
+    data: Arc<Buffer<T>>,
+}
+
+/// A tensor's elements: a `Vec` that goes back to the pool when dropped.
+#[derive(PartialEq)]
+struct Buffer<T: Element>(Vec<T>);
+
+impl<T: Element> Buffer<T> {
+    fn new(v: Vec<T>) -> Self {
+        T::pool().adopt(&v);
+        Buffer(v)
+    }
+
+    /// The `Vec`, out of the pool's accounting.
+    fn into_vec(mut self) -> Vec<T> {
+        let v = std::mem::take(&mut self.0);
+        T::pool().forget(&v);
+        v
+    }
+}
+
+impl<T: Element> Clone for Buffer<T> {
+    /// The copy of copy-on-write, into a pooled buffer.
+    fn clone(&self) -> Self {
+        let mut v = crate::pool::take(self.0.len());
+        v.copy_from_slice(&self.0);
+        Buffer::new(v)
+    }
+}
+
+impl<T: Element> Drop for Buffer<T> {
+    fn drop(&mut self) {
+        T::pool().give_back(std::mem::take(&mut self.0));
+    }
+}
+
+impl<T: Element> std::ops::Deref for Buffer<T> {
+    type Target = Vec<T>;
+    fn deref(&self) -> &Vec<T> {
+        &self.0
+    }
+}
+
+impl<T: Element> std::ops::DerefMut for Buffer<T> {
+    fn deref_mut(&mut self) -> &mut Vec<T> {
+        &mut self.0
+    }
 }
 
 impl<T: Element> Tensor<T> {
@@ -44,7 +93,7 @@ impl<T: Element> Tensor<T> {
         }
         Ok(Tensor {
             shape: shape.to_vec(),
-            data: Arc::new(data),
+            data: Arc::new(Buffer::new(data)),
         })
     }
 
@@ -52,7 +101,7 @@ impl<T: Element> Tensor<T> {
     pub fn full(shape: &[usize], value: T) -> Self {
         Tensor {
             shape: shape.to_vec(),
-            data: Arc::new(vec![value; numel(shape)]),
+            data: Arc::new(Buffer::new(vec![value; numel(shape)])),
         }
     }
 
@@ -70,7 +119,7 @@ impl<T: Element> Tensor<T> {
     pub fn scalar(value: T) -> Self {
         Tensor {
             shape: Vec::new(),
-            data: Arc::new(vec![value]),
+            data: Arc::new(Buffer::new(vec![value])),
         }
     }
 
@@ -78,7 +127,7 @@ impl<T: Element> Tensor<T> {
     pub fn from_fn(shape: &[usize], f: impl FnMut(usize) -> T) -> Self {
         Tensor {
             shape: shape.to_vec(),
-            data: Arc::new((0..numel(shape)).map(f).collect()),
+            data: Arc::new(Buffer::new((0..numel(shape)).map(f).collect())),
         }
     }
 
@@ -117,12 +166,16 @@ impl<T: Element> Tensor<T> {
 
     /// Gives up the buffer (copied only if it is shared).
     pub fn into_data(self) -> Vec<T> {
-        Arc::try_unwrap(self.data).unwrap_or_else(|shared| (*shared).clone())
+        Arc::try_unwrap(self.data)
+            .unwrap_or_else(|shared| (*shared).clone())
+            .into_vec()
     }
 
     /// Gives up shape and buffer (copied only if it is shared).
     pub fn into_parts(self) -> (Vec<usize>, Vec<T>) {
-        let data = Arc::try_unwrap(self.data).unwrap_or_else(|shared| (*shared).clone());
+        let data = Arc::try_unwrap(self.data)
+            .unwrap_or_else(|shared| (*shared).clone())
+            .into_vec();
         (self.shape, data)
     }
 
@@ -177,7 +230,7 @@ impl<T: Element> Tensor<T> {
     pub fn cast<U: Element>(&self) -> Tensor<U> {
         Tensor {
             shape: self.shape.clone(),
-            data: Arc::new(self.data.iter().map(|v| U::of(v.as_f64())).collect()),
+            data: Arc::new(Buffer::new(self.data.iter().map(|v| U::of(v.as_f64())).collect())),
         }
     }
 
@@ -185,7 +238,7 @@ impl<T: Element> Tensor<T> {
     pub fn map(&self, f: impl Fn(T) -> T + Sync + Send) -> Self {
         Tensor {
             shape: self.shape.clone(),
-            data: Arc::new(self.data.iter().map(|&v| f(v)).collect()),
+            data: Arc::new(Buffer::new(self.data.iter().map(|&v| f(v)).collect())),
         }
     }
 

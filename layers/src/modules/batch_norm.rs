@@ -114,4 +114,28 @@ impl BatchNorm {
             }
         }
     }
+
+    /// The eval-mode transform as a per-channel affine map, in f64:
+    /// `bn(x)[c] = scale[c]·x[c] + shift[c]` with
+    /// `scale = γ/√(running_var + eps)`, `shift = β − running_mean·scale`
+    /// (what `ConvBnRelu` folds into its convolution).
+    pub fn eval_affine<T: Element>(&self, vars: &ParamVars<T>) -> Result<(Vec<f64>, Vec<f64>)> {
+        let data = |id| -> Result<Vec<f64>> {
+            Ok(vars.get(id)?.value().data().iter().map(|v| v.as_f64()).collect())
+        };
+        let (gamma, beta) = (data(self.weight)?, data(self.bias)?);
+        let (mean, var) = (data(self.running_mean)?, data(self.running_var)?);
+        let scale: Vec<f64> = gamma
+            .iter()
+            .zip(&var)
+            .map(|(g, v)| g / (v + self.eps).sqrt())
+            .collect();
+        let shift = beta
+            .iter()
+            .zip(&mean)
+            .zip(&scale)
+            .map(|((b, m), s)| b - m * s)
+            .collect();
+        Ok((scale, shift))
+    }
 }

@@ -3,6 +3,7 @@
 //! forward) and weight gradient (`dW = Σ dy ⊗ x`). Shapes and bounds are
 //! checked by the callers in `mod.rs`; a mismatch here is an internal bug.
 
+use super::epilogue::Epilogue;
 use crate::element::Element;
 use crate::ops::parallel::SharedMut;
 use crate::ops::simd::simd_dispatch;
@@ -261,13 +262,21 @@ fn add_assign<T: Element>(dst: &mut [T], src: &[T]) {
     }
 }
 
-/// `y [B, c_out, output] = conv(x [B, c_in, input], w [c_out, c_in, kernel])`,
-/// bias not included. `y` is fully overwritten.
+/// `y [B, c_out, output] = ep(conv(x [B, c_in, input], w [c_out, c_in, kernel]))`,
+/// the epilogue's bias and ReLU applied as each piece is stored. `y` is fully
+/// overwritten (its incoming contents do not matter).
 /// `simd` allows the AVX-512 direct kernel (`simd.rs`) for f32 when the CPU
 /// has it; `false` forces the portable kernels (its twin, for tests and benches).
-pub(super) fn conv_forward<T: Element>(g: &Geometry, x: &[T], w: &[T], y: &mut [T], simd: bool) {
+pub(super) fn conv_forward<T: Element>(
+    g: &Geometry,
+    x: &[T],
+    w: &[T],
+    y: &mut [T],
+    simd: bool,
+    ep: &Epilogue<'_, T>,
+) {
     if use_direct(g, g.batch * g.c_out * g.output[0]) {
-        return direct_forward(g, x, w, y);
+        return direct_forward(g, x, w, y, ep);
     }
     #[cfg(target_arch = "x86_64")]
     // A 1×1 conv is a plain GEMM (no im2col) that matrixmultiply packs once;
@@ -277,8 +286,10 @@ pub(super) fn conv_forward<T: Element>(g: &Geometry, x: &[T], w: &[T], y: &mut [
         && g.kernel_volume() > 1
         && super::simd::available()
     {
-        if let (Some(x), Some(w), Some(y)) = (as_f32(x), as_f32(w), as_f32_mut(y)) {
-            return super::simd::forward_f32(g, x, w, y);
+        if let (Some(x), Some(w), Some(y), Some(ep)) =
+            (as_f32(x), as_f32(w), as_f32_mut(y), ep_f32(ep))
+        {
+            return super::simd::forward_f32(g, x, w, y, &ep);
         }
     }
     let _ = simd;
@@ -328,8 +339,28 @@ pub(super) fn conv_forward<T: Element>(g: &Geometry, x: &[T], w: &[T], y: &mut [
                     1,
                 );
             }
+            // The epilogue on the tile while it is in cache.
+            if !ep.is_identity() {
+                for o in 0..g.c_out {
+                    let off = (t.b * g.c_out + o) * out_plane + g.tile_offset(t);
+                    ep.apply(o, y_ptr.slice(off, n));
+                }
+            }
         },
     );
+}
+
+/// The epilogue viewed as `f32` when `T` is `f32`.
+#[cfg(target_arch = "x86_64")]
+fn ep_f32<'a, T: Element>(ep: &Epilogue<'a, T>) -> Option<Epilogue<'a, f32>> {
+    let bias = match ep.bias {
+        Some(b) => Some(as_f32(b)?),
+        None => None,
+    };
+    (std::any::TypeId::of::<T>() == std::any::TypeId::of::<f32>()).then_some(Epilogue {
+        bias,
+        relu: ep.relu,
+    })
 }
 
 /// `x` viewed as `f32` when `T` is `f32`.
@@ -346,16 +377,25 @@ fn as_f32_mut<T: Element>(y: &mut [T]) -> Option<&mut [f32]> {
         .then(|| unsafe { std::slice::from_raw_parts_mut(y.as_mut_ptr() as *mut f32, y.len()) })
 }
 
-/// `dx [B, c_in, input] = convᵀ(dy [B, c_out, output], w)`: the input gradient
-/// of [`conv_forward`], and the transposed convolution's forward. `dx` must
-/// come in zeroed (a fresh `vec![0; n]`): the scatter accumulates into it.
+/// `dx [B, c_in, input] = ep(convᵀ(dy [B, c_out, output], w))`: the input
+/// gradient of [`conv_forward`] (with [`Epilogue::none`]), and the transposed
+/// convolution's forward (its bias and ReLU applied per finished plane, indexed
+/// by `c_in`, the transposed conv's output channel). `dx` must come in zeroed
+/// (e.g. `pool::zeroed`): the scatter accumulates into it.
 /// Parallel over `(b, input channel)` planes, so the col2im scatter never races.
 ///
 /// With `simd`, a stride-1 adjoint with at least 8 input channels runs on the
 /// AVX-512 forward kernel as the convolution it equals: `dx = conv(dy, w̃)`
 /// with `w̃[ci, o, κ] = w[o, ci, k − 1 − κ]` (flipped, channels swapped) and
 /// padding `k − 1 − p`.
-pub(super) fn conv_adjoint<T: Element>(g: &Geometry, dy: &[T], w: &[T], dx: &mut [T], simd: bool) {
+pub(super) fn conv_adjoint<T: Element>(
+    g: &Geometry,
+    dy: &[T],
+    w: &[T],
+    dx: &mut [T],
+    simd: bool,
+    ep: &Epilogue<'_, T>,
+) {
     debug_assert!(dx.iter().all(|v| *v == T::zero()), "dx must be zeroed");
     #[cfg(target_arch = "x86_64")]
     if simd
@@ -365,7 +405,9 @@ pub(super) fn conv_adjoint<T: Element>(g: &Geometry, dy: &[T], w: &[T], dx: &mut
         && g.c_in >= super::simd::MIN_C_OUT
         && super::simd::available()
     {
-        if let (Some(dy), Some(w), Some(dx)) = (as_f32(dy), as_f32(w), as_f32_mut(dx)) {
+        if let (Some(dy), Some(w), Some(dx), Some(ep)) =
+            (as_f32(dy), as_f32(w), as_f32_mut(dx), ep_f32(ep))
+        {
             let k_vol = g.kernel_volume();
             let mut flipped = vec![0.0f32; w.len()];
             for o in 0..g.c_out {
@@ -387,13 +429,13 @@ pub(super) fn conv_adjoint<T: Element>(g: &Geometry, dy: &[T], w: &[T], dx: &mut
                 padding: std::array::from_fn(|a| g.kernel[a] - 1 - g.padding[a]),
                 output: g.input,
             };
-            return super::simd::forward_f32(&adjoint, dy, &flipped, dx);
+            return super::simd::forward_f32(&adjoint, dy, &flipped, dx, &ep);
         }
     }
     let _ = simd;
     if g.c_out <= DIRECT_MAX_C_OUT {
         // same (b, c_in) parallelism as the GEMM path, so always direct
-        return direct_adjoint(g, dy, w, dx);
+        return direct_adjoint(g, dy, w, dx, ep);
     }
     let k_vol = g.kernel_volume();
     let rows = g.rows_per_tile(k_vol.max(g.c_out));
@@ -453,6 +495,7 @@ pub(super) fn conv_adjoint<T: Element>(g: &Geometry, dy: &[T], w: &[T], dx: &mut
                     merge_row(split_row, s, row);
                 }
             }
+            ep.apply(ci, dx_plane);
         },
     );
 }
@@ -513,15 +556,6 @@ pub(super) fn conv_weight_grad<T: Element>(g: &Geometry, x: &[T], dy: &[T]) -> V
         },
     );
     sum_partials(partials)
-}
-
-/// Adds `bias[c]` to every element of channel `c` of `y [B, C, plane]`.
-pub(super) fn add_bias<T: Element>(y: &mut [T], bias: &[T], plane: usize) {
-    let channels = bias.len();
-    y.par_chunks_mut(plane).enumerate().for_each(|(i, chunk)| {
-        let b = bias[i % channels];
-        chunk.iter_mut().for_each(|v| *v += b);
-    });
 }
 
 /// `d_bias[c] = Σ_{b, spatial} dy[b, c, ·]`, accumulated in f64.
@@ -734,8 +768,9 @@ simd_dispatch!(avx2: weight_grad_plane_simd => weight_grad_plane(
 ));
 
 /// Direct forward for few output channels: every output row is a sum of
-/// shifted input rows scaled by one weight (`row += w · shifted(x row)`).
-fn direct_forward<T: Element>(g: &Geometry, x: &[T], w: &[T], y: &mut [T]) {
+/// shifted input rows scaled by one weight (`row += w · shifted(x row)`),
+/// then the epilogue on the finished plane.
+fn direct_forward<T: Element>(g: &Geometry, x: &[T], w: &[T], y: &mut [T], ep: &Epilogue<'_, T>) {
     let k_vol = g.kernel_volume();
     let (in_plane, w_in, w_out) = (g.in_plane(), g.input[2], g.output[2]);
     let runs = column_runs(g);
@@ -757,12 +792,14 @@ fn direct_forward<T: Element>(g: &Geometry, x: &[T], w: &[T], y: &mut [T]) {
             let x_b = &x[b * g.c_in * in_plane..][..g.c_in * in_plane];
             let w_o = &w[o * g.c_in * k_vol..][..g.c_in * k_vol];
             forward_plane_simd(g, x_b, w_o, od, &runs, out);
+            ep.apply(o, out);
         });
 }
 
 /// Direct adjoint for few output channels: scatters each `dy` row, scaled by
-/// one weight, into the shifted input row. Parallel over input planes.
-fn direct_adjoint<T: Element>(g: &Geometry, dy: &[T], w: &[T], dx: &mut [T]) {
+/// one weight, into the shifted input row, then the epilogue on the finished
+/// plane. Parallel over input planes.
+fn direct_adjoint<T: Element>(g: &Geometry, dy: &[T], w: &[T], dx: &mut [T], ep: &Epilogue<'_, T>) {
     let (in_plane, out_plane, w_in, s) = (g.in_plane(), g.out_plane(), g.input[2], g.stride[2]);
     let runs = column_runs(g);
     dx.par_chunks_mut(in_plane).enumerate().for_each_init(
@@ -771,7 +808,8 @@ fn direct_adjoint<T: Element>(g: &Geometry, dy: &[T], w: &[T], dx: &mut [T]) {
             let (b, ci) = (plane_index / g.c_in, plane_index % g.c_in);
             let dy_b = &dy[b * g.c_out * out_plane..][..g.c_out * out_plane];
             if s == 1 {
-                return adjoint_plane_simd(g, dy_b, w, ci, &runs, dx_plane);
+                adjoint_plane_simd(g, dy_b, w, ci, &runs, dx_plane);
+                return ep.apply(ci, dx_plane);
             }
             split.fill(T::zero());
             adjoint_plane_simd(g, dy_b, w, ci, &runs, split);
@@ -781,6 +819,7 @@ fn direct_adjoint<T: Element>(g: &Geometry, dy: &[T], w: &[T], dx: &mut [T]) {
             {
                 merge_row(split_row, s, row);
             }
+            ep.apply(ci, dx_plane);
         },
     );
 }

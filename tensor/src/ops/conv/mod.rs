@@ -52,9 +52,16 @@
 //! convs) with at least 8 input channels run on the same kernel, as the
 //! convolution of `dy` with the flipped, channel-swapped weight.
 //!
+//! Every forward stores through an [`Epilogue`] (per-channel bias, optional
+//! ReLU), applied in registers by the AVX-512 kernel and on each finished
+//! tile or plane by the portable ones; the `*_fused` functions expose it
+//! (eval-mode `conv → BN → ReLU` with the BN folded into the weights is one
+//! `conv*_fused` call). Outputs come from the buffer pool ([`crate::pool`]).
+//!
 //! The `naive_*` functions are direct loops straight from the formulas above;
 //! they are the oracle of the tests.
 
+mod epilogue;
 mod kernels;
 mod naive;
 #[cfg(target_arch = "x86_64")]
@@ -62,6 +69,7 @@ mod simd;
 #[cfg(test)]
 mod tests;
 
+pub use epilogue::Epilogue;
 pub use naive::{
     naive_conv2d, naive_conv3d, naive_conv3d_backward, naive_conv_transpose2d,
     naive_conv_transpose3d, naive_conv_transpose3d_backward,
@@ -322,17 +330,44 @@ fn shape_of<const N: usize>(batch: usize, channels: usize, dims: [usize; 3]) -> 
 }
 
 fn check_bias<T: Element>(op: &'static str, bias: Option<&Tensor<T>>, c_out: usize) -> Result<()> {
-    if let Some(b) = bias {
-        if b.shape() != [c_out] {
+    check_bias_shape(op, bias.map(|b| b.shape()), c_out)
+}
+
+fn check_bias_shape(op: &'static str, shape: Option<&[usize]>, c_out: usize) -> Result<()> {
+    if let Some(shape) = shape {
+        if shape != [c_out] {
             return Err(TensorError::ShapeMismatch {
                 op,
-                lhs: b.shape().to_vec(),
+                lhs: shape.to_vec(),
                 rhs: vec![c_out],
                 expected: "bias of shape [C_out]".into(),
             });
         }
     }
     Ok(())
+}
+
+/// A forward's bias: a tensor argument (whose shape is checked) or an
+/// epilogue's slice, plus the ReLU flag.
+struct Store<'a, T> {
+    bias_shape: Option<Vec<usize>>,
+    ep: Epilogue<'a, T>,
+}
+
+impl<'a, T: Element> Store<'a, T> {
+    fn of_bias(bias: Option<&'a Tensor<T>>) -> Self {
+        Store {
+            bias_shape: bias.map(|b| b.shape().to_vec()),
+            ep: Epilogue::bias(bias.map(|b| b.data())),
+        }
+    }
+
+    fn of_epilogue(ep: Epilogue<'a, T>) -> Self {
+        Store {
+            bias_shape: ep.bias.map(|b| vec![b.len()]),
+            ep,
+        }
+    }
 }
 
 fn check_same(op: &'static str, what: &str, got: &[usize], expected: &[usize]) -> Result<()> {
@@ -351,17 +386,23 @@ fn conv_nd<T: Element, const N: usize>(
     op: &'static str,
     x: &Tensor<T>,
     weight: &Tensor<T>,
-    bias: Option<&Tensor<T>>,
+    store: Store<'_, T>,
     p: &ConvParams<N>,
     imp: ConvImpl,
 ) -> Result<Tensor<T>> {
     let g = conv_geometry(op, x.shape(), weight.shape(), p)?;
-    check_bias(op, bias, g.c_out)?;
-    let mut out = vec![T::zero(); g.batch * g.c_out * g.out_plane()];
-    kernels::conv_forward(&g, x.data(), weight.data(), &mut out, imp == ConvImpl::Auto);
-    if let Some(b) = bias {
-        kernels::add_bias(&mut out, b.data(), g.out_plane());
-    }
+    check_bias_shape(op, store.bias_shape.as_deref(), g.c_out)?;
+    let ep = &store.ep;
+    // fully overwritten by the kernel, so a reused buffer needs no zeroing
+    let mut out = crate::pool::take(g.batch * g.c_out * g.out_plane());
+    kernels::conv_forward(
+        &g,
+        x.data(),
+        weight.data(),
+        &mut out,
+        imp == ConvImpl::Auto,
+        ep,
+    );
     Tensor::from_vec(&shape_of::<N>(g.batch, g.c_out, g.output), out)
 }
 
@@ -387,6 +428,7 @@ fn conv_nd_backward_input<T: Element, const N: usize>(
         weight.data(),
         &mut d_x,
         imp == ConvImpl::Auto,
+        &Epilogue::none(),
     );
     Tensor::from_vec(x_shape, d_x)
 }
@@ -417,16 +459,23 @@ fn conv_transpose_nd<T: Element, const N: usize>(
     op: &'static str,
     x: &Tensor<T>,
     weight: &Tensor<T>,
-    bias: Option<&Tensor<T>>,
+    store: Store<'_, T>,
     p: &ConvParams<N>,
+    imp: ConvImpl,
 ) -> Result<Tensor<T>> {
     let g = conv_transpose_geometry(op, x.shape(), weight.shape(), p)?;
-    check_bias(op, bias, g.c_in)?;
-    let mut out = vec![T::zero(); g.batch * g.c_in * g.in_plane()];
-    kernels::conv_adjoint(&g, x.data(), weight.data(), &mut out, true);
-    if let Some(b) = bias {
-        kernels::add_bias(&mut out, b.data(), g.in_plane());
-    }
+    check_bias_shape(op, store.bias_shape.as_deref(), g.c_in)?;
+    let ep = &store.ep;
+    // the col2im scatter accumulates, so the buffer must start at zero
+    let mut out = crate::pool::zeroed(g.batch * g.c_in * g.in_plane());
+    kernels::conv_adjoint(
+        &g,
+        x.data(),
+        weight.data(),
+        &mut out,
+        imp == ConvImpl::Auto,
+        ep,
+    );
     Tensor::from_vec(&shape_of::<N>(g.batch, g.c_in, g.input), out)
 }
 
@@ -445,7 +494,14 @@ fn conv_transpose_nd_backward_input<T: Element, const N: usize>(
         &shape_of::<N>(g.batch, g.c_in, g.input),
     )?;
     let mut d_x = vec![T::zero(); g.batch * g.c_out * g.out_plane()];
-    kernels::conv_forward(&g, d_out.data(), weight.data(), &mut d_x, true);
+    kernels::conv_forward(
+        &g,
+        d_out.data(),
+        weight.data(),
+        &mut d_x,
+        true,
+        &Epilogue::none(),
+    );
     Tensor::from_vec(x_shape, d_x)
 }
 
@@ -477,6 +533,7 @@ macro_rules! conv_family {
         $n:literal, $params:ident,
         $fwd:ident, $fwd_with:ident, $bwd:ident, $bwd_in:ident, $bwd_in_with:ident, $bwd_w:ident,
         $tfwd:ident, $tbwd:ident, $tbwd_in:ident, $tbwd_w:ident,
+        $fused:ident, $fused_with:ident, $tfused:ident, $tfused_with:ident,
         $torch:literal, $torch_t:literal, $x:literal, $w:literal, $wt:literal
     ) => {
         #[doc = concat!("Convolution forward, `", $torch, "(x, weight, bias, stride, padding)`.")]
@@ -491,7 +548,52 @@ macro_rules! conv_family {
             bias: Option<&Tensor<T>>,
             params: &$params,
         ) -> Result<Tensor<T>> {
-            conv_nd::<T, $n>(stringify!($fwd), x, weight, bias, params, ConvImpl::Auto)
+            conv_nd::<T, $n>(stringify!($fwd), x, weight, Store::of_bias(bias), params, ConvImpl::Auto)
+        }
+
+        #[doc = concat!("[`", stringify!($fwd), "`] with an [`Epilogue`] applied as the output is stored: `ep(conv(x, weight))`, i.e. `max(conv + bias[o], 0)` with `relu`.")]
+        ///
+        /// Errors as the plain convolution, and on an epilogue bias whose
+        /// length is not `C_out`.
+        pub fn $fused<T: Element>(
+            x: &Tensor<T>,
+            weight: &Tensor<T>,
+            epilogue: Epilogue<'_, T>,
+            params: &$params,
+        ) -> Result<Tensor<T>> {
+            conv_nd::<T, $n>(stringify!($fused), x, weight, Store::of_epilogue(epilogue), params, ConvImpl::Auto)
+        }
+
+        #[doc = concat!("[`", stringify!($fused), "`] on the chosen kernel family ([`ConvImpl::Portable`]: the portable twin).")]
+        pub fn $fused_with<T: Element>(
+            x: &Tensor<T>,
+            weight: &Tensor<T>,
+            epilogue: Epilogue<'_, T>,
+            params: &$params,
+            imp: ConvImpl,
+        ) -> Result<Tensor<T>> {
+            conv_nd::<T, $n>(stringify!($fused), x, weight, Store::of_epilogue(epilogue), params, imp)
+        }
+
+        #[doc = concat!("[`", stringify!($tfwd), "`] with an [`Epilogue`] (bias indexed by the output channel, `weight[1]`) applied to each finished output plane.")]
+        pub fn $tfused<T: Element>(
+            x: &Tensor<T>,
+            weight: &Tensor<T>,
+            epilogue: Epilogue<'_, T>,
+            params: &$params,
+        ) -> Result<Tensor<T>> {
+            conv_transpose_nd::<T, $n>(stringify!($tfused), x, weight, Store::of_epilogue(epilogue), params, ConvImpl::Auto)
+        }
+
+        #[doc = concat!("[`", stringify!($tfused), "`] on the chosen kernel family ([`ConvImpl::Portable`]: the portable twin).")]
+        pub fn $tfused_with<T: Element>(
+            x: &Tensor<T>,
+            weight: &Tensor<T>,
+            epilogue: Epilogue<'_, T>,
+            params: &$params,
+            imp: ConvImpl,
+        ) -> Result<Tensor<T>> {
+            conv_transpose_nd::<T, $n>(stringify!($tfused), x, weight, Store::of_epilogue(epilogue), params, imp)
         }
 
         #[doc = concat!("[`", stringify!($fwd), "`] on the chosen kernel family ([`ConvImpl::Portable`]: the portable twin).")]
@@ -502,7 +604,7 @@ macro_rules! conv_family {
             params: &$params,
             imp: ConvImpl,
         ) -> Result<Tensor<T>> {
-            conv_nd::<T, $n>(stringify!($fwd), x, weight, bias, params, imp)
+            conv_nd::<T, $n>(stringify!($fwd), x, weight, Store::of_bias(bias), params, imp)
         }
 
         #[doc = concat!("Backward of [`", stringify!($fwd), "`]: returns `(d_x, d_weight, d_bias)`.")]
@@ -563,7 +665,7 @@ macro_rules! conv_family {
             bias: Option<&Tensor<T>>,
             params: &$params,
         ) -> Result<Tensor<T>> {
-            conv_transpose_nd::<T, $n>(stringify!($tfwd), x, weight, bias, params)
+            conv_transpose_nd::<T, $n>(stringify!($tfwd), x, weight, Store::of_bias(bias), params, ConvImpl::Auto)
         }
 
         #[doc = concat!("Backward of [`", stringify!($tfwd), "`]: returns `(d_x, d_weight, d_bias)`.")]
@@ -613,6 +715,10 @@ conv_family!(
     conv_transpose2d_backward,
     conv_transpose2d_backward_input,
     conv_transpose2d_backward_weight,
+    conv2d_fused,
+    conv2d_fused_with,
+    conv_transpose2d_fused,
+    conv_transpose2d_fused_with,
     "F.conv2d",
     "F.conv_transpose2d",
     "[B, C_in, H, W]",
@@ -633,6 +739,10 @@ conv_family!(
     conv_transpose3d_backward,
     conv_transpose3d_backward_input,
     conv_transpose3d_backward_weight,
+    conv3d_fused,
+    conv3d_fused_with,
+    conv_transpose3d_fused,
+    conv_transpose3d_fused_with,
     "F.conv3d",
     "F.conv_transpose3d",
     "[B, C_in, D, H, W]",

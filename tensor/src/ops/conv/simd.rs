@@ -27,6 +27,7 @@
 //! portable path (separate multiply and add, GEMM's own order) by float32
 //! rounding only; `tests.rs` bounds the difference against the f64 oracle.
 
+use super::epilogue::Epilogue;
 use super::kernels::{phase_start, split_rows, Geometry};
 use crate::ops::parallel::SharedMut;
 use rayon::prelude::*;
@@ -70,9 +71,16 @@ struct Tap {
     mask: [u16; NV],
 }
 
-/// `y [B, c_out, output] = conv(x, w)` (no bias), fully overwritten.
+/// `y [B, c_out, output] = ep(conv(x, w))` (bias and ReLU of the epilogue
+/// applied in registers before the store), fully overwritten.
 /// Requires `available()` and `g.c_out >= MIN_C_OUT` (checked by the caller).
-pub(super) fn forward_f32(g: &Geometry, x: &[f32], w: &[f32], y: &mut [f32]) {
+pub(super) fn forward_f32(
+    g: &Geometry,
+    x: &[f32],
+    w: &[f32],
+    y: &mut [f32],
+    ep: &Epilogue<'_, f32>,
+) {
     let [kd_n, kh_n, kw_n] = g.kernel;
     let k_vol = kd_n * kh_n * kw_n;
     let (in_plane, out_plane) = (g.in_plane(), g.out_plane());
@@ -98,6 +106,14 @@ pub(super) fn forward_f32(g: &Geometry, x: &[f32], w: &[f32], y: &mut [f32]) {
             }
         }
     }
+
+    // The bias per channel, zero-padded to whole blocks.
+    let bias: Option<Vec<f32>> = ep.bias.map(|b| {
+        let mut padded = vec![0.0f32; blocks * COB];
+        padded[..g.c_out].copy_from_slice(b);
+        padded
+    });
+    let relu = ep.relu;
 
     // Per tap `kw`: valid output columns lo..hi and the (phase-split) input
     // column read by output column 0, `col0 + ow` for ow in lo..hi.
@@ -140,6 +156,7 @@ pub(super) fn forward_f32(g: &Geometry, x: &[f32], w: &[f32], y: &mut [f32]) {
     // elements overlap.
     let y_ptr = unsafe { SharedMut::new(y) };
     let (x_ptr, w_ptr) = (x.as_ptr() as usize, wp.as_ptr() as usize);
+    let bias = bias.as_deref();
     (0..tiles).into_par_iter().for_each_init(
         || Vec::with_capacity(k_vol),
         |taps: &mut Vec<Tap>, tile| {
@@ -205,6 +222,8 @@ pub(super) fn forward_f32(g: &Geometry, x: &[f32], w: &[f32], y: &mut [f32]) {
                         out_plane,
                         co,
                         &store,
+                        bias.map(|b| &b[blk * COB..][..COB]),
+                        relu,
                     );
                 }
             }
@@ -213,7 +232,8 @@ pub(super) fn forward_f32(g: &Geometry, x: &[f32], w: &[f32], y: &mut [f32]) {
 }
 
 /// The register block: `acc[c][v] = Σ_ci Σ_taps w[c, ci, tap] · x[ci, tap, slot v]`,
-/// then masked stores of the first `co` channels.
+/// then the epilogue in registers (`acc + bias[c]`, `max(·, 0)` if `relu`)
+/// and masked stores of the first `co` channels.
 #[allow(clippy::too_many_arguments)]
 #[target_feature(enable = "avx512f")]
 unsafe fn tile_kernel(
@@ -227,6 +247,8 @@ unsafe fn tile_kernel(
     out_plane: usize,
     co: usize,
     store: &[(usize, usize); NV],
+    bias: Option<&[f32]>,
+    relu: bool,
 ) {
     let mut acc = [[_mm512_setzero_ps(); NV]; COB];
     for ci in 0..c_in {
@@ -249,14 +271,23 @@ unsafe fn tile_kernel(
             }
         }
     }
+    let zero = _mm512_setzero_ps();
     for (c, acc_c) in acc.iter().enumerate().take(co) {
+        let bv = bias.map(|b| _mm512_set1_ps(b[c]));
         for v in 0..NV {
             let (off, lanes) = store[v];
             if lanes == 0 {
                 continue;
             }
+            let mut out = acc_c[v];
+            if let Some(bv) = bv {
+                out = _mm512_add_ps(out, bv);
+            }
+            if relu {
+                out = _mm512_max_ps(out, zero);
+            }
             let mask = ((1u32 << lanes) - 1) as u16;
-            _mm512_mask_storeu_ps(y.add(c * out_plane + off), mask, acc_c[v]);
+            _mm512_mask_storeu_ps(y.add(c * out_plane + off), mask, out);
         }
     }
 }

@@ -1,0 +1,264 @@
+//! The buffer pool: large tensor buffers are recycled instead of returned to
+//! the allocator, so a network's second and later passes of one size allocate
+//! (and page-fault) nothing new per layer.
+//!
+//! # Why
+//!
+//! glibc serves every allocation above its mmap threshold (at most 32 MiB) with
+//! a fresh `mmap` and unmaps it on free; a 84 MB activation therefore costs
+//! ~20 k page faults (the kernel zeroes each page) every time a layer makes
+//! one, which measured as much as the arithmetic of a BN + ReLU pass.
+//!
+//! # How
+//!
+//! When the last reference to a [`Tensor`](crate::Tensor) buffer of at least
+//! [`MIN_POOLED_BYTES`] is dropped, its `Vec` goes onto a free list (one per
+//! element type, behind a mutex). [`take`] hands out the smallest free `Vec`
+//! whose capacity fits `n` (at most `n + n/16`, so reuse wastes little), else
+//! allocates. A taken buffer holds stale values: callers that overwrite every
+//! element use [`take`], callers that accumulate use [`zeroed`]; either way
+//! the result does not depend on what the buffer held, so results stay
+//! deterministic.
+//!
+//! Memory: the pool keeps *live + pooled* bytes at most the highest *live*
+//! total seen so far: before a fresh allocation (and when a buffer not made by
+//! the pool becomes a tensor), the oldest free buffers are released until the
+//! sum fits. So the pool never raises the peak footprint above what the same
+//! run's live buffers already reached; it only stops giving memory back
+//! between layers. [`trim`] releases everything (e.g. after a run).
+//!
+//! [`stats`] counts fresh allocations, reuses and adopted buffers (large
+//! `Vec`s built elsewhere that became tensors), for tests and benchmarks.
+
+use crate::element::Element;
+use std::collections::BTreeSet;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::Mutex;
+
+/// Buffers smaller than this are left to the allocator (its bins are fast
+/// there and never page-fault in the steady state).
+pub const MIN_POOLED_BYTES: usize = 64 << 10;
+
+/// Counts since the start of the process (or [`reset_stats`]), over both
+/// element types.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct Stats {
+    /// [`take`] / [`zeroed`] calls served by a new allocation.
+    pub fresh: u64,
+    /// Bytes of those new allocations.
+    pub fresh_bytes: u64,
+    /// Calls served from the free list.
+    pub reused: u64,
+    /// Large buffers that became tensors without coming from the pool
+    /// (`Tensor::from_vec` of a `Vec` built by `collect`, `vec!`, …).
+    pub adopted: u64,
+    /// Bytes of those.
+    pub adopted_bytes: u64,
+    /// Free buffers released to keep live + pooled under the live peak.
+    pub evicted: u64,
+}
+
+static FRESH: AtomicU64 = AtomicU64::new(0);
+static FRESH_BYTES: AtomicU64 = AtomicU64::new(0);
+static REUSED: AtomicU64 = AtomicU64::new(0);
+static ADOPTED: AtomicU64 = AtomicU64::new(0);
+static ADOPTED_BYTES: AtomicU64 = AtomicU64::new(0);
+static EVICTED: AtomicU64 = AtomicU64::new(0);
+
+/// The counters so far.
+pub fn stats() -> Stats {
+    Stats {
+        fresh: FRESH.load(Ordering::Relaxed),
+        fresh_bytes: FRESH_BYTES.load(Ordering::Relaxed),
+        reused: REUSED.load(Ordering::Relaxed),
+        adopted: ADOPTED.load(Ordering::Relaxed),
+        adopted_bytes: ADOPTED_BYTES.load(Ordering::Relaxed),
+        evicted: EVICTED.load(Ordering::Relaxed),
+    }
+}
+
+/// Sets every counter of [`stats`] back to zero.
+pub fn reset_stats() {
+    for c in [
+        &FRESH,
+        &FRESH_BYTES,
+        &REUSED,
+        &ADOPTED,
+        &ADOPTED_BYTES,
+        &EVICTED,
+    ] {
+        c.store(0, Ordering::Relaxed);
+    }
+}
+
+/// Bytes currently held on the free lists (both element types).
+pub fn pooled_bytes() -> usize {
+    f32::pool().lock().pooled + f64::pool().lock().pooled
+}
+
+/// Releases every free buffer to the allocator.
+pub fn trim() {
+    f32::pool().lock().trim_to(0);
+    f64::pool().lock().trim_to(0);
+}
+
+/// A `Vec` of length `n` with unspecified (stale but initialised) contents,
+/// from the free list when one fits. For outputs the caller overwrites
+/// entirely.
+pub fn take<T: Element>(n: usize) -> Vec<T> {
+    if n * size_of::<T>() < MIN_POOLED_BYTES {
+        return vec![T::zero(); n];
+    }
+    let mut v = T::pool().lock().take(n);
+    // within the capacity (no reallocation); only growth writes zeros
+    v.resize(n, T::zero());
+    v
+}
+
+/// A `Vec` of `n` zeros, from the free list when one fits (zeroed here).
+pub fn zeroed<T: Element>(n: usize) -> Vec<T> {
+    let mut v = take(n);
+    v.fill(T::zero());
+    v
+}
+
+/// One element type's free list and byte counts.
+pub struct Pool<T> {
+    state: Mutex<State<T>>,
+}
+
+struct State<T> {
+    /// Free buffers, oldest first.
+    free: Vec<Vec<T>>,
+    /// Bytes of `free`.
+    pooled: usize,
+    /// Bytes of large tensor buffers alive (handed out or adopted).
+    live: usize,
+    /// The highest `live` so far: the bound on `live + pooled`.
+    peak_live: usize,
+    /// Addresses handed out by `take` that have not become tensors yet.
+    outstanding: BTreeSet<usize>,
+}
+
+impl<T> Pool<T> {
+    /// An empty pool (for the per-type statics of [`Element::pool`]).
+    pub const fn new() -> Self {
+        Pool {
+            state: Mutex::new(State {
+                free: Vec::new(),
+                pooled: 0,
+                live: 0,
+                peak_live: 0,
+                outstanding: BTreeSet::new(),
+            }),
+        }
+    }
+}
+
+impl<T> Default for Pool<T> {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+fn bytes_of<T>(v: &Vec<T>) -> usize {
+    v.capacity() * size_of::<T>()
+}
+
+impl<T: Element> Pool<T> {
+    fn lock(&self) -> std::sync::MutexGuard<'_, State<T>> {
+        // a panic while holding the lock cannot leave the lists inconsistent
+        // in a way that matters (they only hold spare buffers)
+        self.state.lock().unwrap_or_else(|e| e.into_inner())
+    }
+
+    /// A tensor buffer was made from `v` (`Tensor::from_vec` and friends).
+    pub(crate) fn adopt(&self, v: &Vec<T>) {
+        let bytes = bytes_of(v);
+        if bytes < MIN_POOLED_BYTES {
+            return;
+        }
+        let mut s = self.lock();
+        if s.outstanding.remove(&(v.as_ptr() as usize)) {
+            return; // counted in `live` by `take`
+        }
+        ADOPTED.fetch_add(1, Ordering::Relaxed);
+        ADOPTED_BYTES.fetch_add(bytes as u64, Ordering::Relaxed);
+        s.live += bytes;
+        s.peak_live = s.peak_live.max(s.live);
+        let bound = s.peak_live.saturating_sub(s.live);
+        s.trim_to(bound);
+    }
+
+    /// The last reference to a tensor buffer is gone: keep its `Vec`.
+    pub(crate) fn give_back(&self, v: Vec<T>) {
+        let bytes = bytes_of(&v);
+        if bytes < MIN_POOLED_BYTES {
+            return;
+        }
+        let mut s = self.lock();
+        s.live = s.live.saturating_sub(bytes);
+        s.pooled += bytes;
+        s.free.push(v);
+    }
+
+    /// A tensor buffer leaves the pool's accounting (`Tensor::into_data`).
+    pub(crate) fn forget(&self, v: &Vec<T>) {
+        let bytes = bytes_of(v);
+        if bytes >= MIN_POOLED_BYTES {
+            let mut s = self.lock();
+            s.live = s.live.saturating_sub(bytes);
+        }
+    }
+}
+
+impl<T: Element> State<T> {
+    fn take(&mut self, n: usize) -> Vec<T> {
+        let fits = |v: &Vec<T>| v.capacity() >= n && v.capacity() <= n + n / 16;
+        let best = (0..self.free.len())
+            .filter(|&i| fits(&self.free[i]))
+            .min_by_key(|&i| self.free[i].capacity());
+        let v = match best {
+            Some(i) => {
+                let v = self.free.remove(i);
+                self.pooled -= bytes_of(&v);
+                REUSED.fetch_add(1, Ordering::Relaxed);
+                v
+            }
+            None => {
+                let bytes = n * size_of::<T>();
+                let peak = self.peak_live.max(self.live + bytes);
+                self.trim_to(peak - self.live - bytes);
+                FRESH.fetch_add(1, Ordering::Relaxed);
+                FRESH_BYTES.fetch_add(bytes as u64, Ordering::Relaxed);
+                // zero pages from the OS: nothing is written here
+                vec![T::zero(); n]
+            }
+        };
+        self.live += bytes_of(&v).max(n * size_of::<T>());
+        self.peak_live = self.peak_live.max(self.live);
+        if v.capacity() > 0 {
+            self.outstanding.insert(v.as_ptr() as usize);
+        }
+        // a `take` whose Vec never became a tensor leaves an entry; bound them
+        if self.outstanding.len() > 4096 {
+            self.outstanding.clear();
+        }
+        v
+    }
+
+    /// Releases the oldest free buffers until at most `bound` bytes are pooled.
+    fn trim_to(&mut self, bound: usize) {
+        let mut k = 0;
+        let mut pooled = self.pooled;
+        while pooled > bound && k < self.free.len() {
+            pooled -= bytes_of(&self.free[k]);
+            k += 1;
+        }
+        if k > 0 {
+            EVICTED.fetch_add(k as u64, Ordering::Relaxed);
+            self.free.drain(..k);
+            self.pooled = pooled;
+        }
+    }
+}
