@@ -262,3 +262,61 @@ impl<T: Element> State<T> {
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const N: usize = MIN_POOLED_BYTES / 8 * 4; // 4× the threshold in f64
+
+    #[test]
+    fn a_returned_buffer_is_reused_and_small_ones_are_not_pooled() {
+        let pool = Pool::<f64>::new();
+        let v = pool.lock().take(N);
+        let ptr = v.as_ptr();
+        pool.adopt(&v); // it becomes a tensor: already counted
+        assert_eq!(pool.lock().live, N * 8);
+        pool.give_back(v);
+        assert_eq!((pool.lock().live, pool.lock().pooled), (0, N * 8));
+        // a slightly smaller request fits (within n/16), a much smaller one does not
+        let again = pool.lock().take(N - N / 32);
+        assert_eq!(again.as_ptr(), ptr);
+        pool.give_back(again);
+        let other = pool.lock().take(N / 2);
+        assert_ne!(other.as_ptr(), ptr);
+        pool.give_back(vec![0.0; 16]);
+        assert_eq!(pool.lock().free.len(), 2, "small buffers go to the allocator");
+    }
+
+    #[test]
+    fn live_plus_pooled_stays_under_the_live_peak() {
+        let pool = Pool::<f64>::new();
+        // peak live: two buffers of N
+        let (a, b) = (pool.lock().take(N), pool.lock().take(N));
+        pool.give_back(a);
+        pool.give_back(b);
+        assert_eq!(pool.lock().pooled, 2 * N * 8);
+        // a request of another size evicts the oldest free buffer first
+        let c = pool.lock().take(2 * N);
+        let s = pool.lock();
+        assert!(s.live + s.pooled <= s.peak_live, "{} + {} > {}", s.live, s.pooled, s.peak_live);
+        assert_eq!(s.free.len(), 0);
+        drop(s);
+        drop(c);
+        // a buffer built elsewhere that becomes a tensor is bounded the same way
+        let pool = Pool::<f64>::new();
+        let a = pool.lock().take(N);
+        pool.give_back(a);
+        pool.adopt(&vec![0.0; 2 * N]);
+        let s = pool.lock();
+        assert!(s.live + s.pooled <= s.peak_live);
+    }
+
+    #[test]
+    fn zeroed_is_zero_even_from_a_dirty_buffer() {
+        let n = 3 * MIN_POOLED_BYTES / 4;
+        drop(crate::Tensor::<f32>::full(&[n], 5.0));
+        assert!(zeroed::<f32>(n).iter().all(|&v| v == 0.0));
+        assert_eq!(take::<f32>(n).len(), n);
+    }
+}

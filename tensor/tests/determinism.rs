@@ -12,8 +12,8 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use tensor::ops::batch_norm::{batch_norm_train, batch_norm_train_backward, BN_EPS};
 use tensor::ops::conv::{
-    conv2d, conv2d_backward, conv3d, conv3d_backward, conv_transpose3d, conv_transpose3d_backward,
-    Conv2dParams, Conv3dParams,
+    conv2d, conv2d_backward, conv2d_fused, conv3d, conv3d_backward, conv3d_fused, conv_transpose3d,
+    conv_transpose3d_backward, conv_transpose3d_fused, Conv2dParams, Conv3dParams, Epilogue,
 };
 use tensor::ops::cost_volume::{cost_volume, cost_volume_backward, Homography};
 use tensor::ops::grid_sample::{grid_sample, grid_sample_backward};
@@ -149,6 +149,35 @@ fn conv_transpose3d_is_deterministic() {
         let gy = random::<f32>(y.shape(), 92, -1.0, 1.0);
         let (dx, dw, db) = conv_transpose3d_backward(&x, &w, &p, &gy).unwrap();
         bits(&[&y, &dx, &dw, &db])
+    });
+}
+
+#[test]
+fn fused_convs_are_deterministic() {
+    // every kernel family with a bias + ReLU epilogue, and the recycled
+    // buffers of the pool in between runs
+    assert_deterministic("fused conv3d / conv_transpose3d / conv2d", || {
+        let x = random::<f32>(&[1, 8, 8, 24, 32], 110, -1.0, 1.0);
+        let w = random::<f32>(&[16, 8, 3, 3, 3], 111, -0.2, 0.2);
+        let w1 = random::<f32>(&[2, 8, 3, 3, 3], 112, -0.2, 0.2);
+        let wt = random::<f32>(&[8, 8, 3, 3, 3], 113, -0.2, 0.2);
+        let b = random::<f32>(&[16], 114, -0.2, 0.2);
+        let ep = |n: usize| Epilogue {
+            bias: Some(&b.data()[..n]),
+            relu: true,
+        };
+        let p = Conv3dParams::uniform(1, 1);
+        let p2 = Conv3dParams::uniform(2, 1);
+        let pt = Conv3dParams::uniform(2, 1).with_output_padding([1; 3]);
+        let y = conv3d_fused(&x, &w, ep(16), &p).unwrap();
+        let y2 = conv3d_fused(&x, &w, ep(16), &p2).unwrap();
+        let y1 = conv3d_fused(&x, &w1, ep(2), &p).unwrap();
+        let yt = conv_transpose3d_fused(&x, &wt, ep(8), &pt).unwrap();
+        let yt1 = conv_transpose3d_fused(&x, &wt, ep(8), &p).unwrap();
+        let x2 = random::<f32>(&[1, 8, 64, 96], 115, -1.0, 1.0);
+        let w2 = random::<f32>(&[16, 8, 3, 3], 116, -0.2, 0.2);
+        let z = conv2d_fused(&x2, &w2, ep(16), &Conv2dParams::uniform(1, 1)).unwrap();
+        bits(&[&y, &y2, &y1, &yt, &yt1, &z])
     });
 }
 

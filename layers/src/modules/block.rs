@@ -129,3 +129,92 @@ impl ConvBnRelu {
         Ok(y)
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::params::Params;
+
+    /// A block with nontrivial BN statistics and affine parameters, and an input.
+    fn block<T: Element>(config: ConvConfig, x_shape: &[usize]) -> (ConvBnRelu, Params<T>, Tensor<T>) {
+        let mut params = Params::new();
+        let mut init = Init::new(3);
+        let b = ConvBnRelu::new(&mut params, &mut init, "b", config).unwrap();
+        let c = config.out_channels;
+        for (name, lo, hi) in [
+            ("b.bn.weight", 0.5, 1.5),
+            ("b.bn.bias", -0.3, 0.3),
+            ("b.bn.running_mean", -0.2, 0.2),
+            ("b.bn.running_var", 0.3, 2.0),
+        ] {
+            let u: Tensor<T> = init.uniform(&[c], 1.0);
+            let v = u.map(|v| T::of(lo + (hi - lo) * (v.as_f64() + 1.0) / 2.0));
+            params.set_tensor(name, v).unwrap();
+        }
+        let x = init.uniform(x_shape, 1.0);
+        (b, params, x)
+    }
+
+    /// `relu(bn(conv(x)))` as three separate ops.
+    fn unfolded<T: Element>(b: &ConvBnRelu, vars: &mut ParamVars<T>, x: &Tensor<T>) -> Tensor<T> {
+        let x = Var::constant(x.clone());
+        let y = b.conv.forward(vars, &x).unwrap();
+        let y = b.bn.forward(vars, &y, Mode::Eval).unwrap();
+        y.relu().unwrap().into_value()
+    }
+
+    fn configs() -> Vec<(ConvConfig, Vec<usize>)> {
+        vec![
+            (ConvConfig::conv2d(3, 8, 3).stride(2).padding(1).bias(false), vec![2, 3, 9, 11]),
+            (ConvConfig::conv2d(4, 2, 5).padding(2), vec![1, 4, 8, 7]),
+            (ConvConfig::conv3d(8, 16, 3).padding(1).bias(false), vec![1, 8, 4, 6, 5]),
+            (ConvConfig::conv3d(4, 8, 3).stride(2).padding(1), vec![1, 4, 5, 6, 7]),
+            (
+                ConvConfig::conv_transpose3d(16, 8, 3).stride(2).padding(1).output_padding(1).bias(false),
+                vec![1, 16, 2, 3, 4],
+            ),
+            (ConvConfig::conv_transpose3d(8, 8, 3).padding(1), vec![1, 8, 3, 4, 5]),
+            (ConvConfig::conv_transpose2d(4, 3, 3).stride(2).padding(1), vec![1, 4, 5, 6]),
+        ]
+    }
+
+    #[test]
+    fn folded_equals_unfolded_in_f64() {
+        for (config, shape) in configs() {
+            let (b, params, x) = block::<f64>(config, &shape);
+            let mut vars = ParamVars::constants(&params);
+            let want = unfolded(&b, &mut vars, &x);
+            let got = b.forward_folded(&vars, &x).unwrap();
+            assert_eq!(got.shape(), want.shape());
+            let scale = want.data().iter().fold(0.0f64, |m, v| m.max(v.abs()));
+            let err = got.data().iter().zip(want.data()).fold(0.0f64, |m, (a, b)| m.max((a - b).abs()));
+            assert!(scale > 0.1, "{config:?}: degenerate output");
+            assert!(err <= 1e-12 * scale, "{config:?}: folded differs by {err:e} (scale {scale})");
+        }
+    }
+
+    #[test]
+    fn folded_equals_unfolded_in_f32_within_rounding() {
+        for (config, shape) in configs() {
+            let (b, params, x) = block::<f32>(config, &shape);
+            let mut vars = ParamVars::constants(&params);
+            let want = unfolded(&b, &mut vars, &x);
+            let got = b.forward_folded(&vars, &x).unwrap();
+            let err = got.data().iter().zip(want.data()).fold(0.0f32, |m, (a, b)| m.max((a - b).abs()));
+            assert!(err <= 2e-6, "{config:?}: folded differs by {err:e}");
+        }
+    }
+
+    #[test]
+    fn eval_forward_folds_only_without_a_tape() {
+        let (config, shape) = configs().swap_remove(2);
+        let (b, params, x) = block::<f32>(config, &shape);
+        let mut vars = ParamVars::constants(&params);
+        let folded = b.forward_folded(&vars, &x).unwrap();
+        let xv = Var::constant(x.clone());
+        let inference = autograd::no_grad(|| b.forward(&mut vars, &xv, Mode::Eval).unwrap());
+        assert_eq!(inference.value(), &folded, "no_grad eval runs the folded conv");
+        let recorded = b.forward(&mut vars, &xv, Mode::Eval).unwrap();
+        assert_eq!(recorded.value(), &unfolded(&b, &mut vars, &x), "recording keeps the three ops");
+    }
+}

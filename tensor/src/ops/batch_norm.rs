@@ -110,7 +110,7 @@ fn channel_sums<T: Element>(
 /// `y[b, c, ·] = x[b, c, ·]·alpha[c] + beta[c]`, parallel over `(b, c)` planes.
 fn affine<T: Element>(x: &[T], alpha: &[T], beta: &[T], spatial: usize) -> Vec<T> {
     let channels = alpha.len();
-    let mut y = vec![T::zero(); x.len()];
+    let mut y = crate::pool::zeroed(x.len());
     if spatial == 0 {
         return y;
     }

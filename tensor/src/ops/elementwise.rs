@@ -29,7 +29,8 @@ where
     T: Element,
     F: Fn([T; N]) -> T + Sync + Send,
 {
-    let mut out = vec![T::zero(); numel(out_shape)];
+    // every chunk is filled below, so a reused buffer needs no zeroing
+    let mut out = crate::pool::take(numel(out_shape));
     if inputs.iter().all(|t| t.shape() == out_shape) {
         fill_chunks(&mut out, 1, |start, chunk| {
             let n = chunk.len();
@@ -308,7 +309,7 @@ fn map_into<T: Element>(dst: &mut [T], src: &[T], f: impl Fn(T) -> T + Sync + Se
 
 /// `y = op(x)` elementwise; same shape. PyTorch: `torch.neg / exp / log / sqrt / relu / abs`.
 pub fn unary<T: Element>(op: UnaryOp, x: &Tensor<T>) -> Tensor<T> {
-    let mut out = vec![T::zero(); x.numel()];
+    let mut out = crate::pool::take(x.numel()); // fully written by map_into
     match op {
         UnaryOp::Neg => map_into(&mut out, x.data(), |v| -v),
         UnaryOp::Exp => map_into(&mut out, x.data(), |v| v.exp()),
@@ -373,7 +374,7 @@ pub fn clamp<T: Element>(x: &Tensor<T>, min: Option<T>, max: Option<T>) -> Resul
     check_bounds("clamp", min, max)?;
     let lo = min.unwrap_or(T::neg_infinity());
     let hi = max.unwrap_or(T::infinity());
-    let mut out = vec![T::zero(); x.numel()];
+    let mut out = crate::pool::take(x.numel()); // fully written by map_into
     map_into(&mut out, x.data(), |v| {
         if v < lo {
             lo
@@ -422,7 +423,7 @@ pub enum ScalarOp {
 /// `y = x ∘ s` elementwise with a scalar `s`; same shape.
 /// PyTorch: `x + s`, `x * s`, `x ** s`.
 pub fn scalar<T: Element>(op: ScalarOp, x: &Tensor<T>, s: T) -> Tensor<T> {
-    let mut out = vec![T::zero(); x.numel()];
+    let mut out = crate::pool::take(x.numel()); // fully written by map_into
     match op {
         ScalarOp::Add => map_into(&mut out, x.data(), |v| v + s),
         ScalarOp::Mul => map_into(&mut out, x.data(), |v| v * s),

@@ -173,7 +173,7 @@ pub fn grid_sample<T: Element>(
         Axis::new(d.w_in, align_corners),
         Axis::new(d.h_in, align_corners),
     );
-    let mut out = vec![T::zero(); d.batch * d.channels * d.out_plane()];
+    let mut out = crate::pool::zeroed(d.batch * d.channels * d.out_plane());
     // SAFETY: a task (one `(b, r)`) takes only row `r` of every channel of
     // image `b`, which no other task asks for.
     let out_ptr = unsafe { SharedMut::new(&mut out) };

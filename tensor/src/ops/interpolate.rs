@@ -45,7 +45,7 @@ fn check_rank4(op: &'static str, shape: &[usize]) -> Result<[usize; 4]> {
 /// `out[2y + a, 2x + b] = in[y, x]`. Errors unless `x` has rank 4.
 pub fn upsample_nearest2x<T: Element>(x: &Tensor<T>) -> Result<Tensor<T>> {
     let [b, c, h, w] = check_rank4("upsample_nearest2x", x.shape())?;
-    let mut out = vec![T::zero(); x.numel() * 4];
+    let mut out = crate::pool::take(x.numel() * 4); // every element written below
     if x.numel() > 0 {
         out.par_chunks_mut(4 * h * w)
             .zip(x.data().par_chunks(h * w))
@@ -165,7 +165,7 @@ pub fn resize_bilinear<T: Element>(
         taps::<T>(h, out_h, align_corners),
         taps::<T>(w, out_w, align_corners),
     );
-    let mut out = vec![T::zero(); b * c * out_h * out_w];
+    let mut out = crate::pool::zeroed(b * c * out_h * out_w);
     if !out.is_empty() {
         out.par_chunks_mut(out_h * out_w)
             .zip(x.data().par_chunks(h * w))

@@ -88,7 +88,7 @@ pub fn concat<T: Element>(xs: &[&Tensor<T>], axis: isize) -> Result<Tensor<T>> {
     let shapes: Vec<&[usize]> = xs.iter().map(|x| x.shape()).collect();
     let (axis, out_shape) = concat_shape("concat", &shapes, axis)?;
     let inner: usize = out_shape[axis + 1..].iter().product();
-    let mut out = vec![T::zero(); numel(&out_shape)];
+    let mut out = crate::pool::zeroed(numel(&out_shape));
     // One output row per outer index: the pieces side by side.
     fill_row_pieces(&mut out, out_shape[axis] * inner, |o, col, dst| {
         // This piece covers columns col..end of the row; copy the overlap of
@@ -172,7 +172,7 @@ pub fn narrow<T: Element>(
     let AxisBlocks { len: n, inner, .. } = AxisBlocks::around(x.shape(), axis, axis);
     let mut out_shape = x.shape().to_vec();
     out_shape[axis] = len;
-    let mut out = vec![T::zero(); numel(&out_shape)];
+    let mut out = crate::pool::zeroed(numel(&out_shape));
     let src = x.data();
     fill_row_pieces(&mut out, len * inner, |o, col, dst| {
         let first = (o * n + start) * inner + col;

@@ -86,7 +86,7 @@ pub fn softmax<T: Element>(x: &Tensor<T>, axis: isize) -> Result<Tensor<T>> {
     let blocks = blocks_for("softmax", x.shape(), axis)?;
     let AxisBlocks { len, inner, .. } = blocks;
     let src = x.data();
-    let mut out = vec![T::zero(); x.numel()];
+    let mut out = crate::pool::zeroed(x.numel());
     if inner == 1 {
         fill_rows(&mut out, len, |row, dst| {
             let xs = &src[row * len..(row + 1) * len];
@@ -164,7 +164,7 @@ pub fn log_softmax<T: Element>(x: &Tensor<T>, axis: isize) -> Result<Tensor<T>> 
     let blocks = blocks_for("log_softmax", x.shape(), axis)?;
     let AxisBlocks { len, inner, .. } = blocks;
     let src = x.data();
-    let mut out = vec![T::zero(); x.numel()];
+    let mut out = crate::pool::zeroed(x.numel());
     if inner == 1 {
         fill_rows(&mut out, len, |row, dst| {
             let xs = &src[row * len..(row + 1) * len];

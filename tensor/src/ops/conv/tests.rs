@@ -343,7 +343,7 @@ fn simd_forward_matches_naive_and_portable() {
         if super::simd::available() {
             let g = conv_geometry("simd", x32.shape(), w32.shape(), &p).unwrap();
             let mut direct = vec![f32::NAN; fast.data().len()];
-            super::simd::forward_f32(&g, x32.data(), w32.data(), &mut direct);
+            super::simd::forward_f32(&g, x32.data(), w32.data(), &mut direct, &Epilogue::none());
             let direct = Tensor::from_vec(fast.shape(), direct).unwrap();
             let expected_nb = naive_conv3d(&x, &w, None, &p).unwrap();
             let name = format!("simd kernel vs f64, {name}");
@@ -423,4 +423,140 @@ fn simd_adjoint_matches_naive_and_portable() {
             cases.len()
         );
     }
+}
+
+/// `max(naive + bias, 0)`: the oracle of a fused convolution.
+fn relu_of<T: Element>(y: Tensor<T>) -> Tensor<T> {
+    y.map(|v| v.max(T::zero()))
+}
+
+/// Fused conv (bias + ReLU epilogue) on every kernel family against the naive
+/// conv followed by ReLU: f64 on the portable path, f32 on the AVX-512 kernel
+/// (8+ output channels), the GEMM path and the 1–2-channel direct kernel.
+#[test]
+fn fused_conv_matches_naive_plus_bias_plus_relu() {
+    // (x shape, c_out, kernel, stride, padding)
+    let cases: [([usize; 5], usize, usize, usize, usize); 6] = [
+        ([1, 4, 4, 9, 13], 8, 3, 1, 1),   // AVX-512 direct (f32), GEMM
+        ([1, 3, 3, 10, 17], 16, 3, 2, 1), // strided, two register blocks
+        ([2, 5, 4, 6, 7], 2, 3, 1, 1),    // 1–2-channel direct kernel
+        ([1, 6, 3, 5, 9], 1, 3, 2, 0),    // direct, strided
+        ([1, 4, 3, 7, 6], 12, 1, 1, 0),   // 1×1: plain GEMM
+        ([1, 2, 2, 4, 5], 5, 2, 1, 1),    // even kernel, c_out 5
+    ];
+    for (i, (shape, c_out, k, s, pad)) in cases.into_iter().enumerate() {
+        let seed = 400 + 10 * i as u64;
+        let p = Conv3dParams::uniform(s, pad);
+        let x = random(&shape, seed, -1.0, 1.0);
+        let w = random(&[c_out, shape[1], k, k, k], seed + 1, -1.0, 1.0);
+        let b = random(&[c_out], seed + 2, -1.0, 1.0);
+        let want = relu_of(naive_conv3d(&x, &w, Some(&b), &p).unwrap());
+        assert!(want.data().iter().any(|&v| v == 0.0) && want.data().iter().any(|&v| v > 0.0));
+        for relu in [false, true] {
+            let ep = Epilogue { bias: Some(b.data()), relu };
+            let want = if relu { want.clone() } else { naive_conv3d(&x, &w, Some(&b), &p).unwrap() };
+            for imp in [ConvImpl::Auto, ConvImpl::Portable] {
+                let got = conv3d_fused_with(&x, &w, ep, &p, imp).unwrap();
+                assert_close(&format!("case {i} relu {relu} {imp:?} f64"), &got, &want, 1e-12);
+                let (x32, w32, b32) = (x.cast::<f32>(), w.cast::<f32>(), b.cast::<f32>());
+                let ep32 = Epilogue { bias: Some(b32.data()), relu };
+                let got = conv3d_fused_with(&x32, &w32, ep32, &p, imp).unwrap();
+                assert_close(&format!("case {i} relu {relu} {imp:?} f32"), &got.cast(), &want, 1e-5);
+            }
+        }
+        // relu without a bias
+        let ep = Epilogue { bias: None, relu: true };
+        let got = conv3d_fused(&x, &w, ep, &p).unwrap();
+        assert_close("relu only", &got, &relu_of(naive_conv3d(&x, &w, None, &p).unwrap()), 1e-12);
+    }
+    // 2-D, both kernel families
+    let x = random(&[1, 3, 11, 14], 500, -1.0, 1.0);
+    let w = random(&[8, 3, 3, 3], 501, -1.0, 1.0);
+    let b = random(&[8], 502, -1.0, 1.0);
+    let p = Conv2dParams::uniform(2, 1);
+    let want = relu_of(naive_conv2d(&x, &w, Some(&b), &p).unwrap());
+    let ep = Epilogue { bias: Some(b.data()), relu: true };
+    assert_close("conv2d fused", &conv2d_fused(&x, &w, ep, &p).unwrap(), &want, 1e-12);
+    let (x32, w32, b32) = (x.cast::<f32>(), w.cast::<f32>(), b.cast::<f32>());
+    let ep32 = Epilogue { bias: Some(b32.data()), relu: true };
+    for imp in [ConvImpl::Auto, ConvImpl::Portable] {
+        let got = conv2d_fused_with(&x32, &w32, ep32, &p, imp).unwrap();
+        assert_close("conv2d fused f32", &got.cast(), &want, 1e-5);
+    }
+}
+
+/// Fused transposed convs (stride 2 on the col2im path, stride 1 on the
+/// AVX-512 adjoint kernel, 1–2 output channels on the direct scatter).
+#[test]
+fn fused_conv_transpose_matches_naive_plus_bias_plus_relu() {
+    // (x shape, c_out, stride, padding, output_padding)
+    let cases: [([usize; 5], usize, usize, usize, usize); 4] = [
+        ([1, 16, 2, 3, 4], 8, 2, 1, 1),
+        ([1, 4, 3, 4, 5], 8, 1, 1, 0),
+        ([2, 8, 3, 4, 5], 2, 1, 1, 0),
+        ([1, 3, 2, 3, 3], 1, 2, 1, 1),
+    ];
+    for (i, (shape, c_out, s, pad, op)) in cases.into_iter().enumerate() {
+        let seed = 600 + 10 * i as u64;
+        let p = Conv3dParams::uniform(s, pad).with_output_padding([op; 3]);
+        let x = random(&shape, seed, -1.0, 1.0);
+        let w = random(&[shape[1], c_out, 3, 3, 3], seed + 1, -1.0, 1.0);
+        let b = random(&[c_out], seed + 2, -1.0, 1.0);
+        let want = relu_of(naive_conv_transpose3d(&x, &w, Some(&b), &p).unwrap());
+        assert!(want.data().iter().any(|&v| v == 0.0) && want.data().iter().any(|&v| v > 0.0));
+        let ep = Epilogue { bias: Some(b.data()), relu: true };
+        for imp in [ConvImpl::Auto, ConvImpl::Portable] {
+            let got = conv_transpose3d_fused_with(&x, &w, ep, &p, imp).unwrap();
+            assert_close(&format!("transposed case {i} {imp:?} f64"), &got, &want, 1e-12);
+            let (x32, w32, b32) = (x.cast::<f32>(), w.cast::<f32>(), b.cast::<f32>());
+            let ep32 = Epilogue { bias: Some(b32.data()), relu: true };
+            let got = conv_transpose3d_fused_with(&x32, &w32, ep32, &p, imp).unwrap();
+            assert_close(&format!("transposed case {i} {imp:?} f32"), &got.cast(), &want, 1e-5);
+        }
+    }
+    let x = random(&[1, 4, 5, 6], 700, -1.0, 1.0);
+    let w = random(&[4, 3, 3, 3], 701, -1.0, 1.0);
+    let b = random(&[3], 702, -1.0, 1.0);
+    let p = Conv2dParams::uniform(2, 1).with_output_padding([1; 2]);
+    let want = relu_of(naive_conv_transpose2d(&x, &w, Some(&b), &p).unwrap());
+    let ep = Epilogue { bias: Some(b.data()), relu: true };
+    assert_close("transposed 2-D", &conv_transpose2d_fused(&x, &w, ep, &p).unwrap(), &want, 1e-12);
+}
+
+#[test]
+fn fused_conv_rejects_a_bias_of_the_wrong_length() {
+    let x = random(&[1, 2, 4, 4, 4], 800, -1.0, 1.0);
+    let w = random(&[3, 2, 3, 3, 3], 801, -1.0, 1.0);
+    let b = [0.5f64; 2];
+    let ep = Epilogue { bias: Some(&b[..]), relu: true };
+    let err = conv3d_fused(&x, &w, ep, &Conv3dParams::uniform(1, 1)).unwrap_err().to_string();
+    assert!(err.contains("bias"), "{err}");
+    let wt = random(&[2, 3, 3, 3, 3], 802, -1.0, 1.0);
+    let b = [0.5f64; 2];
+    let ep = Epilogue { bias: Some(&b[..]), relu: false };
+    assert!(conv_transpose3d_fused(&x, &wt, ep, &Conv3dParams::uniform(1, 1)).is_err());
+}
+
+/// Buffers from the pool hold stale values: a conv into a recycled buffer
+/// must equal the same conv into a fresh one, bit for bit.
+#[test]
+fn conv_output_does_not_depend_on_a_recycled_buffer() {
+    let x = random(&[1, 8, 8, 24, 32], 900, -1.0, 1.0).cast::<f32>();
+    let w = random(&[8, 8, 3, 3, 3], 901, -0.3, 0.3).cast::<f32>();
+    let wt = random(&[8, 8, 3, 3, 3], 902, -0.3, 0.3).cast::<f32>();
+    let p = Conv3dParams::uniform(1, 1);
+    let pt = Conv3dParams::uniform(2, 1).with_output_padding([1; 3]);
+    let first = conv3d(&x, &w, None, &p).unwrap();
+    let first_t = conv_transpose3d(&x, &wt, None, &pt).unwrap();
+    // fill buffers of both sizes with garbage and return them to the pool
+    drop(Tensor::<f32>::full(first.shape(), f32::NAN));
+    drop(Tensor::<f32>::full(first_t.shape(), 7.0));
+    for imp in [ConvImpl::Auto, ConvImpl::Portable] {
+        let again = conv3d_with(&x, &w, None, &p, imp).unwrap();
+        let again_ref = conv3d_with(&x, &w, None, &p, imp).unwrap();
+        assert_eq!(again, again_ref);
+        assert!(again.all_finite());
+    }
+    assert_eq!(conv3d(&x, &w, None, &p).unwrap(), first);
+    assert_eq!(conv_transpose3d(&x, &wt, None, &pt).unwrap(), first_t);
 }

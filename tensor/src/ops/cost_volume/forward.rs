@@ -34,7 +34,7 @@ pub fn cost_volume<T: Element>(
         hypotheses,
         weight,
     )?;
-    let mut out = vec![T::zero(); d.batch * d.depth * d.plane()];
+    let mut out = crate::pool::zeroed(d.batch * d.depth * d.plane());
     if d.channels > 0 && d.depth > 0 {
         let rows = rows_per_tile(d.height);
         let tiles = d.height.div_ceil(rows);
