@@ -277,22 +277,30 @@ mod tests {
         pool.adopt(&v); // it becomes a tensor: already counted
         assert_eq!(pool.lock().live, N * 8);
         pool.give_back(v);
-        assert_eq!((pool.lock().live, pool.lock().pooled), (0, N * 8));
+        let (live, pooled) = {
+            let s = pool.lock();
+            (s.live, s.pooled)
+        };
+        assert_eq!((live, pooled), (0, N * 8));
         // a slightly smaller request fits (within n/16), a much smaller one does not
         let again = pool.lock().take(N - N / 32);
         assert_eq!(again.as_ptr(), ptr);
         pool.give_back(again);
+        // no fit: fresh, and the free one is released (live + pooled ≤ peak)
         let other = pool.lock().take(N / 2);
         assert_ne!(other.as_ptr(), ptr);
+        assert_eq!(pool.lock().free.len(), 0);
+        pool.give_back(other);
         pool.give_back(vec![0.0; 16]);
-        assert_eq!(pool.lock().free.len(), 2, "small buffers go to the allocator");
+        assert_eq!(pool.lock().free.len(), 1, "small buffers go to the allocator");
     }
 
     #[test]
     fn live_plus_pooled_stays_under_the_live_peak() {
         let pool = Pool::<f64>::new();
         // peak live: two buffers of N
-        let (a, b) = (pool.lock().take(N), pool.lock().take(N));
+        let a = pool.lock().take(N);
+        let b = pool.lock().take(N);
         pool.give_back(a);
         pool.give_back(b);
         assert_eq!(pool.lock().pooled, 2 * N * 8);

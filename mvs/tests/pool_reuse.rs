@@ -1,0 +1,32 @@
+//! Inference without waste: in eval mode the second forward pass of one size
+//! takes every large buffer from the tensor pool (no fresh allocation, no
+//! page faults per layer) and gives the same bits as the first, whose
+//! buffers it recycles. One test in its own binary: the pool's counters are
+//! process-wide.
+
+mod model_support;
+
+use model_support::Case;
+use mvs::model::{LamvsConfig, LamvsNet, Mode};
+
+#[test]
+fn second_eval_forward_allocates_no_large_buffer_and_repeats_the_first_bitwise() {
+    let case = Case::open("s0_64x96_v5");
+    let mut net =
+        LamvsNet::<f32>::from_safetensors(case.path("weights.safetensors"), LamvsConfig::default())
+            .unwrap();
+    let inputs = case.inputs();
+    let mut run = || {
+        let out = net.forward(&inputs, Mode::Eval).unwrap();
+        let last = out.last();
+        (last.depth.data().to_vec(), last.confidence.data().to_vec())
+    };
+    let first = run();
+    tensor::pool::reset_stats();
+    let second = run();
+    let stats = tensor::pool::stats();
+    eprintln!("second pass: {stats:?}");
+    assert!(stats.reused > 20, "the pass reuses buffers: {stats:?}");
+    assert_eq!(stats.fresh, 0, "fresh allocations ≥ 64 KiB in the steady state: {stats:?}");
+    assert_eq!(first, second, "recycled buffers changed the result");
+}
