@@ -20,12 +20,12 @@
 //! the result does not depend on what the buffer held, so results stay
 //! deterministic.
 //!
-//! Memory: the pool keeps *live + pooled* bytes at most the highest *live*
-//! total seen so far: before a fresh allocation (and when a buffer not made by
-//! the pool becomes a tensor), the oldest free buffers are released until the
-//! sum fits. So the pool never raises the peak footprint above what the same
-//! run's live buffers already reached; it only stops giving memory back
-//! between layers. [`trim`] releases everything (e.g. after a run).
+//! Memory: the pool holds at most as many bytes as the highest *live* total
+//! seen so far: whenever that is exceeded (a buffer returned, a fresh
+//! allocation, a buffer not made by the pool becoming a tensor), the oldest
+//! free buffers are released until it fits. (A tighter bound, live + pooled ≤ the live peak, evicted buffers a
+//! later layer needed and kept a third of the allocations fresh on the
+//! model's second pass.) [`trim`] releases everything (e.g. after a run).
 //!
 //! [`stats`] counts fresh allocations, reuses and adopted buffers (large
 //! `Vec`s built elsewhere that became tensors), for tests and benchmarks.
@@ -134,7 +134,7 @@ struct State<T> {
     pooled: usize,
     /// Bytes of large tensor buffers alive (handed out or adopted).
     live: usize,
-    /// The highest `live` so far: the bound on `live + pooled`.
+    /// The highest `live` so far: the bound on `pooled`.
     peak_live: usize,
     /// Addresses handed out by `take` that have not become tensors yet.
     outstanding: BTreeSet<usize>,
@@ -186,7 +186,7 @@ impl<T: Element> Pool<T> {
         ADOPTED_BYTES.fetch_add(bytes as u64, Ordering::Relaxed);
         s.live += bytes;
         s.peak_live = s.peak_live.max(s.live);
-        let bound = s.peak_live.saturating_sub(s.live);
+        let bound = s.peak_live;
         s.trim_to(bound);
     }
 
@@ -200,6 +200,8 @@ impl<T: Element> Pool<T> {
         s.live = s.live.saturating_sub(bytes);
         s.pooled += bytes;
         s.free.push(v);
+        let bound = s.peak_live;
+        s.trim_to(bound);
     }
 
     /// A tensor buffer leaves the pool's accounting (`Tensor::into_data`).
@@ -228,7 +230,7 @@ impl<T: Element> State<T> {
             None => {
                 let bytes = n * size_of::<T>();
                 let peak = self.peak_live.max(self.live + bytes);
-                self.trim_to(peak - self.live - bytes);
+                self.trim_to(peak);
                 FRESH.fetch_add(1, Ordering::Relaxed);
                 FRESH_BYTES.fetch_add(bytes as u64, Ordering::Relaxed);
                 // zero pages from the OS: nothing is written here
@@ -289,14 +291,15 @@ mod tests {
         // no fit: fresh, and the free one is released (live + pooled ≤ peak)
         let other = pool.lock().take(N / 2);
         assert_ne!(other.as_ptr(), ptr);
-        assert_eq!(pool.lock().free.len(), 0);
+        assert_eq!(pool.lock().free.len(), 1);
+        // returning it exceeds the live peak: the oldest free buffer goes
         pool.give_back(other);
         pool.give_back(vec![0.0; 16]);
         assert_eq!(pool.lock().free.len(), 1, "small buffers go to the allocator");
     }
 
     #[test]
-    fn live_plus_pooled_stays_under_the_live_peak() {
+    fn pooled_stays_under_the_live_peak() {
         let pool = Pool::<f64>::new();
         // peak live: two buffers of N
         let a = pool.lock().take(N);
@@ -304,20 +307,20 @@ mod tests {
         pool.give_back(a);
         pool.give_back(b);
         assert_eq!(pool.lock().pooled, 2 * N * 8);
-        // a request of another size evicts the oldest free buffer first
+        // another size is fresh; returning it releases the oldest free buffers
         let c = pool.lock().take(2 * N);
+        pool.give_back(c);
         let s = pool.lock();
-        assert!(s.live + s.pooled <= s.peak_live, "{} + {} > {}", s.live, s.pooled, s.peak_live);
-        assert_eq!(s.free.len(), 0);
+        assert!(s.pooled <= s.peak_live, "{} > {}", s.pooled, s.peak_live);
+        assert_eq!(s.free.len(), 1);
         drop(s);
-        drop(c);
         // a buffer built elsewhere that becomes a tensor is bounded the same way
         let pool = Pool::<f64>::new();
         let a = pool.lock().take(N);
         pool.give_back(a);
         pool.adopt(&vec![0.0; 2 * N]);
         let s = pool.lock();
-        assert!(s.live + s.pooled <= s.peak_live);
+        assert!(s.pooled <= s.peak_live);
     }
 
     #[test]
