@@ -295,7 +295,11 @@ mod tests {
         // returning it exceeds the live peak: the oldest free buffer goes
         pool.give_back(other);
         pool.give_back(vec![0.0; 16]);
-        assert_eq!(pool.lock().free.len(), 1, "small buffers go to the allocator");
+        assert_eq!(
+            pool.lock().free.len(),
+            1,
+            "small buffers go to the allocator"
+        );
     }
 
     #[test]

@@ -230,7 +230,9 @@ impl<T: Element> Tensor<T> {
     pub fn cast<U: Element>(&self) -> Tensor<U> {
         Tensor {
             shape: self.shape.clone(),
-            data: Arc::new(Buffer::new(self.data.iter().map(|v| U::of(v.as_f64())).collect())),
+            data: Arc::new(Buffer::new(
+                self.data.iter().map(|v| U::of(v.as_f64())).collect(),
+            )),
         }
     }
 

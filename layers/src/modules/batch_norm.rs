@@ -121,7 +121,13 @@ impl BatchNorm {
     /// (what `ConvBnRelu` folds into its convolution).
     pub fn eval_affine<T: Element>(&self, vars: &ParamVars<T>) -> Result<(Vec<f64>, Vec<f64>)> {
         let data = |id| -> Result<Vec<f64>> {
-            Ok(vars.get(id)?.value().data().iter().map(|v| v.as_f64()).collect())
+            Ok(vars
+                .get(id)?
+                .value()
+                .data()
+                .iter()
+                .map(|v| v.as_f64())
+                .collect())
         };
         let (gamma, beta) = (data(self.weight)?, data(self.bias)?);
         let (mean, var) = (data(self.running_mean)?, data(self.running_var)?);

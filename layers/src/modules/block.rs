@@ -82,7 +82,11 @@ impl ConvBnRelu {
     /// `T`'s rounding (tests: ~1e-12 relative in f64). The weights are folded
     /// per call: they are at most 64·64·27 values, negligible beside the
     /// convolution, and always match the current parameters.
-    pub fn forward_folded<T: Element>(&self, vars: &ParamVars<T>, x: &Tensor<T>) -> Result<Tensor<T>> {
+    pub fn forward_folded<T: Element>(
+        &self,
+        vars: &ParamVars<T>,
+        x: &Tensor<T>,
+    ) -> Result<Tensor<T>> {
         let (scale, shift) = self.bn.eval_affine(vars)?;
         let c = *self.conv.config();
         let weight = vars.get(self.conv.weight())?.value();
@@ -97,7 +101,11 @@ impl ConvBnRelu {
             .enumerate()
             .map(|(f, &w)| {
                 let row = f / k_vol;
-                let o = if c.is_transposed() { row % middle } else { row / middle };
+                let o = if c.is_transposed() {
+                    row % middle
+                } else {
+                    row / middle
+                };
                 T::of(w.as_f64() * scale[o])
             })
             .collect();
@@ -115,8 +123,12 @@ impl ConvBnRelu {
         };
         let (s, p) = (c.stride, c.padding);
         let y = match c.kind {
-            ConvKind::Conv2d => kernels::conv2d_fused(x, &folded, ep, &Conv2dParams::uniform(s, p))?,
-            ConvKind::Conv3d => kernels::conv3d_fused(x, &folded, ep, &Conv3dParams::uniform(s, p))?,
+            ConvKind::Conv2d => {
+                kernels::conv2d_fused(x, &folded, ep, &Conv2dParams::uniform(s, p))?
+            }
+            ConvKind::Conv3d => {
+                kernels::conv3d_fused(x, &folded, ep, &Conv3dParams::uniform(s, p))?
+            }
             ConvKind::ConvTranspose2d => {
                 let params = Conv2dParams::uniform(s, p).with_output_padding([c.output_padding; 2]);
                 kernels::conv_transpose2d_fused(x, &folded, ep, &params)?
@@ -136,7 +148,10 @@ mod tests {
     use crate::params::Params;
 
     /// A block with nontrivial BN statistics and affine parameters, and an input.
-    fn block<T: Element>(config: ConvConfig, x_shape: &[usize]) -> (ConvBnRelu, Params<T>, Tensor<T>) {
+    fn block<T: Element>(
+        config: ConvConfig,
+        x_shape: &[usize],
+    ) -> (ConvBnRelu, Params<T>, Tensor<T>) {
         let mut params = Params::new();
         let mut init = Init::new(3);
         let b = ConvBnRelu::new(&mut params, &mut init, "b", config).unwrap();
@@ -165,16 +180,35 @@ mod tests {
 
     fn configs() -> Vec<(ConvConfig, Vec<usize>)> {
         vec![
-            (ConvConfig::conv2d(3, 8, 3).stride(2).padding(1).bias(false), vec![2, 3, 9, 11]),
-            (ConvConfig::conv2d(4, 2, 5).padding(2), vec![1, 4, 8, 7]),
-            (ConvConfig::conv3d(8, 16, 3).padding(1).bias(false), vec![1, 8, 4, 6, 5]),
-            (ConvConfig::conv3d(4, 8, 3).stride(2).padding(1), vec![1, 4, 5, 6, 7]),
             (
-                ConvConfig::conv_transpose3d(16, 8, 3).stride(2).padding(1).output_padding(1).bias(false),
+                ConvConfig::conv2d(3, 8, 3).stride(2).padding(1).bias(false),
+                vec![2, 3, 9, 11],
+            ),
+            (ConvConfig::conv2d(4, 2, 5).padding(2), vec![1, 4, 8, 7]),
+            (
+                ConvConfig::conv3d(8, 16, 3).padding(1).bias(false),
+                vec![1, 8, 4, 6, 5],
+            ),
+            (
+                ConvConfig::conv3d(4, 8, 3).stride(2).padding(1),
+                vec![1, 4, 5, 6, 7],
+            ),
+            (
+                ConvConfig::conv_transpose3d(16, 8, 3)
+                    .stride(2)
+                    .padding(1)
+                    .output_padding(1)
+                    .bias(false),
                 vec![1, 16, 2, 3, 4],
             ),
-            (ConvConfig::conv_transpose3d(8, 8, 3).padding(1), vec![1, 8, 3, 4, 5]),
-            (ConvConfig::conv_transpose2d(4, 3, 3).stride(2).padding(1), vec![1, 4, 5, 6]),
+            (
+                ConvConfig::conv_transpose3d(8, 8, 3).padding(1),
+                vec![1, 8, 3, 4, 5],
+            ),
+            (
+                ConvConfig::conv_transpose2d(4, 3, 3).stride(2).padding(1),
+                vec![1, 4, 5, 6],
+            ),
         ]
     }
 
@@ -187,9 +221,16 @@ mod tests {
             let got = b.forward_folded(&vars, &x).unwrap();
             assert_eq!(got.shape(), want.shape());
             let scale = want.data().iter().fold(0.0f64, |m, v| m.max(v.abs()));
-            let err = got.data().iter().zip(want.data()).fold(0.0f64, |m, (a, b)| m.max((a - b).abs()));
+            let err = got
+                .data()
+                .iter()
+                .zip(want.data())
+                .fold(0.0f64, |m, (a, b)| m.max((a - b).abs()));
             assert!(scale > 0.1, "{config:?}: degenerate output");
-            assert!(err <= 1e-12 * scale, "{config:?}: folded differs by {err:e} (scale {scale})");
+            assert!(
+                err <= 1e-12 * scale,
+                "{config:?}: folded differs by {err:e} (scale {scale})"
+            );
         }
     }
 
@@ -200,7 +241,11 @@ mod tests {
             let mut vars = ParamVars::constants(&params);
             let want = unfolded(&b, &mut vars, &x);
             let got = b.forward_folded(&vars, &x).unwrap();
-            let err = got.data().iter().zip(want.data()).fold(0.0f32, |m, (a, b)| m.max((a - b).abs()));
+            let err = got
+                .data()
+                .iter()
+                .zip(want.data())
+                .fold(0.0f32, |m, (a, b)| m.max((a - b).abs()));
             assert!(err <= 2e-6, "{config:?}: folded differs by {err:e}");
         }
     }
@@ -213,8 +258,16 @@ mod tests {
         let folded = b.forward_folded(&vars, &x).unwrap();
         let xv = Var::constant(x.clone());
         let inference = autograd::no_grad(|| b.forward(&mut vars, &xv, Mode::Eval).unwrap());
-        assert_eq!(inference.value(), &folded, "no_grad eval runs the folded conv");
+        assert_eq!(
+            inference.value(),
+            &folded,
+            "no_grad eval runs the folded conv"
+        );
         let recorded = b.forward(&mut vars, &xv, Mode::Eval).unwrap();
-        assert_eq!(recorded.value(), &unfolded(&b, &mut vars, &x), "recording keeps the three ops");
+        assert_eq!(
+            recorded.value(),
+            &unfolded(&b, &mut vars, &x),
+            "recording keeps the three ops"
+        );
     }
 }

@@ -453,21 +453,49 @@ fn fused_conv_matches_naive_plus_bias_plus_relu() {
         let want = relu_of(naive_conv3d(&x, &w, Some(&b), &p).unwrap());
         assert!(want.data().iter().any(|&v| v == 0.0) && want.data().iter().any(|&v| v > 0.0));
         for relu in [false, true] {
-            let ep = Epilogue { bias: Some(b.data()), relu };
-            let want = if relu { want.clone() } else { naive_conv3d(&x, &w, Some(&b), &p).unwrap() };
+            let ep = Epilogue {
+                bias: Some(b.data()),
+                relu,
+            };
+            let want = if relu {
+                want.clone()
+            } else {
+                naive_conv3d(&x, &w, Some(&b), &p).unwrap()
+            };
             for imp in [ConvImpl::Auto, ConvImpl::Portable] {
                 let got = conv3d_fused_with(&x, &w, ep, &p, imp).unwrap();
-                assert_close(&format!("case {i} relu {relu} {imp:?} f64"), &got, &want, 1e-12);
+                assert_close(
+                    &format!("case {i} relu {relu} {imp:?} f64"),
+                    &got,
+                    &want,
+                    1e-12,
+                );
                 let (x32, w32, b32) = (x.cast::<f32>(), w.cast::<f32>(), b.cast::<f32>());
-                let ep32 = Epilogue { bias: Some(b32.data()), relu };
+                let ep32 = Epilogue {
+                    bias: Some(b32.data()),
+                    relu,
+                };
                 let got = conv3d_fused_with(&x32, &w32, ep32, &p, imp).unwrap();
-                assert_close(&format!("case {i} relu {relu} {imp:?} f32"), &got.cast(), &want, 1e-5);
+                assert_close(
+                    &format!("case {i} relu {relu} {imp:?} f32"),
+                    &got.cast(),
+                    &want,
+                    1e-5,
+                );
             }
         }
         // relu without a bias
-        let ep = Epilogue { bias: None, relu: true };
+        let ep = Epilogue {
+            bias: None,
+            relu: true,
+        };
         let got = conv3d_fused(&x, &w, ep, &p).unwrap();
-        assert_close("relu only", &got, &relu_of(naive_conv3d(&x, &w, None, &p).unwrap()), 1e-12);
+        assert_close(
+            "relu only",
+            &got,
+            &relu_of(naive_conv3d(&x, &w, None, &p).unwrap()),
+            1e-12,
+        );
     }
     // 2-D, both kernel families
     let x = random(&[1, 3, 11, 14], 500, -1.0, 1.0);
@@ -475,10 +503,21 @@ fn fused_conv_matches_naive_plus_bias_plus_relu() {
     let b = random(&[8], 502, -1.0, 1.0);
     let p = Conv2dParams::uniform(2, 1);
     let want = relu_of(naive_conv2d(&x, &w, Some(&b), &p).unwrap());
-    let ep = Epilogue { bias: Some(b.data()), relu: true };
-    assert_close("conv2d fused", &conv2d_fused(&x, &w, ep, &p).unwrap(), &want, 1e-12);
+    let ep = Epilogue {
+        bias: Some(b.data()),
+        relu: true,
+    };
+    assert_close(
+        "conv2d fused",
+        &conv2d_fused(&x, &w, ep, &p).unwrap(),
+        &want,
+        1e-12,
+    );
     let (x32, w32, b32) = (x.cast::<f32>(), w.cast::<f32>(), b.cast::<f32>());
-    let ep32 = Epilogue { bias: Some(b32.data()), relu: true };
+    let ep32 = Epilogue {
+        bias: Some(b32.data()),
+        relu: true,
+    };
     for imp in [ConvImpl::Auto, ConvImpl::Portable] {
         let got = conv2d_fused_with(&x32, &w32, ep32, &p, imp).unwrap();
         assert_close("conv2d fused f32", &got.cast(), &want, 1e-5);
@@ -504,14 +543,30 @@ fn fused_conv_transpose_matches_naive_plus_bias_plus_relu() {
         let b = random(&[c_out], seed + 2, -1.0, 1.0);
         let want = relu_of(naive_conv_transpose3d(&x, &w, Some(&b), &p).unwrap());
         assert!(want.data().iter().any(|&v| v == 0.0) && want.data().iter().any(|&v| v > 0.0));
-        let ep = Epilogue { bias: Some(b.data()), relu: true };
+        let ep = Epilogue {
+            bias: Some(b.data()),
+            relu: true,
+        };
         for imp in [ConvImpl::Auto, ConvImpl::Portable] {
             let got = conv_transpose3d_fused_with(&x, &w, ep, &p, imp).unwrap();
-            assert_close(&format!("transposed case {i} {imp:?} f64"), &got, &want, 1e-12);
+            assert_close(
+                &format!("transposed case {i} {imp:?} f64"),
+                &got,
+                &want,
+                1e-12,
+            );
             let (x32, w32, b32) = (x.cast::<f32>(), w.cast::<f32>(), b.cast::<f32>());
-            let ep32 = Epilogue { bias: Some(b32.data()), relu: true };
+            let ep32 = Epilogue {
+                bias: Some(b32.data()),
+                relu: true,
+            };
             let got = conv_transpose3d_fused_with(&x32, &w32, ep32, &p, imp).unwrap();
-            assert_close(&format!("transposed case {i} {imp:?} f32"), &got.cast(), &want, 1e-5);
+            assert_close(
+                &format!("transposed case {i} {imp:?} f32"),
+                &got.cast(),
+                &want,
+                1e-5,
+            );
         }
     }
     let x = random(&[1, 4, 5, 6], 700, -1.0, 1.0);
@@ -519,8 +574,16 @@ fn fused_conv_transpose_matches_naive_plus_bias_plus_relu() {
     let b = random(&[3], 702, -1.0, 1.0);
     let p = Conv2dParams::uniform(2, 1).with_output_padding([1; 2]);
     let want = relu_of(naive_conv_transpose2d(&x, &w, Some(&b), &p).unwrap());
-    let ep = Epilogue { bias: Some(b.data()), relu: true };
-    assert_close("transposed 2-D", &conv_transpose2d_fused(&x, &w, ep, &p).unwrap(), &want, 1e-12);
+    let ep = Epilogue {
+        bias: Some(b.data()),
+        relu: true,
+    };
+    assert_close(
+        "transposed 2-D",
+        &conv_transpose2d_fused(&x, &w, ep, &p).unwrap(),
+        &want,
+        1e-12,
+    );
 }
 
 #[test]
@@ -528,12 +591,20 @@ fn fused_conv_rejects_a_bias_of_the_wrong_length() {
     let x = random(&[1, 2, 4, 4, 4], 800, -1.0, 1.0);
     let w = random(&[3, 2, 3, 3, 3], 801, -1.0, 1.0);
     let b = [0.5f64; 2];
-    let ep = Epilogue { bias: Some(&b[..]), relu: true };
-    let err = conv3d_fused(&x, &w, ep, &Conv3dParams::uniform(1, 1)).unwrap_err().to_string();
+    let ep = Epilogue {
+        bias: Some(&b[..]),
+        relu: true,
+    };
+    let err = conv3d_fused(&x, &w, ep, &Conv3dParams::uniform(1, 1))
+        .unwrap_err()
+        .to_string();
     assert!(err.contains("bias"), "{err}");
     let wt = random(&[2, 3, 3, 3, 3], 802, -1.0, 1.0);
     let b = [0.5f64; 2];
-    let ep = Epilogue { bias: Some(&b[..]), relu: false };
+    let ep = Epilogue {
+        bias: Some(&b[..]),
+        relu: false,
+    };
     assert!(conv_transpose3d_fused(&x, &wt, ep, &Conv3dParams::uniform(1, 1)).is_err());
 }
 
