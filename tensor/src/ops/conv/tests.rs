@@ -451,7 +451,7 @@ fn fused_conv_matches_naive_plus_bias_plus_relu() {
         let w = random(&[c_out, shape[1], k, k, k], seed + 1, -1.0, 1.0);
         let b = random(&[c_out], seed + 2, -1.0, 1.0);
         let want = relu_of(naive_conv3d(&x, &w, Some(&b), &p).unwrap());
-        assert!(want.data().iter().any(|&v| v == 0.0) && want.data().iter().any(|&v| v > 0.0));
+        assert!(want.data().contains(&0.0) && want.data().iter().any(|&v| v > 0.0));
         for relu in [false, true] {
             let ep = Epilogue {
                 bias: Some(b.data()),
@@ -542,7 +542,7 @@ fn fused_conv_transpose_matches_naive_plus_bias_plus_relu() {
         let w = random(&[shape[1], c_out, 3, 3, 3], seed + 1, -1.0, 1.0);
         let b = random(&[c_out], seed + 2, -1.0, 1.0);
         let want = relu_of(naive_conv_transpose3d(&x, &w, Some(&b), &p).unwrap());
-        assert!(want.data().iter().any(|&v| v == 0.0) && want.data().iter().any(|&v| v > 0.0));
+        assert!(want.data().contains(&0.0) && want.data().iter().any(|&v| v > 0.0));
         let ep = Epilogue {
             bias: Some(b.data()),
             relu: true,
