@@ -52,6 +52,8 @@ pub(super) unsafe fn tile_kernel(
     out_plane: usize,
     co: usize,
     store: &[(usize, usize); NV],
+    bias: Option<&[f32]>,
+    relu: bool,
 ) {
     // the 8-lane masks of every tap and slot half, built once per tile
     let mut masks = Vec::with_capacity(taps.len() * 2 * NV);
@@ -88,14 +90,23 @@ pub(super) unsafe fn tile_kernel(
                 }
             }
             for (c, acc_c) in acc.iter().enumerate().take(co - c0) {
+                let bv = bias.map(|b| _mm256_set1_ps(b[c0 + c]));
                 for v in 0..NV {
                     let (off, lanes) = store[v];
                     let half = lanes.saturating_sub(8 * h).min(8);
                     if half == 0 {
                         continue;
                     }
+                    // the epilogue, as in the AVX-512 block: + bias, then max(·, 0)
+                    let mut out = acc_c[v];
+                    if let Some(bv) = bv {
+                        out = _mm256_add_ps(out, bv);
+                    }
+                    if relu {
+                        out = _mm256_max_ps(out, _mm256_setzero_ps());
+                    }
                     let mask = lane_mask((1u32 << half) - 1);
-                    _mm256_maskstore_ps(y.add((c0 + c) * out_plane + off + 8 * h), mask, acc_c[v]);
+                    _mm256_maskstore_ps(y.add((c0 + c) * out_plane + off + 8 * h), mask, out);
                 }
             }
         }

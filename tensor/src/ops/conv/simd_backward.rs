@@ -47,6 +47,7 @@
 use super::avx2::{self, COB2, LANES2};
 use super::kernels::{phase_start, split_rows, Geometry};
 use super::simd::{self, Isa};
+use super::Epilogue;
 use crate::ops::strided::{fold_groups, sum_partials};
 use rayon::prelude::*;
 use std::arch::x86_64::*;
@@ -180,7 +181,7 @@ pub(super) fn adjoint_strided_f32_on(
                     }
                 }
                 let n = g.batch * g.c_in * pg.out_plane();
-                simd::forward_f32_on(&pg, dy, &sub, &mut buf[..n], isa);
+                simd::forward_f32_on(&pg, dy, &sub, &mut buf[..n], &Epilogue::none(), isa);
             }
             // interleave: dx row (b, i, pd.q + s_d·md, ph.q + s_h·mh) from the phase rows
             let srcs: Vec<(usize, Option<&[f32]>)> = phases[2]

@@ -49,8 +49,9 @@
 //! copy of the formulas, generic over [`Lane`]) one tile at a time with plain
 //! multiplies and adds; it and the SIMD kernel differ by FMA rounding only.
 
-use super::kernels::{as_f32, as_f32_mut, Geometry};
+use super::kernels::{as_f32, as_f32_mut, ep_f32, Geometry};
 use super::ConvImpl;
+use super::Epilogue;
 use crate::element::Element;
 use crate::ops::parallel::SharedMut;
 use rayon::prelude::*;
@@ -95,9 +96,11 @@ const MIN_C_IN: usize = 16;
 /// Output channels from which [`ConvImpl::Auto`] uses Winograd.
 const MIN_C_OUT: usize = 8;
 
+/// Whether the AVX-512 Winograd kernel runs here (it has no AVX2 twin; on an
+/// AVX2-only CPU the direct kernel's AVX2 path is used instead).
 fn simd_available() -> bool {
     #[cfg(target_arch = "x86_64")]
-    return super::simd::available();
+    return super::simd::Isa::best() == Some(super::simd::Isa::Avx512);
     #[cfg(not(target_arch = "x86_64"))]
     false
 }
@@ -111,7 +114,7 @@ pub(super) fn dispatch<T: Element>(
     x: &[T],
     w: &[T],
     y: &mut [T],
-    bias: Option<&[f32]>,
+    ep: &Epilogue<'_, T>,
     imp: ConvImpl,
 ) -> bool {
     if !applies(g) {
@@ -126,10 +129,11 @@ pub(super) fn dispatch<T: Element>(
         },
         _ => return false,
     };
-    let (Some(x), Some(w), Some(y)) = (as_f32(x), as_f32(w), as_f32_mut(y)) else {
+    let (Some(x), Some(w), Some(y), Some(ep)) = (as_f32(x), as_f32(w), as_f32_mut(y), ep_f32(ep))
+    else {
         return false;
     };
-    forward(g, x, w, y, bias, false, variant, true);
+    forward(g, x, w, y, ep.bias, ep.relu, variant, true);
     true
 }
 
@@ -272,7 +276,7 @@ pub(super) fn forward(
 ) {
     debug_assert!(applies(g));
     #[cfg(target_arch = "x86_64")]
-    if simd && super::simd::available() {
+    if simd && simd_available() {
         return match variant {
             Variant::F2 => simd_forward::<4, 2, F23>(g, x, w, y, bias, relu),
             Variant::F4 => simd_forward::<6, 4, F43>(g, x, w, y, bias, relu),
