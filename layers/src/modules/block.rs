@@ -43,7 +43,11 @@ impl ConvBnRelu {
         self.conv.num_parameters() + self.bn.num_parameters()
     }
 
-    /// `relu(bn(conv(x)))`.
+    /// `relu(bn(conv(x)))`. In [`Mode::Train`] the batch norm and the ReLU
+    /// run as one fused op over the convolution's buffer
+    /// ([`BatchNorm::forward_relu_train`]), except while auditing, where the
+    /// unfused ops give the per-module (`bn`, then the block) records the
+    /// PyTorch trace is compared with.
     pub fn forward<T: Element>(
         &self,
         vars: &mut ParamVars<T>,
@@ -52,6 +56,9 @@ impl ConvBnRelu {
     ) -> Result<Var<T>> {
         let _scope = autograd::module_scope(self.conv.prefix.trim_end_matches(".conv"));
         let y = self.conv.forward(vars, x)?;
+        if mode == Mode::Train && !autograd::is_auditing() {
+            return self.bn.forward_relu_train(vars, y);
+        }
         let y = self.bn.forward(vars, &y, mode)?;
         Ok(y.relu()?)
     }
