@@ -90,39 +90,48 @@ fn check_eps(op: &'static str, eps: f64) -> Result<()> {
 /// for ATen's f64 accuracy).
 const LANES: usize = 8;
 
-/// `Σ_i f(i)` over `0..len` in [`LANES`] f64 lanes (see there).
+/// `Σ_i f(i)` over `0..len` in [`LANES`] f64 lanes (see there), for a pair
+/// of sums at once (each with its own lanes: one pass over the data).
 #[inline(always)]
-fn lane_sum(len: usize, f: impl Fn(usize) -> f64) -> f64 {
-    let mut lanes = [0.0f64; LANES];
+fn lane_sum(len: usize, f: impl Fn(usize) -> (f64, f64)) -> (f64, f64) {
+    let mut lanes = [(0.0f64, 0.0f64); LANES];
     let full = len - len % LANES;
     let mut i = 0;
     while i < full {
         for (l, lane) in lanes.iter_mut().enumerate() {
-            *lane += f(i + l);
+            let (a, b) = f(i + l);
+            lane.0 += a;
+            lane.1 += b;
         }
         i += LANES;
     }
-    let mut total = 0.0;
+    let mut total = (0.0, 0.0);
     for lane in lanes {
-        total += lane;
+        total.0 += lane.0;
+        total.1 += lane.1;
     }
     for j in full..len {
-        total += f(j);
+        let (a, b) = f(j);
+        total.0 += a;
+        total.1 += b;
     }
     total
 }
 
-/// Per-channel `Σ_{b, s} f(plane, s)` over the `B` planes of channel `c`,
-/// planes summed in order `b = 0..B` (fixed order, any thread count).
+/// Per-channel `Σ_{b, s} f(plane, s)` (a pair) over the `B` planes of
+/// channel `c`, planes summed in order `b = 0..B` (fixed order, any thread
+/// count).
 fn channel_sum(
     (batch, channels, spatial): (usize, usize, usize),
     c: usize,
-    f: impl Fn(usize, usize) -> f64,
-) -> f64 {
-    let mut total = 0.0;
+    f: impl Fn(usize, usize) -> (f64, f64),
+) -> (f64, f64) {
+    let mut total = (0.0, 0.0);
     for b in 0..batch {
         let plane = b * channels + c;
-        total += lane_sum(spatial, |s| f(plane, s));
+        let (u, v) = lane_sum(spatial, |s| f(plane, s));
+        total.0 += u;
+        total.1 += v;
     }
     total
 }
@@ -134,11 +143,11 @@ fn batch_statistics<T: Element>(x: &[T], dims: (usize, usize, usize)) -> Vec<(f6
     (0..channels)
         .into_par_iter()
         .map(|c| {
-            let sum = channel_sum(dims, c, |p, s| x[p * spatial + s].as_f64());
+            let (sum, _) = channel_sum(dims, c, |p, s| (x[p * spatial + s].as_f64(), 0.0));
             let mean = sum / n;
-            let sq = channel_sum(dims, c, |p, s| {
+            let (sq, _) = channel_sum(dims, c, |p, s| {
                 let d = x[p * spatial + s].as_f64() - mean;
-                d * d
+                (d * d, 0.0)
             });
             (mean, sq)
         })
@@ -158,11 +167,10 @@ fn grad_sums<T: Element>(
         .map(|c| {
             let m = mean(c);
             let at = |p: usize, s: usize| p * spatial + s;
-            let sum = channel_sum(dims, c, |p, s| dy[at(p, s)].as_f64());
-            let dot = channel_sum(dims, c, |p, s| {
-                dy[at(p, s)].as_f64() * (x[at(p, s)].as_f64() - m)
-            });
-            (sum, dot)
+            channel_sum(dims, c, |p, s| {
+                let g = dy[at(p, s)].as_f64();
+                (g, g * (x[at(p, s)].as_f64() - m))
+            })
         })
         .collect()
 }
@@ -516,20 +524,19 @@ pub fn batch_norm_relu_train_backward<T: Element>(
             let (g, b, m, r) = per_channel(c);
             let at = |p: usize, s: usize| p * spatial + s;
             let mask = |v: T, d: T| if v > T::zero() { d.as_f64() } else { 0.0 };
-            let sum = channel_sum(dims, c, |p, s| mask(y[at(p, s)], dy[at(p, s)]));
-            let dot = if saved.keeps_all[c] {
+            if saved.keeps_all[c] {
                 channel_sum(dims, c, |p, s| {
-                    let x_hat = (saved.kept[p][s].as_f64() - m) * r;
-                    mask(y[at(p, s)], dy[at(p, s)]) * x_hat
+                    let grad = mask(y[at(p, s)], dy[at(p, s)]);
+                    (grad, grad * ((saved.kept[p][s].as_f64() - m) * r))
                 })
             } else {
                 let inv_g = 1.0 / g;
                 channel_sum(dims, c, |p, s| {
                     let v = y[at(p, s)];
-                    mask(v, dy[at(p, s)]) * ((v.as_f64() - b) * inv_g)
+                    let grad = mask(v, dy[at(p, s)]);
+                    (grad, grad * ((v.as_f64() - b) * inv_g))
                 })
-            };
-            (sum, dot)
+            }
         })
         .collect();
     let d_bias = vector(sums.iter().map(|&(s, _)| T::of(s)));
