@@ -30,6 +30,7 @@
 
 use crate::element::Element;
 use crate::error::{Result, TensorError};
+use crate::ops::simd::simd_dispatch;
 use crate::Tensor;
 use rayon::prelude::*;
 
@@ -90,46 +91,51 @@ fn check_eps(op: &'static str, eps: f64) -> Result<()> {
 /// for ATen's f64 accuracy).
 const LANES: usize = 8;
 
-/// `Σ_i f(i)` over `0..len` in [`LANES`] f64 lanes (see there), for a pair
-/// of sums at once (each with its own lanes: one pass over the data).
+/// `Σ_i f(a_i, b_i)` over one plane (`a`, `b` of equal length) in [`LANES`]
+/// f64 lanes (see there), a pair of sums at once, each with its own lanes:
+/// one pass over the data. Fixed-size chunks so the loop vectorises.
 #[inline(always)]
-fn lane_sum(len: usize, f: impl Fn(usize) -> (f64, f64)) -> (f64, f64) {
-    let mut lanes = [(0.0f64, 0.0f64); LANES];
-    let full = len - len % LANES;
-    let mut i = 0;
-    while i < full {
-        for (l, lane) in lanes.iter_mut().enumerate() {
-            let (a, b) = f(i + l);
-            lane.0 += a;
-            lane.1 += b;
+fn plane_sum<T: Element>(a: &[T], b: &[T], f: impl Fn(T, T) -> (f64, f64)) -> (f64, f64) {
+    debug_assert_eq!(a.len(), b.len());
+    let (mut first, mut second) = ([0.0f64; LANES], [0.0f64; LANES]);
+    let (a_chunks, b_chunks) = (a.chunks_exact(LANES), b.chunks_exact(LANES));
+    let (a_rest, b_rest) = (a_chunks.remainder(), b_chunks.remainder());
+    for (av, bv) in a_chunks.zip(b_chunks) {
+        for l in 0..LANES {
+            let (u, v) = f(av[l], bv[l]);
+            first[l] += u;
+            second[l] += v;
         }
-        i += LANES;
     }
     let mut total = (0.0, 0.0);
-    for lane in lanes {
-        total.0 += lane.0;
-        total.1 += lane.1;
+    for l in 0..LANES {
+        total.0 += first[l];
+        total.1 += second[l];
     }
-    for j in full..len {
-        let (a, b) = f(j);
-        total.0 += a;
-        total.1 += b;
+    for (&u, &v) in a_rest.iter().zip(b_rest) {
+        let (p, q) = f(u, v);
+        total.0 += p;
+        total.1 += q;
     }
     total
 }
 
-/// Per-channel `Σ_{b, s} f(plane, s)` (a pair) over the `B` planes of
-/// channel `c`, planes summed in order `b = 0..B` (fixed order, any thread
-/// count).
+/// Plane `p` (`spatial` elements) of a `[B, C, spatial]` buffer.
+#[inline(always)]
+fn plane_of<T>(t: &[T], p: usize, spatial: usize) -> &[T] {
+    &t[p * spatial..][..spatial]
+}
+
+/// Per-channel `Σ_b plane_sums(b·C + c)` (a pair) over the `B` planes of
+/// channel `c`, in order `b = 0..B` (fixed order, any thread count).
 fn channel_sum(
-    (batch, channels, spatial): (usize, usize, usize),
+    (batch, channels, _): (usize, usize, usize),
     c: usize,
-    f: impl Fn(usize, usize) -> (f64, f64),
+    plane_sums: impl Fn(usize) -> (f64, f64),
 ) -> (f64, f64) {
     let mut total = (0.0, 0.0);
     for b in 0..batch {
-        let plane = b * channels + c;
-        let (u, v) = lane_sum(spatial, |s| f(plane, s));
+        let (u, v) = plane_sums(b * channels + c);
         total.0 += u;
         total.1 += v;
     }
@@ -143,11 +149,16 @@ fn batch_statistics<T: Element>(x: &[T], dims: (usize, usize, usize)) -> Vec<(f6
     (0..channels)
         .into_par_iter()
         .map(|c| {
-            let (sum, _) = channel_sum(dims, c, |p, s| (x[p * spatial + s].as_f64(), 0.0));
+            let plane = |p: usize| &x[p * spatial..][..spatial];
+            let (sum, _) = channel_sum(dims, c, |p| {
+                plane_sum(plane(p), plane(p), |v, _| (v.as_f64(), 0.0))
+            });
             let mean = sum / n;
-            let (sq, _) = channel_sum(dims, c, |p, s| {
-                let d = x[p * spatial + s].as_f64() - mean;
-                (d * d, 0.0)
+            let (sq, _) = channel_sum(dims, c, |p| {
+                plane_sum(plane(p), plane(p), |v, _| {
+                    let d = v.as_f64() - mean;
+                    (d * d, 0.0)
+                })
             });
             (mean, sq)
         })
@@ -166,10 +177,12 @@ fn grad_sums<T: Element>(
         .into_par_iter()
         .map(|c| {
             let m = mean(c);
-            let at = |p: usize, s: usize| p * spatial + s;
-            channel_sum(dims, c, |p, s| {
-                let g = dy[at(p, s)].as_f64();
-                (g, g * (x[at(p, s)].as_f64() - m))
+            let plane = |t, p| plane_of(t, p, spatial);
+            channel_sum(dims, c, |p| {
+                plane_sum(plane(x, p), plane(dy, p), |v, g| {
+                    let g = g.as_f64();
+                    (g, g * (v.as_f64() - m))
+                })
             })
         })
         .collect()
@@ -427,16 +440,21 @@ pub fn batch_norm_relu_train<T: Element>(
                     keep.extend_from_slice(ys);
                     ys.iter_mut().for_each(|v| *v = relu(*v * a + b));
                 } else {
-                    keep.reserve(spatial / 2);
+                    // Branch-free compaction: every input is written at the
+                    // cursor, which moves on only past a clipped one. The
+                    // zeroed buffer is fresh (untouched) pages, so only the
+                    // kept prefix is ever resident; the shrink then returns
+                    // the rest.
+                    keep = vec![T::zero(); spatial];
+                    let mut kept_count = 0;
                     for v in ys.iter_mut() {
-                        let y = *v * a + b;
-                        if y > T::zero() {
-                            *v = y;
-                        } else {
-                            keep.push(*v);
-                            *v = T::zero();
-                        }
+                        let (x, y) = (*v, *v * a + b);
+                        let clipped = !(y > T::zero());
+                        keep[kept_count.min(spatial - 1)] = x;
+                        kept_count += usize::from(clipped);
+                        *v = if clipped { T::zero() } else { y };
                     }
+                    keep.truncate(kept_count);
                     keep.shrink_to_fit();
                 }
                 keep
@@ -451,6 +469,48 @@ pub fn batch_norm_relu_train<T: Element>(
         saved: save.then_some(BatchNormReluSaved { kept, keeps_all }),
     })
 }
+
+/// One plane of the fused backward's sums: `(Σ g, Σ g·x̂)` with `g = dy`
+/// where `y > 0` (else 0) and `x̂ = (y − β)·(1/γ)`, in the lane order of
+/// [`plane_sum`]; compiled for AVX2 where the CPU has it, the same sums on
+/// every path.
+#[inline(always)]
+fn relu_grad_sums<T: Element>(ys: &[T], dys: &[T], beta: f64, inv_g: f64, out: &mut (f64, f64)) {
+    *out = plane_sum(ys, dys, |v, d| {
+        // Selected in `T` before widening: this form vectorises.
+        let grad = if v > T::zero() { d } else { T::zero() }.as_f64();
+        (grad, grad * ((v.as_f64() - beta) * inv_g))
+    });
+}
+
+simd_dispatch!(avx2: relu_grad_sums_simd => relu_grad_sums(
+    ys: &[T], dys: &[T], beta: f64, inv_g: f64, out: &mut (f64, f64),
+));
+
+/// One plane of the fused backward's `dx` (in place over `dxs = dy`), for a
+/// channel that recovers `x̂`: `x̂ = (y − β)/γ` where `y > 0`, else from the
+/// next kept input (a cursor that moves on past each clipped position,
+/// branch-free; the `min` only guards the last one); `coefficients` are
+/// `[β, 1/γ, μ, r, Σg/N, Σg·x̂/N, γ·r]`. `kept` is not empty.
+#[inline(always)]
+fn relu_dx<T: Element>(dxs: &mut [T], ys: &[T], kept: &[T], coefficients: &[f64; 7]) {
+    let [beta, inv_g, m, r, mean_g, k, scale] = *coefficients;
+    let last = kept.len() - 1;
+    let mut cursor = 0;
+    for (d, &v) in dxs.iter_mut().zip(ys) {
+        let clipped = !(v > T::zero());
+        let grad = if clipped { T::zero() } else { *d }.as_f64();
+        let recovered = (v.as_f64() - beta) * inv_g;
+        let restored = (kept[cursor.min(last)].as_f64() - m) * r;
+        cursor += usize::from(clipped);
+        let x_hat = if clipped { restored } else { recovered };
+        *d = T::of((grad - mean_g - x_hat * k) * scale);
+    }
+}
+
+simd_dispatch!(avx2: relu_dx_simd => relu_dx(
+    dxs: &mut [T], ys: &[T], kept: &[T], coefficients: &[f64; 7],
+));
 
 #[inline(always)]
 fn relu<T: Element>(v: T) -> T {
@@ -522,19 +582,26 @@ pub fn batch_norm_relu_train_backward<T: Element>(
         .into_par_iter()
         .map(|c| {
             let (g, b, m, r) = per_channel(c);
-            let at = |p: usize, s: usize| p * spatial + s;
+            let plane = |t, p| plane_of(t, p, spatial);
             let mask = |v: T, d: T| if v > T::zero() { d.as_f64() } else { 0.0 };
             if saved.keeps_all[c] {
-                channel_sum(dims, c, |p, s| {
-                    let grad = mask(y[at(p, s)], dy[at(p, s)]);
-                    (grad, grad * ((saved.kept[p][s].as_f64() - m) * r))
+                // The rare fallback: x̂ from the kept inputs, mask from `out`.
+                channel_sum(dims, c, |p| {
+                    let (ys, dys) = (plane(y, p), plane(dy, p));
+                    let mut total = (0.0, 0.0);
+                    for ((&v, &d), &xv) in ys.iter().zip(dys).zip(&saved.kept[p]) {
+                        let grad = mask(v, d);
+                        total.0 += grad;
+                        total.1 += grad * ((xv.as_f64() - m) * r);
+                    }
+                    total
                 })
             } else {
                 let inv_g = 1.0 / g;
-                channel_sum(dims, c, |p, s| {
-                    let v = y[at(p, s)];
-                    let grad = mask(v, dy[at(p, s)]);
-                    (grad, grad * ((v.as_f64() - b) * inv_g))
+                channel_sum(dims, c, |p| {
+                    let mut sums = (0.0, 0.0);
+                    relu_grad_sums_simd(plane(y, p), plane(dy, p), b, inv_g, &mut sums);
+                    sums
                 })
             }
         })
@@ -554,24 +621,20 @@ pub fn batch_norm_relu_train_backward<T: Element>(
                 let (mean_g, k, scale, inv_g) = (sum / n, dot / n, g * r, 1.0 / g);
                 let ys = &y[plane * spatial..][..spatial];
                 let dx = |d: T, v: T, x_hat: f64| {
-                    let grad = if v > T::zero() { d.as_f64() } else { 0.0 };
+                    let grad = if v > T::zero() { d } else { T::zero() }.as_f64();
                     T::of((grad - mean_g - x_hat * k) * scale)
                 };
                 if saved.keeps_all[c] {
                     for ((d, &v), &xv) in dxs.iter_mut().zip(ys).zip(&kept) {
                         *d = dx(*d, v, (xv.as_f64() - m) * r);
                     }
+                } else if !kept.is_empty() {
+                    let coefficients = [b, inv_g, m, r, mean_g, k, scale];
+                    relu_dx_simd(dxs, ys, &kept, &coefficients);
                 } else {
-                    let mut clipped = kept.iter();
+                    // Nothing clipped in this plane: x̂ is recovered everywhere.
                     for (d, &v) in dxs.iter_mut().zip(ys) {
-                        let x_hat = if v > T::zero() {
-                            (v.as_f64() - b) * inv_g
-                        } else {
-                            // One kept input per clipped position, in order.
-                            let xv = clipped.next().copied().unwrap_or_else(T::zero);
-                            (xv.as_f64() - m) * r
-                        };
-                        *d = dx(*d, v, x_hat);
+                        *d = dx(*d, v, (v.as_f64() - b) * inv_g);
                     }
                 }
             });
