@@ -6,7 +6,10 @@
 //! - after `backward`, everything but the leaves' gradients is released.
 //!
 //! Its own test binary, because the allocator is global. The tests take a
-//! lock so that they do not measure each other.
+//! lock so that they do not measure each other, and turn the tensor buffer
+//! pool off (`tensor::pool::set_enabled(false)`): it keeps released buffers
+//! for reuse, which the allocator would count as live; these promises are
+//! about what the tape itself holds.
 
 use autograd::{no_grad, Var};
 use std::alloc::{GlobalAlloc, Layout, System};
@@ -88,6 +91,7 @@ fn warm_up(x: &Var<f32>) {
 #[test]
 fn no_grad_chain_keeps_two_buffers_alive() {
     let _serial = SERIAL.lock().unwrap();
+    tensor::pool::set_enabled(false);
     let x = Var::leaf(Tensor::from_fn(&[N], |i| 0.25 + (i % 97) as f32 / 97.0));
     warm_up(&x);
     let base = live();
@@ -129,6 +133,7 @@ fn no_grad_chain_keeps_two_buffers_alive() {
 #[test]
 fn into_reshape_moves_an_unshared_buffer() {
     let _serial = SERIAL.lock().unwrap();
+    tensor::pool::set_enabled(false);
     let x = Var::constant(Tensor::<f32>::zeros(&[N]));
     let base = live();
     reset_peak();
@@ -148,6 +153,7 @@ fn into_reshape_moves_an_unshared_buffer() {
 #[test]
 fn recording_saves_exactly_what_backward_needs_and_releases_it() {
     let _serial = SERIAL.lock().unwrap();
+    tensor::pool::set_enabled(false);
     const PAIRS: usize = 25;
     let x = Var::leaf(Tensor::from_fn(&[N], |i| (i % 89) as f32 / 89.0));
     warm_up(&x);

@@ -32,7 +32,7 @@
 
 use crate::element::Element;
 use std::collections::BTreeSet;
-use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::Mutex;
 
 /// Buffers smaller than this are left to the allocator (its bins are fast
@@ -64,6 +64,24 @@ static REUSED: AtomicU64 = AtomicU64::new(0);
 static ADOPTED: AtomicU64 = AtomicU64::new(0);
 static ADOPTED_BYTES: AtomicU64 = AtomicU64::new(0);
 static EVICTED: AtomicU64 = AtomicU64::new(0);
+
+static ENABLED: AtomicBool = AtomicBool::new(true);
+
+/// Turns the pool on (the default) or off for the whole process. Off, every
+/// buffer comes from and goes back to the allocator, as without the pool (for
+/// an embedder that wants the allocator's own behaviour, and for tests that
+/// count the allocator's live bytes); turning it off releases the free lists.
+pub fn set_enabled(on: bool) {
+    ENABLED.store(on, Ordering::SeqCst);
+    if !on {
+        trim();
+    }
+}
+
+/// Whether the pool is on ([`set_enabled`]).
+pub fn is_enabled() -> bool {
+    ENABLED.load(Ordering::Relaxed)
+}
 
 /// The counters so far.
 pub fn stats() -> Stats {
@@ -106,7 +124,7 @@ pub fn trim() {
 /// from the free list when one fits. For outputs the caller overwrites
 /// entirely.
 pub fn take<T: Element>(n: usize) -> Vec<T> {
-    if n * size_of::<T>() < MIN_POOLED_BYTES {
+    if n * size_of::<T>() < MIN_POOLED_BYTES || !is_enabled() {
         return vec![T::zero(); n];
     }
     let mut v = T::pool().lock().take(n);
@@ -175,7 +193,7 @@ impl<T: Element> Pool<T> {
     /// A tensor buffer was made from `v` (`Tensor::from_vec` and friends).
     pub(crate) fn adopt(&self, v: &Vec<T>) {
         let bytes = bytes_of(v);
-        if bytes < MIN_POOLED_BYTES {
+        if bytes < MIN_POOLED_BYTES || !is_enabled() {
             return;
         }
         let mut s = self.lock();
@@ -193,7 +211,7 @@ impl<T: Element> Pool<T> {
     /// The last reference to a tensor buffer is gone: keep its `Vec`.
     pub(crate) fn give_back(&self, v: Vec<T>) {
         let bytes = bytes_of(&v);
-        if bytes < MIN_POOLED_BYTES {
+        if bytes < MIN_POOLED_BYTES || !is_enabled() {
             return;
         }
         let mut s = self.lock();

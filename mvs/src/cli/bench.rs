@@ -319,6 +319,9 @@ fn bench_network(args: &BenchArgs) -> Result<Value> {
     let calib = Inputs::from_sample(&synthetic_sample(args.seed, config.train_views, ch, cw)?)?;
     drop(net.forward(&calib, Mode::Train)?);
     drop(calib);
+    // the calibration's buffers have other sizes than the benchmark's: release
+    // them so the peak RSS is the benchmark's own
+    tensor::pool::trim();
     let (h, w) = args.size;
     let sample = synthetic_sample(args.seed, args.views, h, w)?;
     let inputs = Inputs::from_sample(&sample)?;

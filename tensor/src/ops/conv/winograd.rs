@@ -78,17 +78,21 @@ pub(super) fn applies(g: &Geometry) -> bool {
 /// The measured rule of [`ConvImpl::Auto`]: which variant (if any) beats the
 /// direct AVX-512 kernel on this shape (`examples/winograd_bench.rs`, README).
 ///
-/// F(4,3) on every shape with at least 16 input and 8 output channels (one
+/// F(2,3) on every shape with at least 16 input and 8 output channels (one
 /// full register block of output channels, and enough input channels that the
-/// channel GEMM outweighs the transforms): 1.1–2.5× over the direct kernel on
-/// the network's 16- and 32-channel layers in every run. With 8 input
-/// channels (FeatureNet conv0.1, 8 → 8) it measured 0.88–1.25× across runs,
-/// with 3 (the RGB conv) 0.85×, so those stay direct. F(4,3)'s float32 error
-/// (≤ 1.8e-5 of 1 + |y| per layer, about 8× the direct kernel's) passes every
-/// golden case; F(2,3) is more accurate than the direct kernel and about as
-/// fast as F(4,3) on these shapes, so it is kept for callers that force it.
+/// channel GEMM outweighs the transforms). Both variants ran 1.1–2.5× faster
+/// than the direct kernel on the network's 16- and 32-channel layers, F(2,3)
+/// about as fast as F(4,3) (739 vs 784 ms over FeatureNet's 3×3 convs in one
+/// run; they swapped places between runs). F(4,3)'s float32 error (≤ 1.8e-5
+/// of 1 + |y| per layer, about 8× the direct kernel's) put the float32
+/// gradients of the training goldens (`lamvs-tests` `golden_network`,
+/// `train_golden`) just past PyTorch's own float32 error, while F(2,3)'s is
+/// below the direct kernel's, so `Auto` takes F(2,3); F(4,3) stays for
+/// callers that force it. With 8 input channels (FeatureNet conv0.1, 8 → 8)
+/// Winograd measured 0.88–1.25× across runs, with 3 (the RGB conv) 0.85×, so
+/// those stay direct.
 fn choose(g: &Geometry) -> Option<Variant> {
-    (g.c_in >= MIN_C_IN && g.c_out >= MIN_C_OUT).then_some(Variant::F4)
+    (g.c_in >= MIN_C_IN && g.c_out >= MIN_C_OUT).then_some(Variant::F2)
 }
 
 /// Input channels from which [`ConvImpl::Auto`] uses Winograd.
