@@ -177,7 +177,6 @@ ops! {
     // nn.rs
     Conv(nn::Conv<T>),
     BatchNormTrain(nn::BatchNormTrain<T>),
-    BatchNormReluTrain(nn::BatchNormReluTrain<T>),
     BatchNormEval(nn::BatchNormEval<T>),
     GridSample(nn::GridSample<T>),
     UpsampleNearest2x(nn::UpsampleNearest2x),

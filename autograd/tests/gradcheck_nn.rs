@@ -107,60 +107,6 @@ fn batch_norm_train_returns_batch_statistics() {
 }
 
 #[test]
-fn batch_norm_relu_train_fused() {
-    for shape in [vec![3, 2, 2, 3], vec![2, 3, 2, 2, 2]] {
-        let c = shape[1];
-        let x = uniform(&shape, 13, -1.0, 2.0);
-        let beta = uniform(&[c], 15, -0.5, 0.5);
-        // Ordinary γ, and γ = 0 / 1e-13 (the fallback that keeps all of x).
-        let mut tiny = uniform(&[c], 14, 0.5, 1.5);
-        tiny.data_mut()[0] = 0.0;
-        tiny.data_mut()[1] = -1e-13;
-        for gamma in [uniform(&[c], 14, 0.5, 1.5), tiny] {
-            check(
-                |v| Ok(v[0].clone().batch_norm_relu_train(&v[1], &v[2], 1e-5)?.0),
-                [x.clone(), gamma, beta.clone()],
-            );
-        }
-    }
-}
-
-#[test]
-fn batch_norm_relu_train_equals_the_unfused_ops() {
-    let x = uniform(&[2, 3, 4, 5], 40, -1.0, 2.0);
-    let r = uniform(&[2, 3, 4, 5], 41, -1.0, 1.0);
-    let run = |fused: bool| {
-        let (xv, gamma, beta) = (
-            Var::leaf(x.clone()),
-            Var::leaf(uniform(&[3], 42, -1.5, 1.5)),
-            Var::leaf(uniform(&[3], 43, -0.5, 0.5)),
-        );
-        let (y, stats) = if fused {
-            xv.clone()
-                .batch_norm_relu_train(&gamma, &beta, 1e-5)
-                .unwrap()
-        } else {
-            let (z, stats) = xv.batch_norm_train(&gamma, &beta, 1e-5).unwrap();
-            (z.relu().unwrap(), stats)
-        };
-        let loss = y.mul(&Var::constant(r.clone())).unwrap().sum_all().unwrap();
-        loss.backward().unwrap();
-        let grads = [&xv, &gamma, &beta].map(|v| v.grad().unwrap());
-        (y.value().clone(), stats, grads)
-    };
-    let (y0, s0, g0) = run(false);
-    let (y1, s1, g1) = run(true);
-    assert_eq!(y0.data(), y1.data());
-    assert_eq!(s0.mean.data(), s1.mean.data());
-    assert_eq!(s0.var_unbiased.data(), s1.var_unbiased.data());
-    for (a, b) in g0.iter().zip(&g1) {
-        for (p, q) in a.data().iter().zip(b.data()) {
-            assert!((p - q).abs() <= 1e-12 * (1.0 + p.abs()), "{p} vs {q}");
-        }
-    }
-}
-
-#[test]
 fn batch_norm_eval() {
     let x = uniform(&[2, 3, 2, 2], 17, -1.0, 1.0);
     let gamma = uniform(&[3], 18, 0.5, 1.5);

@@ -123,59 +123,6 @@ fn batch_norm_train_gradcheck_and_running_update() {
     assert_eq!(p.counter("bn.num_batches_tracked").unwrap(), 1);
 }
 
-/// `ConvBnRelu` in `Mode::Train` runs the fused `batch_norm_relu_train`;
-/// it must equal conv → `BatchNorm::forward` → relu: values, running
-/// statistics and counter bit for bit, gradients to 1e-12.
-#[test]
-fn fused_train_block_equals_the_unfused_chain() {
-    let mut p = Params::<f64>::new();
-    let cbr = ConvConfig::conv3d(2, 3, 3).padding(1).bias(false);
-    let block = ConvBnRelu::new(&mut p, &mut Init::new(5), "b", cbr).unwrap();
-    p.set_tensor("b.bn.weight", random(&[3], 10)).unwrap();
-    p.set_tensor("b.bn.bias", random(&[3], 11)).unwrap();
-    let x = random(&[2, 2, 3, 4, 5], 12);
-    let run = |fused: bool| {
-        let mut params = p.clone();
-        let mut vars = ParamVars::leaves(&params);
-        let xv = Var::constant(x.clone());
-        let y = if fused {
-            block.forward(&mut vars, &xv, Mode::Train).unwrap()
-        } else {
-            let h = block.conv.forward(&mut vars, &xv).unwrap();
-            let h = block.bn.forward(&mut vars, &h, Mode::Train).unwrap();
-            h.relu().unwrap()
-        };
-        let weights = Var::constant(random(y.shape(), 13));
-        y.mul(&weights)
-            .unwrap()
-            .sum_all()
-            .unwrap()
-            .backward()
-            .unwrap();
-        let grads = vars.take_grads();
-        vars.store_buffers(&mut params).unwrap();
-        (y.value().clone(), grads, params)
-    };
-    let (y0, g0, p0) = run(false);
-    let (y1, g1, p1) = run(true);
-    assert_eq!(y0.data(), y1.data());
-    for name in ["b.bn.running_mean", "b.bn.running_var"] {
-        assert_eq!(
-            p0.tensor(name).unwrap().data(),
-            p1.tensor(name).unwrap().data()
-        );
-    }
-    assert_eq!(p1.counter("b.bn.num_batches_tracked").unwrap(), 1);
-    // conv.weight, bn.weight, bn.bias
-    assert_eq!((g0.len(), g1.len()), (3, 3));
-    for (id, a) in g0.iter() {
-        let b = g1.get(id).unwrap();
-        for (u, v) in a.data().iter().zip(b.data()) {
-            assert!((u - v).abs() <= 1e-12 * (1.0 + u.abs()), "{u} vs {v}");
-        }
-    }
-}
-
 #[test]
 fn dbr_block_gradcheck() {
     let mut p = Params::<f64>::new();

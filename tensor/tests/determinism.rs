@@ -10,10 +10,7 @@
 
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-use tensor::ops::batch_norm::{
-    batch_norm_relu_train, batch_norm_relu_train_backward, batch_norm_train,
-    batch_norm_train_backward, BN_EPS,
-};
+use tensor::ops::batch_norm::{batch_norm_train, batch_norm_train_backward, BN_EPS};
 use tensor::ops::conv::{
     conv2d, conv2d_backward, conv2d_fused, conv3d, conv3d_backward, conv3d_fused, conv_transpose3d,
     conv_transpose3d_backward, conv_transpose3d_fused, Conv2dParams, Conv3dParams, Epilogue,
@@ -193,19 +190,6 @@ fn batch_norm_is_deterministic() {
         let r = batch_norm_train(&x, &gamma, &beta, BN_EPS).unwrap();
         let gy = random::<f32>(x.shape(), 103, -1.0, 1.0);
         let (dx, dg, db) = batch_norm_train_backward(&x, &gamma, &r.mean, &r.inv_std, &gy).unwrap();
-        bits(&[&r.out, &r.mean, &r.var_unbiased, &dx, &dg, &db])
-    });
-    assert_deterministic("batch_norm_relu_train", || {
-        let x = random::<f32>(&[2, 8, 8, 24, 32], 104, -2.0, 3.0);
-        let mut gamma = random::<f32>(&[8], 105, 0.5, 1.5);
-        gamma.data_mut()[3] = 0.0; // one channel on the keep-all fallback
-        let beta = random::<f32>(&[8], 106, -0.5, 0.5);
-        let mut r = batch_norm_relu_train(x, &gamma, &beta, BN_EPS, true).unwrap();
-        let saved = r.saved.take().unwrap();
-        let gy = random::<f32>(r.out.shape(), 107, -1.0, 1.0);
-        let (dx, dg, db) =
-            batch_norm_relu_train_backward(&r.out, saved, &gamma, &beta, &r.mean, &r.inv_std, gy)
-                .unwrap();
         bits(&[&r.out, &r.mean, &r.var_unbiased, &dx, &dg, &db])
     });
 }

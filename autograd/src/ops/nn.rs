@@ -5,8 +5,7 @@
 //!
 //! What is saved: a convolution keeps `x` only if the weight needs a gradient
 //! and the weight only if `x` does (`d_bias = Σ d_out` needs neither); batch
-//! norm keeps `x`, `γ` and its `[C]` statistics (fused with ReLU: the output,
-//! the clipped inputs, `γ`, `β` and the statistics); `grid_sample` keeps the grid,
+//! norm keeps `x`, `γ` and its `[C]` statistics; `grid_sample` keeps the grid,
 //! and the input only if the grid needs a gradient; resizes keep only shapes.
 //! Each op's forward is followed by its saved state and its VJP.
 
@@ -277,85 +276,6 @@ impl<T: Element> Backward<T> for BatchNormTrain<T> {
     fn vjp(self, _: &[Input], d_out: Tensor<T>) -> tensor::Result<Grads<T>> {
         let (x, w) = (&self.x_value, &self.weight_value);
         let grads = bn::batch_norm_train_backward(x, w, &self.mean, &self.inv_std, &d_out)?;
-        Ok(all_three(grads))
-    }
-
-    fn attributes(&self) -> String {
-        String::new()
-    }
-}
-
-impl<T: Element> Var<T> {
-    /// Train-mode batch norm and ReLU fused, `relu(batch_norm_train(x))`:
-    /// the same values and batch statistics as the two ops, computed in one
-    /// pass after the statistics and written over `x`'s buffer when this
-    /// `Var` held it alone (hence `self` by value). The backward recovers
-    /// `x̂ = (y − β)/γ` from the output where `y > 0` and keeps only the
-    /// clipped inputs (see `tensor::ops::batch_norm::batch_norm_relu_train`),
-    /// so the block saves the output (shared with its consumer) and about
-    /// half of `x` instead of all of `x` plus the output.
-    /// PyTorch: `F.relu(F.batch_norm(x, running_mean, running_var, weight,
-    /// bias, training=True, momentum, eps))`.
-    pub fn batch_norm_relu_train(
-        self,
-        weight: &Var<T>,
-        bias: &Var<T>,
-        eps: f64,
-    ) -> Result<(Var<T>, BatchStats<T>)> {
-        let ctx = OpCtx::new("batch_norm_relu_train", &[&self, weight, bias])?;
-        let (value, _) = self.into_parts();
-        let x = Rc::try_unwrap(value).unwrap_or_else(|shared| (*shared).clone());
-        let bn::BatchNormReluTrain {
-            out,
-            mean,
-            var_unbiased,
-            inv_std,
-            saved,
-        } = ctx.check(bn::batch_norm_relu_train(
-            x,
-            weight.value(),
-            bias.value(),
-            eps,
-            ctx.recording(),
-        ))?;
-        let out = Rc::new(out);
-        let saved_mean = ctx.recording().then(|| mean.clone());
-        let y = ctx.finish(out.clone(), || BatchNormReluTrain {
-            out,
-            saved: saved.expect("saved when recording"),
-            weight_value: weight.shared_value().clone(),
-            bias_value: bias.shared_value().clone(),
-            mean: saved_mean.expect("saved when recording"),
-            inv_std,
-        });
-        Ok((y, BatchStats { mean, var_unbiased }))
-    }
-}
-
-/// Fused train-mode batch norm + ReLU, inputs `[x, γ, β]`: saves the output
-/// (shared with the result), the inputs ReLU clipped, `γ`, `β`, the batch
-/// mean and `1/√(σ² + eps)`; the kernel recovers the rest of `x̂` from the
-/// output and gives `(d_x, d_γ, d_β)`.
-pub(crate) struct BatchNormReluTrain<T: Element> {
-    out: Saved<T>,
-    saved: bn::BatchNormReluSaved<T>,
-    weight_value: Saved<T>,
-    bias_value: Saved<T>,
-    mean: Tensor<T>,
-    inv_std: Tensor<T>,
-}
-
-impl<T: Element> Backward<T> for BatchNormReluTrain<T> {
-    fn vjp(self, _: &[Input], d_out: Tensor<T>) -> tensor::Result<Grads<T>> {
-        let grads = bn::batch_norm_relu_train_backward(
-            &self.out,
-            self.saved,
-            &self.weight_value,
-            &self.bias_value,
-            &self.mean,
-            &self.inv_std,
-            d_out,
-        )?;
         Ok(all_three(grads))
     }
 

@@ -93,7 +93,23 @@ impl BatchNorm {
             }
             Mode::Train => {
                 let (y, stats) = x.batch_norm_train(&weight, &bias, self.eps)?;
-                self.update_running(vars, &stats)?;
+                let m = self.momentum;
+                let update = |running: &Tensor<T>, batch: &Tensor<T>| {
+                    Tensor::from_vec(
+                        running.shape(),
+                        running
+                            .data()
+                            .iter()
+                            .zip(batch.data())
+                            .map(|(&r, &b)| T::of((1.0 - m) * r.as_f64() + m * b.as_f64()))
+                            .collect(),
+                    )
+                };
+                let new_mean = update(vars.get(self.running_mean)?.value(), &stats.mean)?;
+                let new_var = update(vars.get(self.running_var)?.value(), &stats.var_unbiased)?;
+                vars.set_buffer(self.running_mean, new_mean)?;
+                vars.set_buffer(self.running_var, new_var)?;
+                vars.increment_counter(self.num_batches_tracked)?;
                 Ok(y)
             }
         }
@@ -127,52 +143,5 @@ impl BatchNorm {
             .map(|((b, m), s)| b - m * s)
             .collect();
         Ok((scale, shift))
-    }
-
-    /// `relu(self.forward(x, Mode::Train))` as one fused op
-    /// ([`Var::batch_norm_relu_train`]): the same values, gradients (up to
-    /// rounding) and running-statistics update, with `x`'s buffer reused for
-    /// the output when `x` is the only holder and only the ReLU-clipped inputs
-    /// saved for the backward. Recorded as one `batch_norm_relu_train` node in
-    /// the batch norm's audit scope.
-    pub fn forward_relu_train<T: Element>(
-        &self,
-        vars: &mut ParamVars<T>,
-        x: Var<T>,
-    ) -> Result<Var<T>> {
-        let _scope = autograd::module_scope(&self.prefix);
-        let weight = vars.get(self.weight)?.clone();
-        let bias = vars.get(self.bias)?.clone();
-        let (y, stats) = x.batch_norm_relu_train(&weight, &bias, self.eps)?;
-        self.update_running(vars, &stats)?;
-        Ok(y)
-    }
-
-    /// The train-mode running update from a batch's statistics:
-    /// `running ← (1 − m)·running + m·batch` for the mean and the unbiased
-    /// variance, and `num_batches_tracked += 1`.
-    fn update_running<T: Element>(
-        &self,
-        vars: &mut ParamVars<T>,
-        stats: &autograd::ops::nn::BatchStats<T>,
-    ) -> Result<()> {
-        let m = self.momentum;
-        let update = |running: &Tensor<T>, batch: &Tensor<T>| {
-            Tensor::from_vec(
-                running.shape(),
-                running
-                    .data()
-                    .iter()
-                    .zip(batch.data())
-                    .map(|(&r, &b)| T::of((1.0 - m) * r.as_f64() + m * b.as_f64()))
-                    .collect(),
-            )
-        };
-        let new_mean = update(vars.get(self.running_mean)?.value(), &stats.mean)?;
-        let new_var = update(vars.get(self.running_var)?.value(), &stats.var_unbiased)?;
-        vars.set_buffer(self.running_mean, new_mean)?;
-        vars.set_buffer(self.running_var, new_var)?;
-        vars.increment_counter(self.num_batches_tracked)?;
-        Ok(())
     }
 }

@@ -48,11 +48,7 @@ impl ConvBnRelu {
     ///
     /// In eval mode with nothing recorded, audited or checked (inference
     /// under `no_grad`), one convolution with the BN folded in and the ReLU
-    /// in its epilogue ([`Self::forward_folded`]). In [`Mode::Train`] the
-    /// batch norm and the ReLU run as one fused op over the convolution's
-    /// buffer ([`BatchNorm::forward_relu_train`]), except while auditing,
-    /// where the unfused ops give the per-module (`bn`, then the block)
-    /// records the PyTorch trace is compared with.
+    /// in its epilogue ([`Self::forward_folded`]); otherwise the three ops.
     pub fn forward<T: Element>(
         &self,
         vars: &mut ParamVars<T>,
@@ -68,9 +64,6 @@ impl ConvBnRelu {
         }
         let _scope = autograd::module_scope(self.conv.prefix.trim_end_matches(".conv"));
         let y = self.conv.forward(vars, x)?;
-        if mode == Mode::Train && !autograd::is_auditing() {
-            return self.bn.forward_relu_train(vars, y);
-        }
         let y = self.bn.forward(vars, &y, mode)?;
         Ok(y.relu()?)
     }
