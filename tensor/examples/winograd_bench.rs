@@ -16,9 +16,9 @@
 
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-use rayon::prelude::*;
 use std::time::Instant;
 use tensor::ops::conv::{conv2d_with, Conv2dParams, ConvImpl};
+use tensor::ops::simd::fma_peak_gflops;
 use tensor::Tensor;
 
 fn random(shape: &[usize], seed: u64, lo: f64, hi: f64) -> Tensor<f64> {
@@ -29,47 +29,6 @@ fn random(shape: &[usize], seed: u64, lo: f64, hi: f64) -> Tensor<f64> {
 fn median(mut v: Vec<f64>) -> f64 {
     v.sort_by(|a, b| a.total_cmp(b));
     v[v.len() / 2]
-}
-
-/// GFLOP/s of `threads` copies of a loop of 24 independent FMA chains.
-fn fma_peak(threads: usize) -> f64 {
-    #[cfg(target_arch = "x86_64")]
-    {
-        use std::arch::x86_64::*;
-        #[target_feature(enable = "avx512f")]
-        unsafe fn run(iters: usize) -> f32 {
-            let mut acc = [_mm512_set1_ps(1.0); 24];
-            let (a, b) = (_mm512_set1_ps(0.999_999), _mm512_set1_ps(1e-7));
-            for _ in 0..iters {
-                for x in acc.iter_mut() {
-                    *x = _mm512_fmadd_ps(*x, a, b);
-                }
-            }
-            let mut s = _mm512_setzero_ps();
-            for x in acc {
-                s = _mm512_add_ps(s, x);
-            }
-            _mm512_reduce_add_ps(s)
-        }
-        if std::is_x86_feature_detected!("avx512f") {
-            let iters = 20_000_000;
-            let mut best = 0.0f64;
-            for _ in 0..3 {
-                let t0 = Instant::now();
-                let sum: f32 = (0..threads)
-                    .into_par_iter()
-                    // SAFETY: AVX-512F checked above.
-                    .map(|_| unsafe { run(iters) })
-                    .sum();
-                let s = t0.elapsed().as_secs_f64();
-                std::hint::black_box(sum);
-                best = best.max((threads * iters * 24 * 16 * 2) as f64 / s / 1e9);
-            }
-            return best;
-        }
-    }
-    let _ = threads;
-    0.0
 }
 
 /// (name, c_in, c_out, divisor of H and W, runs per inference)
@@ -108,7 +67,7 @@ fn main() {
         .num_threads(threads)
         .build_global()
         .expect("one global pool");
-    let peak = fma_peak(threads);
+    let peak = fma_peak_gflops(threads, 0.3);
     println!(
         "threads {threads}, reps {reps}, input {h}x{w}, batch {batch}; FMA peak {peak:.0} GFLOP/s"
     );
