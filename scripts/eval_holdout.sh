@@ -1,29 +1,78 @@
 #!/usr/bin/env bash
-# Scores a model the way issue 11's acceptance states it, with lamvs's own infer / fuse / eval:
-#   * ten held-out synthetic scenes (seeds 9000-9009, never used in training: the training run
-#     uses seeds 1000-1153), rich preset, arcs (even seeds) and rings (odd seeds), 10 cameras,
-#     256x320, N' = 5: depth errors in hypothesis intervals, fused-cloud accuracy / completeness;
+# Scores a model on scenes it never trained on, with lamvs's own synth / infer / fuse / eval:
+#   * held-out synthetic scenes (default seeds 9000-9009; the training run uses seeds 1000-1153),
+#     rich preset, arcs (even seeds) and rings (odd seeds), 10 cameras, 256x320, N' = 5: depth
+#     errors in hypothesis intervals against the exact GT, fused-cloud accuracy / completeness;
 #   * the Middlebury temple at 480x640, N' = 5, dypcd_dtu with interval-scaled thresholds:
-#     silhouette precision / completeness.
+#     silhouette precision / completeness, and (`lamvs eval tracks`, when this lamvs has it)
+#     depth at the re-triangulated COLMAP tracks.
+# Writes OUT/summary.md: one row per synthetic scene, their mean, and the temple's figures.
+#
 # Usage: scripts/eval_holdout.sh MODEL.safetensors OUT_DIR   (needs target/release/lamvs)
+# Environment (all optional):
+#   LAMVS=path/to/lamvs      the binary (default target/release/lamvs)
+#   SEEDS="9000 9001 ..."    synthetic seeds (default 9000..9009)
+#   PRESET=rich|studio       lamvs synth --preset (default rich; studio: turntable objects)
+#   SIZE=256x320 VIEWS=10    synthetic image size and cameras
+#   TEMPLE=0                 skip the temple
 set -euo pipefail
 model=${1:?model safetensors}
 out=${2:?output folder}
 lamvs=${LAMVS:-target/release/lamvs}
+seeds=${SEEDS:-$(seq -s ' ' 9000 9009)}
+preset=${PRESET:-rich}
+size=${SIZE:-256x320}
+views=${VIEWS:-10}
+temple=${TEMPLE:-1}
 mkdir -p "$out"
-for i in 0 1 2 3 4 5 6 7 8 9; do
-  seed=$((9000 + i))
-  rig=$([ $((i % 2)) -eq 0 ] && echo arc || echo ring)
+summary="$out/summary.md"
+{
+  echo "model: $model"
+  echo
+  echo "| seed | preset | rig | abs (intervals) | > 2 intervals % | > 8 intervals % | points | accuracy | completeness |"
+  echo "|---|---|---|---|---|---|---|---|---|"
+} > "$summary.tmp"
+sum_abs=0; sum2=0; sum8=0; count=0
+for seed in $seeds; do
+  rig=$([ $((seed % 2)) -eq 0 ] && echo arc || echo ring)
   scene="$out/synth/s$seed"
-  [ -f "$scene/test/scan1/pair.txt" ] || "$lamvs" synth --out "$scene" --preset rich --rig "$rig" \
-    --seed "$seed" --views 10 --size 256x320 --layouts test --quiet
+  [ -f "$scene/test/scan1/pair.txt" ] || "$lamvs" synth --out "$scene" --preset "$preset" --rig "$rig" \
+    --seed "$seed" --views "$views" --size "$size" --layouts test --quiet > /dev/null
   mkdir -p "$out/synth/run$seed"
   ln -sfn "$(cd "$scene/test/scan1" && pwd)" "$out/synth/run$seed/s$seed"
   "$lamvs" infer "$out/synth/run$seed/s$seed" --model "$model" --out "$out/synth/infer" --views 5 --quiet
   "$lamvs" eval depth "$out/synth/infer" --scene "$out/synth/run$seed/s$seed" > "$out/synth/depth_s$seed.txt"
   "$lamvs" fuse "$out/synth/infer" --scene "$out/synth/run$seed/s$seed" --method dypcd_dtu --quiet > "$out/synth/fuse_s$seed.txt"
-  "$lamvs" eval cloud "$out/synth/infer/s$seed.ply" --gt "$scene/test/scan1/gt_points.ply" > "$out/synth/cloud_s$seed.txt" 2>&1 || echo "s$seed: no cloud score (see $out/synth/cloud_s$seed.txt)"
+  "$lamvs" eval cloud "$out/synth/infer/s$seed.ply" --gt "$scene/test/scan1/gt_points.ply" > "$out/synth/cloud_s$seed.txt" 2>&1 || true
+  # The scene row of `eval depth`: view pixels abs >2 >4 >8 abs/int >2i >4i >8i.
+  read -r abs_iv t2 t8 < <(awk '$1 == "scene" { print $7, $8, $10 }' "$out/synth/depth_s$seed.txt")
+  points=$(grep -o 'kept [0-9]* points' "$out/synth/fuse_s$seed.txt" | head -1 | awk '{print $2}')
+  acc=$(awk '/accuracy/ { for (i = 1; i <= NF; i++) if ($i ~ /^[0-9.]+$/) { print $i; exit } }' "$out/synth/cloud_s$seed.txt")
+  comp=$(awk '/completeness/ { for (i = 1; i <= NF; i++) if ($i ~ /^[0-9.]+$/) { print $i; exit } }' "$out/synth/cloud_s$seed.txt")
+  [ "$preset" = studio ] && rig=studio
+  echo "| $seed | $preset | $rig | $abs_iv | $t2 | $t8 | ${points:-0} | ${acc:-–} | ${comp:-–} |" >> "$summary.tmp"
+  sum_abs=$(awk -v a="$sum_abs" -v b="$abs_iv" 'BEGIN { print a + b }')
+  sum2=$(awk -v a="$sum2" -v b="$t2" 'BEGIN { print a + b }')
+  sum8=$(awk -v a="$sum8" -v b="$t8" 'BEGIN { print a + b }')
+  count=$((count + 1))
 done
-"$lamvs" infer tests/fixtures/middlebury_temple --model "$model" --out "$out/temple" --views 5 --max-size 480x640 --quiet
-"$lamvs" fuse "$out/temple" --scene tests/fixtures/middlebury_temple --method dypcd_dtu --quiet | tee "$out/temple_fuse.txt"
-"$lamvs" eval silhouette "$out/temple/middlebury_temple.ply" --scene tests/fixtures/middlebury_temple 2>&1 | tee "$out/temple_silhouette.txt" || true
+awk -v a="$sum_abs" -v b="$sum2" -v c="$sum8" -v n="$count" \
+  'BEGIN { printf "| **mean** (%d scenes) | | | %.2f | **%.1f** | **%.1f** | | | |\n", n, a / n, b / n, c / n }' >> "$summary.tmp"
+if [ "$temple" != 0 ]; then
+  fixture=tests/fixtures/middlebury_temple
+  "$lamvs" infer "$fixture" --model "$model" --out "$out/temple" --views 5 --max-size 480x640 --quiet
+  "$lamvs" fuse "$out/temple" --scene "$fixture" --method dypcd_dtu --quiet > "$out/temple_fuse.txt"
+  "$lamvs" eval silhouette "$out/temple/middlebury_temple.ply" --scene "$fixture" > "$out/temple_silhouette.txt" 2>&1 || true
+  {
+    echo
+    echo "temple (480x640, N' = 5, dypcd_dtu):"
+    grep -o 'kept [0-9]* points' "$out/temple_fuse.txt" | head -1 || true
+    cat "$out/temple_silhouette.txt"
+  } >> "$summary.tmp"
+  if "$lamvs" eval tracks --help > /dev/null 2>&1 && [ -d "$fixture/colmap_sparse" ]; then
+    "$lamvs" eval tracks "$out/temple" --scene "$fixture" --colmap "$fixture/colmap_sparse" > "$out/temple_tracks.txt" 2>&1 || true
+    cat "$out/temple_tracks.txt" >> "$summary.tmp"
+  fi
+fi
+mv "$summary.tmp" "$summary"
+cat "$summary"

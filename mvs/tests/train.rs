@@ -442,3 +442,129 @@ fn a_non_finite_loss_stops_the_run_and_saves_the_state() {
         }
     }
 }
+
+/// The best record of `run` and the lowest final-stage >2-interval share in its val log.
+fn best_and_lowest(run: &Path) -> (serde_json::Value, f64) {
+    let best: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(run.join("checkpoints/best.json")).unwrap())
+            .unwrap();
+    let lowest = std::fs::read_to_string(run.join("val.jsonl"))
+        .unwrap()
+        .lines()
+        .map(|l| {
+            let v: serde_json::Value = serde_json::from_str(l).unwrap();
+            v["thres2_iv"].as_f64().unwrap()
+        })
+        .fold(f64::INFINITY, f64::min);
+    (best, lowest)
+}
+
+/// `--val-every K` validates every K steps besides the epoch ends, keeps the
+/// best validation as `best.ckpt` + `best.json`, and does not touch the
+/// training: the final checkpoint is byte-identical to a run without it.
+#[test]
+fn validation_every_k_steps_keeps_the_best_and_leaves_training_unchanged() {
+    let tmp = TempDir::new("train-val-every");
+    let data = dataset(&tmp.path().join("data"));
+    let plain = tiny(&data, &tmp.path().join("plain"));
+    train(&plain).unwrap();
+    let mut often = tiny(&data, &tmp.path().join("often"));
+    often.val_every = Some(1);
+    train(&often).unwrap();
+    assert!(
+        std::fs::read(last_checkpoint(&plain.out)).unwrap()
+            == std::fs::read(last_checkpoint(&often.out)).unwrap(),
+        "validation must not change the weights, Adam or trainer state"
+    );
+    let steps: Vec<u64> = std::fs::read_to_string(often.out.join("val.jsonl"))
+        .unwrap()
+        .lines()
+        .map(|l| {
+            serde_json::from_str::<serde_json::Value>(l).unwrap()["step"]
+                .as_u64()
+                .unwrap()
+        })
+        .collect();
+    // Before the first step, then after each of the 8 steps (4 and 8 are epoch ends).
+    assert_eq!(steps, (0..=8).collect::<Vec<_>>());
+    let (best, lowest) = best_and_lowest(&often.out);
+    assert_eq!(best["thres2_iv"].as_f64().unwrap(), lowest);
+    let ckpt = Checkpoint::<f32>::load(&often.out.join("checkpoints/best.ckpt")).unwrap();
+    assert_eq!(ckpt.step, best["step"].as_u64().unwrap());
+
+    // Resumed with another K, the record carries over and only a better one replaces it.
+    let mut first = tiny(&data, &tmp.path().join("split"));
+    first.val_every = Some(1);
+    first.stop_after = Some(5);
+    train(&first).unwrap();
+    let mut second = tiny(&data, &tmp.path().join("split"));
+    second.val_every = Some(3);
+    second.resume = Some(last_checkpoint(&second.out));
+    train(&second).unwrap();
+    let (best, lowest) = best_and_lowest(&second.out);
+    assert_eq!(best["thres2_iv"].as_f64().unwrap(), lowest);
+    assert!(
+        std::fs::read(last_checkpoint(&plain.out)).unwrap()
+            == std::fs::read(last_checkpoint(&second.out)).unwrap()
+    );
+}
+
+/// `--fork` starts a new run from another run's checkpoint: with the same data
+/// it continues bit-identically (weights, Adam, schedule, data order and the
+/// copied logs); it refuses settings other than the data's and a folder that
+/// already holds a run; with other data it trains on that data from the
+/// parent's step.
+#[test]
+fn a_fork_continues_the_parent_and_may_change_only_the_data() {
+    let tmp = TempDir::new("train-fork");
+    let data = dataset(&tmp.path().join("data"));
+    let mut straight = tiny(&data, &tmp.path().join("straight"));
+    straight.save_every = Some(1);
+    train(&straight).unwrap();
+    let parent = straight.out.join("checkpoints/step-000003.ckpt");
+
+    let mut same = tiny(&data, &tmp.path().join("same"));
+    same.fork = Some(parent.clone());
+    let s = train(&same).unwrap();
+    assert_eq!(s.steps, 8);
+    assert!(
+        std::fs::read(last_checkpoint(&straight.out)).unwrap()
+            == std::fs::read(last_checkpoint(&same.out)).unwrap(),
+        "a fork with the parent's settings is the parent's run"
+    );
+    for name in ["train.jsonl", "val.jsonl"] {
+        assert_eq!(
+            rows_without_timing(&straight.out.join(name)),
+            rows_without_timing(&same.out.join(name)),
+            "{name}"
+        );
+    }
+    let log = std::fs::read_to_string(same.out.join("log.txt")).unwrap();
+    assert!(
+        log.contains("fork of") && log.contains("at step 3"),
+        "{log}"
+    );
+
+    // Into a folder that holds a run: refused.
+    let err = train(&same).unwrap_err().to_string();
+    assert!(err.contains("already holds a run"), "{err}");
+    // Another network: refused, naming the setting.
+    let mut other_net = tiny(&data, &tmp.path().join("other-net"));
+    other_net.fork = Some(parent.clone());
+    other_net.model.ndepths = [8, 8, 8];
+    let err = train(&other_net).unwrap_err().to_string();
+    assert!(err.contains("model"), "{err}");
+    // Other data (a crop and another light): trains from step 3 on it.
+    let mut other_data = tiny(&data, &tmp.path().join("other-data"));
+    other_data.fork = Some(parent);
+    other_data.crop = Some((32, 32));
+    other_data.lights = vec![2];
+    let s = train(&other_data).unwrap();
+    assert_eq!(s.steps, 8);
+    let log = std::fs::read_to_string(other_data.out.join("log.txt")).unwrap();
+    assert!(log.contains("crop: null -> \"32x32\""), "{log}");
+    assert!(
+        std::fs::read(last_checkpoint(&straight.out)).unwrap()
+            != std::fs::read(last_checkpoint(&other_data.out)).unwrap()
+    );
+}

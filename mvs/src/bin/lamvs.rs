@@ -131,6 +131,9 @@ enum Preset {
     /// 0.35 --specular 0.6 --photometric 1 --scale-range 3 --depth-range
     /// auto --noise 1.
     Rich,
+    /// Turntable captures of one weakly textured, shaded object on a dark or
+    /// uniform ground (the rich preset with --studio 1).
+    Studio,
 }
 
 #[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
@@ -235,6 +238,11 @@ struct SynthArgs {
     /// basic arc) [default: 1; rich preset: 3].
     #[arg(long)]
     scale_range: Option<f64>,
+    /// Share (0..1) of seeds that give a studio scene: a ring of cameras around one
+    /// weakly textured, shaded object on a dark or uniform ground, per-view depth
+    /// ranges [default: 0; studio preset: 1].
+    #[arg(long)]
+    studio: Option<f64>,
     /// Depth range of the camera files [default: fixed; rich preset: auto].
     #[arg(long, value_enum)]
     depth_range: Option<DepthRangeArg>,
@@ -267,7 +275,7 @@ fn synth(args: SynthArgs) -> mvs::Result<()> {
     config.depth_interval = args.depth_interval.unwrap_or(2.5 * args.distance / 650.0);
     config.num_depth = args.num_depth;
     config.supersample = args.supersample;
-    let rich = args.preset == Preset::Rich;
+    let rich = matches!(args.preset, Preset::Rich | Preset::Studio);
     let or = |v: Option<f64>, basic: f64, rich_value: f64| {
         v.unwrap_or(if rich { rich_value } else { basic })
     };
@@ -291,6 +299,10 @@ fn synth(args: SynthArgs) -> mvs::Result<()> {
     config.specular = or(args.specular, 0.0, 0.6);
     config.photometric = or(args.photometric, 0.0, 1.0);
     config.scale_range = or(args.scale_range, 1.0, 3.0);
+    config.studio = args.studio.unwrap_or(match args.preset {
+        Preset::Studio => 1.0,
+        Preset::Basic | Preset::Rich => 0.0,
+    });
     config.auto_depth = match args.depth_range {
         Some(DepthRangeArg::Auto) => true,
         Some(DepthRangeArg::Fixed) => false,

@@ -85,6 +85,11 @@ pub struct TrainArgs {
     /// synth: cameras per scene (each is a reference view once per epoch).
     #[arg(long, default_value_t = 16)]
     pub synth_cameras: usize,
+    /// synth: share (0..1) of scenes that are studio scenes (`lamvs synth --preset
+    /// studio`: a ring of cameras around one weakly textured, shaded object on a dark
+    /// or uniform ground); the validation scenes follow the same share.
+    #[arg(long, default_value_t = 0.0)]
+    pub synth_studio: f64,
     /// Validation samples, evenly spread over the validation list (0 = all of them).
     #[arg(long, default_value_t = 50)]
     pub val_samples: usize,
@@ -154,6 +159,11 @@ pub struct TrainArgs {
     /// Also checkpoint every K optimiser steps (every epoch end always) [default: epochs only].
     #[arg(long)]
     pub save_every: Option<u64>,
+    /// Also validate every K optimiser steps (every epoch end always) [default: epochs
+    /// only]. The best validation so far (final-stage share > 2 intervals) is kept as
+    /// checkpoints/best.ckpt with checkpoints/best.json. May change on --resume.
+    #[arg(long)]
+    pub val_every: Option<u64>,
     /// End this invocation after global step N without changing the run's plan
     /// (continue later with --resume). To stop a running invocation instead,
     /// `touch OUT/STOP`: it writes a checkpoint after the current step and ends.
@@ -168,6 +178,13 @@ pub struct TrainArgs {
     /// the other options must match the run's.
     #[arg(long)]
     pub resume: Option<PathBuf>,
+    /// Start a new run (in a new --out) from a checkpoint of another run: its
+    /// weights, optimiser state and step (so the learning-rate schedule continues),
+    /// with this invocation's data settings (corpus, crop, lights, augmentation);
+    /// every other setting must match the parent's. The parent's logs up to that
+    /// step are copied. For pilots that compare data from one checkpoint.
+    #[arg(long, conflicts_with_all = ["resume", "init"])]
+    pub fork: Option<PathBuf>,
     /// Run folder: log.txt, settings.json, train/val .jsonl + .csv, curves.png, checkpoints/.
     #[arg(long)]
     pub out: PathBuf,
@@ -234,6 +251,7 @@ pub fn config_from_args(args: &TrainArgs) -> Result<TrainConfig> {
         },
         size: args.synth_size,
         cameras: args.synth_cameras,
+        studio: args.synth_studio,
     };
     c.val_samples = args.val_samples;
     if let Some(e) = args.epochs {
@@ -310,12 +328,14 @@ pub fn config_from_args(args: &TrainArgs) -> Result<TrainConfig> {
     c.seed = args.seed;
     c.max_steps = args.max_steps;
     c.save_every = args.save_every;
+    c.val_every = args.val_every;
     c.stop_after = args.stop_after;
     c.init = match &args.init {
         Some(p) => InitWeights::Safetensors(p.clone()),
         None => InitWeights::Random,
     };
     c.resume = args.resume.clone();
+    c.fork = args.fork.clone();
     c.quiet = args.quiet;
     c.validate()?;
     Ok(c)

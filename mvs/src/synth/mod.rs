@@ -27,6 +27,7 @@ pub mod gt_cloud;
 pub mod photometric;
 pub mod score;
 pub mod stage;
+pub mod studio;
 pub mod texture;
 pub mod write;
 
@@ -124,6 +125,10 @@ pub struct SynthConfig {
     /// Per-view depth ranges from the stage ([`stage::depth_ranges`])
     /// instead of `depth_min` / `depth_interval`. Default false.
     pub auto_depth: bool,
+    /// Share of master seeds that give a studio scene instead ([`studio`]:
+    /// one weakly textured, shaded object on a dark or uniform ground, a
+    /// ring of cameras; per-view depth ranges always). Default 0.
+    pub studio: f64,
 }
 
 impl SynthConfig {
@@ -158,6 +163,7 @@ impl SynthConfig {
             photometric: 0.0,
             scale_range: 1.0,
             auto_depth: false,
+            studio: 0.0,
         }
     }
 
@@ -214,6 +220,7 @@ impl SynthConfig {
         check::number_in("specular", self.specular, 0.0, 4.0)?;
         check::number_in("photometric", self.photometric, 0.0, 4.0)?;
         check::number_in("scale_range", self.scale_range, 1.0, 100.0)?;
+        check::number_in("studio", self.studio, 0.0, 1.0)?;
         check::count_in("score_points", self.score_points, 1, MAX_SCORE_POINTS)?;
         if !self.auto_depth {
             let step = self.depth_interval * self.interval_scale;
@@ -386,6 +393,9 @@ impl SynthScene {
     /// Builds scene `index` (0-based) of `config`.
     pub fn build(config: &SynthConfig, index: usize) -> Result<SynthScene> {
         config.validate()?;
+        if studio::chosen(config) {
+            return Ok(Self::build_studio(config, index));
+        }
         if !config.is_basic() {
             return Self::build_staged(config, index);
         }
@@ -544,6 +554,20 @@ impl SynthScene {
         Ok(SynthScene::assemble(
             config, st.cameras, objects, lines, st.lights,
         ))
+    }
+
+    /// A [`studio`] scene: its ring, ground and lights, the sculpture of
+    /// scene `index`, per-view depth ranges from the stage.
+    fn build_studio(config: &SynthConfig, index: usize) -> SynthScene {
+        let st = studio::build_stage(config);
+        let mut objects = st.background.clone();
+        objects.extend(studio::populate(config, &st, index));
+        let steps = (config.num_depth as f64 - 1.0) * config.interval_scale;
+        let lines = stage::depth_ranges(&st, config.height, config.width)
+            .into_iter()
+            .map(|(near, far)| (near, (far - near) / steps))
+            .collect();
+        SynthScene::assemble(config, st.cameras, objects, lines, st.lights)
     }
 
     fn assemble(

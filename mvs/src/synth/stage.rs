@@ -71,7 +71,7 @@ pub struct Stage {
 }
 
 /// A unit vector uniformly distributed on the sphere.
-fn unit(rng: &mut ChaCha8Rng) -> Vector3<f64> {
+pub(super) fn unit(rng: &mut ChaCha8Rng) -> Vector3<f64> {
     let z: f64 = rng.gen_range(-1.0..1.0);
     let a: f64 = rng.gen_range(0.0..2.0 * PI);
     let r = (1.0 - z * z).sqrt();

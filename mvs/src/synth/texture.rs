@@ -166,6 +166,9 @@ pub struct Texture {
     /// Multiplier of the procedural luminance contrast (1 = the default;
     /// small for dark, nearly uniform backgrounds).
     pub contrast: f64,
+    /// Amplitude of the coarse per-channel colour variation (0.2 = the
+    /// default; small for the plain, weakly textured studio objects).
+    pub chroma: f64,
     /// A photograph instead of the procedural pattern.
     pub photo: Option<PhotoMap>,
 }
@@ -179,6 +182,7 @@ impl Texture {
             octaves,
             tint,
             contrast: 1.0,
+            chroma: 0.2,
             photo: None,
         }
     }
@@ -225,7 +229,7 @@ impl Texture {
             // A coarse per-channel variation so colours, not only brightness, vary.
             let lambda = self.finest * (1u64 << (self.octaves.saturating_sub(2))) as f64;
             let chroma = value_noise(p / lambda, self.seed.wrapping_add(1000 + c as u64)) - 0.5;
-            *out = (self.tint[c] * (0.5 + contrast) + 0.2 * chroma).clamp(0.0, 1.0);
+            *out = (self.tint[c] * (0.5 + contrast) + self.chroma * chroma).clamp(0.0, 1.0);
         }
         rgb
     }

@@ -46,6 +46,9 @@ pub struct SynthData {
     pub size: (usize, usize),
     /// Cameras per scene (`lamvs synth --views`). Count, > N.
     pub cameras: usize,
+    /// Share of scenes (by seed) that are studio scenes
+    /// ([`crate::synth::studio`]), in 0..=1. Default 0.
+    pub studio: f64,
 }
 
 impl Default for SynthData {
@@ -56,6 +59,7 @@ impl Default for SynthData {
             val_scenes: 2,
             size: (128, 160),
             cameras: 16,
+            studio: 0.0,
         }
     }
 }
@@ -80,6 +84,7 @@ impl SynthData {
         };
         let mut c = crate::synth::CorpusConfig::new(first, scenes, self.size.0, self.size.1, views);
         c.synth.views = self.cameras;
+        c.synth.studio = self.studio;
         c.num_depth = num_depth;
         c.lights = lights.to_vec();
         c.shuffle_views = shuffle_views;
@@ -231,6 +236,10 @@ pub struct TrainConfig {
     pub max_steps: Option<u64>,
     /// Checkpoint every K optimiser steps (besides every epoch).
     pub save_every: Option<u64>,
+    /// Validate every K optimiser steps (besides every epoch end). Not a
+    /// setting of the run's numbers: validation runs in eval mode under
+    /// no-grad and draws no training randomness, so it may change on resume.
+    pub val_every: Option<u64>,
     /// End this invocation after this global step (the run's schedule is
     /// unaffected; `resume` continues it).
     pub stop_after: Option<u64>,
@@ -239,6 +248,9 @@ pub struct TrainConfig {
     pub out: PathBuf,
     /// A checkpoint of this run to continue from.
     pub resume: Option<PathBuf>,
+    /// A checkpoint of another run to branch from: its weights, Adam state
+    /// and step, with this run's data settings ([`super::state::fork_checkpoint`]).
+    pub fork: Option<PathBuf>,
     /// No progress bar.
     pub quiet: bool,
 }
@@ -290,10 +302,12 @@ impl TrainConfig {
             threads: 2,
             max_steps: None,
             save_every: None,
+            val_every: None,
             stop_after: None,
             init: InitWeights::Random,
             out: out.into(),
             resume: None,
+            fork: None,
             quiet: true,
         }
     }
@@ -343,10 +357,20 @@ impl TrainConfig {
         if self.threads == 0 {
             return Err(MvsError::invalid("threads", "need at least 1 thread"));
         }
-        if self.max_steps == Some(0) || self.save_every == Some(0) || self.stop_after == Some(0) {
+        if self.max_steps == Some(0)
+            || self.save_every == Some(0)
+            || self.val_every == Some(0)
+            || self.stop_after == Some(0)
+        {
             return Err(MvsError::invalid(
                 "max_steps",
-                "--max-steps, --save-every and --stop-after must be >= 1",
+                "--max-steps, --save-every, --val-every and --stop-after must be >= 1",
+            ));
+        }
+        if self.resume.is_some() && self.fork.is_some() {
+            return Err(MvsError::invalid(
+                "fork",
+                "--fork starts a new run from another run's checkpoint; --resume continues this one: give one",
             ));
         }
         if self.schedule_unit == ScheduleUnit::MaxSteps && self.max_steps.is_none() {
@@ -405,13 +429,20 @@ impl TrainConfig {
             "recipe": self.recipe.name(),
             "train_list": self.train_list,
             "val_list": self.val_list,
-            "synth": (self.layout == Layout::Synth).then(|| json!({
-                "first_seed": self.synth.first_seed,
-                "scenes": self.synth.scenes,
-                "val_scenes": self.synth.val_scenes,
-                "size": format!("{}x{}", self.synth.size.0, self.synth.size.1),
-                "cameras": self.synth.cameras,
-            })),
+            "synth": (self.layout == Layout::Synth).then(|| {
+                let mut synth = json!({
+                    "first_seed": self.synth.first_seed,
+                    "scenes": self.synth.scenes,
+                    "val_scenes": self.synth.val_scenes,
+                    "size": format!("{}x{}", self.synth.size.0, self.synth.size.1),
+                    "cameras": self.synth.cameras,
+                });
+                // Only when used, so runs from before the option resume unchanged.
+                if self.synth.studio > 0.0 {
+                    synth["studio"] = json!(self.synth.studio);
+                }
+                synth
+            }),
             "val_samples": self.val_samples,
             "model": model_tag(&self.model),
             "loss_weights": self.model.stage_loss_weights,

@@ -10,7 +10,10 @@ use serde_json::{json, Map, Value};
 use super::config::{InitWeights, ScheduleUnit, TrainConfig};
 use super::data::{open_dataset, validation_indices, validation_sample, Loader, SharedDataset};
 use super::log::{Table, TextLog};
-use super::state::{load_checkpoint, save_checkpoint, TrainState, TRAIN_STATE_VERSION};
+use super::state::{
+    fork_checkpoint, load_checkpoint, read_best, save_checkpoint, BestRecord, TrainState,
+    TRAIN_STATE_VERSION,
+};
 use super::step::{eval_figures, train_step, Figures, StepOutcome};
 use crate::error::{MvsError, Result};
 use crate::model::{Inputs, LamvsNet, Targets};
@@ -142,6 +145,85 @@ pub fn checkpoint_path(out: &Path, step: u64) -> PathBuf {
 /// `checkpoints/last.ckpt`: the newest checkpoint of the run.
 pub fn last_checkpoint(out: &Path) -> PathBuf {
     out.join("checkpoints").join("last.ckpt")
+}
+
+/// `checkpoints/best.ckpt`: the checkpoint of the best validation so far
+/// (lowest final-stage share off by more than 2 intervals), described by
+/// `checkpoints/best.json` ([`BestRecord`]).
+pub fn best_checkpoint(out: &Path) -> PathBuf {
+    out.join("checkpoints").join("best.ckpt")
+}
+
+/// Saves `best.ckpt` and `best.json` if `figures` beat `best` (or there is
+/// none yet); returns whether it did.
+fn keep_if_best(
+    out: &Path,
+    tag: &str,
+    (net, adam, state): (&LamvsNet, &Adam, &TrainState),
+    figures: &Figures,
+    best: &mut Option<BestRecord>,
+) -> Result<bool> {
+    let score = figures.thres_iv[0];
+    if !score.is_finite() || best.as_ref().is_some_and(|b| b.thres2_iv <= score) {
+        return Ok(false);
+    }
+    let record = BestRecord {
+        step: state.step,
+        epoch: state.epoch,
+        thres2_iv: score,
+        thres8_iv: figures.thres_iv[2],
+        loss: figures.loss,
+    };
+    save_checkpoint(&best_checkpoint(out), net, adam, state, tag)?;
+    let text = serde_json::to_string_pretty(&record).unwrap_or_default();
+    crate::io::write_atomic(&out.join("checkpoints").join("best.json"), text.as_bytes())?;
+    *best = Some(record);
+    Ok(true)
+}
+
+/// The log files a fork takes from its parent run (cut back to the fork's step).
+const LOG_FILES: &[&str] = &["train.csv", "train.jsonl", "val.csv", "val.jsonl"];
+
+/// Prepares the run folder of a fork of `parent_ckpt`: refuses a folder that
+/// already holds a run, and copies the parent run's step and validation
+/// logs (when the checkpoint lies in `PARENT_RUN/checkpoints/`), so the new
+/// run's curves show its history.
+fn prepare_fork(out: &Path, parent_ckpt: &Path) -> Result<Option<PathBuf>> {
+    if last_checkpoint(out).exists() {
+        return Err(MvsError::invalid(
+            "fork",
+            format!(
+                "{} already holds a run (checkpoints/last.ckpt): fork into a new folder",
+                out.display()
+            ),
+        ));
+    }
+    let parent_run = parent_ckpt
+        .parent()
+        .filter(|d| d.file_name().is_some_and(|n| n == "checkpoints"))
+        .and_then(Path::parent)
+        .filter(|run| run.join("train.jsonl").is_file());
+    let Some(run) = parent_run else {
+        return Ok(None);
+    };
+    let same = |a: &Path, b: &Path| match (a.canonicalize(), b.canonicalize()) {
+        (Ok(a), Ok(b)) => a == b,
+        _ => false,
+    };
+    if same(run, out) {
+        return Err(MvsError::invalid(
+            "fork",
+            "the fork's --out is the parent run's folder: fork into a new folder",
+        ));
+    }
+    for name in LOG_FILES {
+        let from = run.join(name);
+        if from.is_file() {
+            let bytes = crate::io::read_bytes(&from)?;
+            crate::io::write_atomic(&out.join(name), &bytes)?;
+        }
+    }
+    Ok(Some(run.to_path_buf()))
 }
 
 fn figures_row(f: &Figures, row: &mut Map<String, Value>, val: bool) {
@@ -288,9 +370,29 @@ fn train_in_pool(config: &TrainConfig) -> Result<TrainSummary> {
         super::init::load_init(&mut net, path)?;
     }
     let tag = config.model_tag();
-    let (mut adam, mut state) = match &config.resume {
-        Some(path) => load_checkpoint(path, config, &mut net)?,
-        None => (
+    let mut fork_note = None;
+    let (mut adam, mut state) = match (&config.resume, &config.fork) {
+        (Some(path), _) => load_checkpoint(path, config, &mut net)?,
+        (None, Some(path)) => {
+            let parent_run = prepare_fork(&config.out, path)?;
+            let (adam, state, changed) = fork_checkpoint(path, config, &mut net, bpe)?;
+            fork_note = Some(format!(
+                "fork of {} at step {}{}; data settings changed (parent -> now): {}",
+                path.display(),
+                state.step,
+                parent_run.map_or(String::new(), |r| format!(
+                    " (logs to that step copied from {})",
+                    r.display()
+                )),
+                if changed.is_empty() {
+                    "none".to_string()
+                } else {
+                    changed.join("; ")
+                }
+            ));
+            (adam, state)
+        }
+        (None, None) => (
             Adam::new(config.adam)?,
             TrainState {
                 version: TRAIN_STATE_VERSION,
@@ -316,7 +418,12 @@ fn train_in_pool(config: &TrainConfig) -> Result<TrainSummary> {
     let total = (config.epochs * bpe).min(config.max_steps.unwrap_or(u64::MAX));
     let end = total.min(config.stop_after.unwrap_or(u64::MAX));
     let resumed = config.resume.is_some();
-    let resume_step = resumed.then_some(state.step);
+    let resume_step = (resumed || config.fork.is_some()).then_some(state.step);
+    let mut best = if resumed {
+        read_best(&config.out, state.step)?
+    } else {
+        None
+    };
     let mut train_log = Table::open(&config.out, "train", TRAIN_COLUMNS, resume_step)?;
     let mut val_log = Table::open(&config.out, "val", VAL_COLUMNS, resume_step)?;
     let mut text = TextLog::open(&config.out, !resumed)?;
@@ -350,6 +457,9 @@ fn train_in_pool(config: &TrainConfig) -> Result<TrainSummary> {
         config.schedule
     ))?;
     text.line(&format!("settings: {settings}"))?;
+    if let Some(note) = &fork_note {
+        text.line(note)?;
+    }
     text.line(&format!(
         "model {tag}: {} trainable parameters",
         net.num_parameters()
@@ -395,6 +505,9 @@ fn train_in_pool(config: &TrainConfig) -> Result<TrainSummary> {
     };
     if state.step == 0 && state.step < end {
         summary.first_val = run_validation(&mut net, &state, "before", &mut val_log, &mut text)?;
+        if let Some(f) = &summary.first_val {
+            keep_if_best(&config.out, &tag, (&net, &adam, &state), f, &mut best)?;
+        }
     }
     let checkpoint = |net: &LamvsNet, adam: &Adam, state: &TrainState| -> Result<PathBuf> {
         let path = checkpoint_path(&config.out, state.step);
@@ -516,6 +629,21 @@ fn train_in_pool(config: &TrainConfig) -> Result<TrainSummary> {
                 state.step,
                 run_start.elapsed().as_secs_f64()
             ))?;
+        } else if config.val_every.is_some_and(|k| state.step % k == 0) {
+            summary.last_val = run_validation(&mut net, &state, "every", &mut val_log, &mut text)?;
+        }
+        let validated = epoch_done || config.val_every.is_some_and(|k| state.step % k == 0);
+        if validated {
+            if let Some(f) = &summary.last_val {
+                if keep_if_best(&config.out, &tag, (&net, &adam, &state), f, &mut best)? {
+                    text.line(&format!(
+                        "best validation so far at step {}: >2iv {:.2} %; saved {}",
+                        state.step,
+                        100.0 * f.thres_iv[0],
+                        best_checkpoint(&config.out).display()
+                    ))?;
+                }
+            }
         }
         let periodic = config.save_every.is_some_and(|k| state.step % k == 0);
         let stop = stop_file(&config.out);
@@ -541,6 +669,9 @@ fn train_in_pool(config: &TrainConfig) -> Result<TrainSummary> {
     bar.finish();
     if state.step == total && state.batch != 0 {
         summary.last_val = run_validation(&mut net, &state, "end", &mut val_log, &mut text)?;
+        if let Some(f) = &summary.last_val {
+            keep_if_best(&config.out, &tag, (&net, &adam, &state), f, &mut best)?;
+        }
         super::curves::write_curves(&config.out)?;
     }
     text.line(&format!(

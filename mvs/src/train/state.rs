@@ -137,3 +137,114 @@ pub fn load_checkpoint(
     *net.params_mut() = params;
     Ok((adam, state))
 }
+
+/// Settings a fork may change: what the data is and how it is drawn (and,
+/// as on resume, the thread count). The model, loss, hypotheses, batch
+/// size, optimiser, schedule, seed and step budget must match, so the fork
+/// continues the parent's optimisation and learning-rate schedule exactly.
+const FORK_MAY_CHANGE: &[&str] = &[
+    "data",
+    "layout",
+    "train_list",
+    "val_list",
+    "synth",
+    "val_samples",
+    "lights",
+    "shuffle_views",
+    "augment",
+    "crop",
+    "epochs",
+    "init",
+    "threads",
+];
+
+/// Starts a new run from `path`, a checkpoint of another run: weights, BN
+/// statistics, Adam moments and the step (so the learning rate continues)
+/// are the parent's; the data settings are this run's. The new state's
+/// epoch and batch are the step's position in this data's epochs
+/// (`step / bpe`, `step % bpe`). Returns the state and the data settings
+/// that changed (`key: parent -> now`), for the log.
+pub fn fork_checkpoint(
+    path: &Path,
+    config: &TrainConfig,
+    net: &mut LamvsNet,
+    bpe: u64,
+) -> Result<(Adam, TrainState, Vec<String>)> {
+    let ckpt = Checkpoint::<f32>::load(path)?;
+    let text = ckpt.trainer_state.clone().ok_or_else(|| {
+        MvsError::dataset(
+            path,
+            "holds no trainer state (not written by `lamvs train`); use it as --init weights instead",
+        )
+    })?;
+    let parent: TrainState = serde_json::from_str(&text)
+        .map_err(|e| MvsError::dataset(path, format!("unreadable trainer state: {e}")))?;
+    let all = settings_conflicts(&parent.settings, config);
+    let key_of = |line: &String| line.split(':').next().unwrap_or_default().to_string();
+    let (changed, fixed): (Vec<String>, Vec<String>) = all
+        .into_iter()
+        .partition(|line| FORK_MAY_CHANGE.contains(&key_of(line).as_str()));
+    if !fixed.is_empty() {
+        return Err(MvsError::dataset(
+            path,
+            format!(
+                "a fork may change only the data settings ({}); these differ too (parent -> now):\n  {}",
+                FORK_MAY_CHANGE.join(", "),
+                fixed.join("\n  ")
+            ),
+        ));
+    }
+    let mut params = net.params().clone();
+    let restored = ckpt
+        .restore(&config.model_tag(), &mut params)
+        .map_err(|e| MvsError::dataset(path, e.to_string()))?;
+    let adam = restored
+        .optimizer
+        .ok_or_else(|| MvsError::dataset(path, "holds no optimiser state"))?;
+    *net.params_mut() = params;
+    let state = TrainState {
+        version: TRAIN_STATE_VERSION,
+        settings: config.settings(),
+        seed: config.seed,
+        epoch: parent.step / bpe,
+        batch: parent.step % bpe,
+        step: parent.step,
+        batches_per_epoch: bpe,
+        samples: parent.samples,
+    };
+    Ok((adam, state, changed))
+}
+
+/// `checkpoints/best.json`: which validation the `best.ckpt` beside it won.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct BestRecord {
+    pub step: u64,
+    pub epoch: u64,
+    /// The criterion: final-stage share of valid pixels off by more than 2
+    /// hypothesis intervals (lower is better).
+    pub thres2_iv: f64,
+    pub thres8_iv: f64,
+    pub loss: f64,
+}
+
+/// The best record of the run folder `out`, if one was written at or before
+/// `step` (a record from beyond the resumed step belongs to a cut-off future).
+pub fn read_best(out: &Path, step: u64) -> Result<Option<BestRecord>> {
+    let path = out.join("checkpoints").join("best.json");
+    if !path.is_file() {
+        return Ok(None);
+    }
+    let size = std::fs::metadata(&path)
+        .map_err(|e| MvsError::io(&path, "reading", e))?
+        .len();
+    if size > 1 << 16 {
+        return Err(MvsError::dataset(
+            &path,
+            format!("{size} bytes; a best-checkpoint record is a few hundred"),
+        ));
+    }
+    let text = crate::io::read_text(&path)?;
+    let record: BestRecord = serde_json::from_str(&text)
+        .map_err(|e| MvsError::dataset(&path, format!("unreadable best-checkpoint record: {e}")))?;
+    Ok((record.step <= step).then_some(record))
+}
