@@ -13,8 +13,12 @@
 #   LAMVS=path/to/lamvs      the binary (default target/release/lamvs)
 #   SEEDS="9000 9001 ..."    synthetic seeds (default 9000..9009)
 #   PRESET=rich|studio       lamvs synth --preset (default rich; studio: turntable objects)
+#   RIG=parity|arc|ring|mixed  parity: arcs on even seeds, rings on odd ones (default)
 #   SIZE=256x320 VIEWS=10    synthetic image size and cameras
 #   TEMPLE=0                 skip the temple
+#   PICTURES=1               also OUT/temple_panel.png (reference | depth | confidence | kept
+#                            pixels of view 8) and OUT/temple_render.png (the fused cloud from
+#                            that camera), by `lamvs demo --temple-size 480x640`
 set -euo pipefail
 model=${1:?model safetensors}
 out=${2:?output folder}
@@ -23,7 +27,9 @@ seeds=${SEEDS:-$(seq -s ' ' 9000 9009)}
 preset=${PRESET:-rich}
 size=${SIZE:-256x320}
 views=${VIEWS:-10}
+rig_choice=${RIG:-parity}
 temple=${TEMPLE:-1}
+pictures=${PICTURES:-0}
 mkdir -p "$out"
 summary="$out/summary.md"
 {
@@ -34,7 +40,8 @@ summary="$out/summary.md"
 } > "$summary.tmp"
 sum_abs=0; sum2=0; sum8=0; count=0
 for seed in $seeds; do
-  rig=$([ $((seed % 2)) -eq 0 ] && echo arc || echo ring)
+  rig=$rig_choice
+  [ "$rig" = parity ] && rig=$([ $((seed % 2)) -eq 0 ] && echo arc || echo ring)
   scene="$out/synth/s$seed"
   [ -f "$scene/test/scan1/pair.txt" ] || "$lamvs" synth --out "$scene" --preset "$preset" --rig "$rig" \
     --seed "$seed" --views "$views" --size "$size" --layouts test --quiet > /dev/null
@@ -73,6 +80,10 @@ if [ "$temple" != 0 ]; then
     "$lamvs" eval tracks "$out/temple" --scene "$fixture" --colmap "$fixture/colmap_sparse" > "$out/temple_tracks.txt" 2>&1 || true
     cat "$out/temple_tracks.txt" >> "$summary.tmp"
   fi
+fi
+if [ "$pictures" != 0 ]; then
+  "$lamvs" demo --model "$model" --temple-size 480x640 --out "$out/demo" --quiet > "$out/demo.txt"
+  cp "$out/demo/temple_panel.png" "$out/demo/temple_render.png" "$out/"
 fi
 mv "$summary.tmp" "$summary"
 cat "$summary"
