@@ -1,11 +1,13 @@
-//! `lamvs eval depth|cloud|silhouette|cams`: scores of depth maps, point
-//! clouds, silhouettes and cameras; a JSON file plus a table on stdout.
+//! `lamvs eval depth|cloud|silhouette|cams|tracks`: scores of depth maps, point
+//! clouds, silhouettes and cameras, and depth maps at re-triangulated COLMAP
+//! tracks; a JSON file plus a table on stdout.
 
 use crate::error::{MvsError, Result};
 use crate::eval::align::{camera_alignment, CameraAlignment, Similarity};
 use crate::eval::cloud::{evaluate_cloud, CloudEvalConfig};
 use crate::eval::depth::{gt_files, mean_scores, read_gt, score_depth, DepthScores};
 use crate::eval::silhouette::{silhouette_scores, silhouette_views};
+use crate::eval::tracks::{evaluate_tracks, reprojection_summary, ErrorStats, TracksConfig};
 use crate::io::cam::{read_cam, DepthStepRule};
 use crate::io::pair::read_pair;
 use crate::io::pfm::read_pfm;
@@ -46,6 +48,13 @@ pub enum EvalCommand {
     /// angle between the viewing directions; writes the similarity for `--sim3` of
     /// `eval cloud` and `eval silhouette`. Views are matched by id.
     Cams(EvalCamsArgs),
+    /// Depth maps OUT/<scene>/depth_est/{id}.pfm at the feature tracks of a COLMAP
+    /// sparse model, each track re-triangulated with the scene's GT cameras (DLT +
+    /// Gauss-Newton; COLMAP's pixel centres at 0.5 shifted to 0): relative error
+    /// |d - z| / z at the nearest pixel of every observation, over all observations
+    /// (raw) and over those the fused final mask OUT/<scene>/mask/{id}_final.png keeps,
+    /// and the share the mask keeps (coverage). Writes OUT/<scene>/eval/tracks.json.
+    Tracks(EvalTracksArgs),
 }
 
 #[derive(Args, Debug, Clone)]
@@ -133,6 +142,29 @@ pub struct EvalCamsArgs {
     #[arg(long)]
     pub sim3_out: Option<PathBuf>,
     /// JSON output [default: SCENE/cams_eval.json].
+    #[arg(long)]
+    pub json: Option<PathBuf>,
+}
+
+#[derive(Args, Debug, Clone)]
+pub struct EvalTracksArgs {
+    /// Output root of lamvs infer (reads OUT/<scene>/{depth_est,cams,mask}/).
+    pub out: PathBuf,
+    /// Input scene folder: <scene> is its name; pair.txt lists the views, cams/ holds
+    /// the ground-truth cameras the tracks are re-triangulated with.
+    #[arg(long)]
+    pub scene: PathBuf,
+    /// COLMAP sparse model folder (cameras, images, points3D as .txt, or .bin);
+    /// image NAME {id}.{ext} is scene view id, other images are skipped.
+    #[arg(long)]
+    pub colmap: PathBuf,
+    /// Largest mean reprojection error under the GT cameras of a kept track, pixels.
+    #[arg(long, default_value_t = 1.0)]
+    pub max_reproj: f64,
+    /// Smallest angle (degrees) two of a track's rays must make at the point.
+    #[arg(long, default_value_t = 1.5)]
+    pub min_angle: f64,
+    /// JSON output [default: OUT/<scene>/eval/tracks.json].
     #[arg(long)]
     pub json: Option<PathBuf>,
 }
@@ -440,6 +472,144 @@ fn run_cams(args: &EvalCamsArgs) -> Result<()> {
     )
 }
 
+fn pct(v: Option<f64>, digits: usize) -> String {
+    v.map_or("-".into(), |v| format!("{:.*}", digits, 100.0 * v))
+}
+
+/// `count median% <=0.1% <=1%` of one error set, `-` where empty.
+fn stats_cells(s: &Option<ErrorStats>) -> String {
+    format!(
+        "{:>6} {:>8} {:>7} {:>7}",
+        s.map_or(0, |s| s.count),
+        pct(s.map(|s| s.median), 3),
+        pct(s.map(|s| s.within_0p1), 1),
+        pct(s.map(|s| s.within_1), 1)
+    )
+}
+
+fn run_tracks(args: &EvalTracksArgs) -> Result<()> {
+    let scene = scene_name(&args.scene);
+    let view_dir = args.out.join(&scene);
+    let config = TracksConfig {
+        max_reproj: args.max_reproj,
+        min_angle_deg: args.min_angle,
+        ..TracksConfig::default()
+    };
+    let report = evaluate_tracks(&view_dir, &args.scene, &args.colmap, &config)?;
+    let (t, s) = (&report.tracks, &report.scores);
+    println!(
+        "{}: {} images, {} matched to views of {scene}",
+        args.colmap.display(),
+        t.images,
+        t.matched.len()
+    );
+    for im in &t.skipped {
+        println!("  skipped image {}: {}", im.name, im.reason);
+    }
+    if t.observations_skipped > 0 {
+        println!(
+            "  {} of {} observations are in skipped images",
+            t.observations_skipped, t.observations_read
+        );
+    }
+    let d = &t.dropped;
+    println!(
+        "tracks: {} read, {} kept, {} dropped ({} in < 2 views, {} degenerate, {} rays < {} deg apart, \
+         {} behind a camera, {} mean reprojection > {} px)",
+        t.tracks_read,
+        t.kept.len(),
+        d.total(),
+        d.few_views,
+        d.degenerate,
+        d.small_angle,
+        config.min_angle_deg,
+        d.behind_camera,
+        d.reprojection,
+        config.max_reproj
+    );
+    if let Some((mean, median)) = reprojection_summary(t) {
+        println!(
+            "kept tracks under the GT cams: reprojection mean {mean:.3} px, median {median:.3} px; \
+             keypoint sigma {:.3} px",
+            t.sigma_px
+        );
+    }
+    for (id, n) in &s.not_inferred {
+        println!("  view {id}: no depth map, {n} observations not scored");
+    }
+    println!(
+        "{:>6} {:>6} | {:>6} {:>8} {:>7} {:>7} | {:>6} {:>8} {:>7} {:>7} | {:>8}",
+        "view",
+        "obs",
+        "raw",
+        "median%",
+        "<=0.1%",
+        "<=1%",
+        "mask",
+        "median%",
+        "<=0.1%",
+        "<=1%",
+        "cover%"
+    );
+    let mut json_value = report.json();
+    for v in &s.views {
+        println!(
+            "{:>6} {:>6} | {} | {} | {:>8}",
+            v.id,
+            v.observations,
+            stats_cells(&v.raw),
+            if v.has_mask {
+                stats_cells(&v.masked)
+            } else {
+                format!("{:>31}", "no final mask")
+            },
+            pct(v.coverage, 2)
+        );
+    }
+    println!(
+        "{:>6} {:>6} | {} | {} | {:>8}",
+        "all",
+        s.observations,
+        stats_cells(&s.raw),
+        if s.views_with_mask > 0 {
+            stats_cells(&s.masked)
+        } else {
+            format!("{:>31}", "no final mask")
+        },
+        pct(s.coverage, 2)
+    );
+    println!(
+        "(relative depth error |d - z| / z at the nearest pixel; raw: every observation in the map, \
+         mask: those the final mask keeps; cover: share of observations the final mask keeps)"
+    );
+    if s.views_with_mask == 0 {
+        println!(
+            "no final masks under {} (run lamvs fuse first): raw figures only",
+            view_dir.join("mask").display()
+        );
+    } else if s.views_with_mask < s.views.len() {
+        println!(
+            "{} of {} views have a final mask; mask and coverage figures are over those",
+            s.views_with_mask,
+            s.views.len()
+        );
+    }
+    if let Some(sig) = s.reference_sigma_median {
+        println!(
+            "reference depth uncertainty (1 sigma, from the keypoint sigma): median {:.4} % of z",
+            100.0 * sig
+        );
+    }
+    let path = args
+        .json
+        .clone()
+        .unwrap_or_else(|| view_dir.join("eval").join("tracks.json"));
+    json_value["scene"] = json!(args.scene);
+    json_value["colmap"] = json!(args.colmap);
+    json_value["out"] = json!(view_dir);
+    write_json(&path, &json_value)
+}
+
 /// Runs `lamvs eval`.
 pub fn run(args: &EvalArgs) -> Result<()> {
     match &args.what {
@@ -447,5 +617,6 @@ pub fn run(args: &EvalArgs) -> Result<()> {
         EvalCommand::Cloud(a) => run_cloud(a),
         EvalCommand::Silhouette(a) => run_silhouette(a),
         EvalCommand::Cams(a) => run_cams(a),
+        EvalCommand::Tracks(a) => run_tracks(a),
     }
 }
