@@ -4,8 +4,9 @@
 #     rich preset, arcs (even seeds) and rings (odd seeds), 10 cameras, 256x320, N' = 5: depth
 #     errors in hypothesis intervals against the exact GT, fused-cloud accuracy / completeness;
 #   * the Middlebury temple at 480x640, N' = 5, dypcd_dtu with interval-scaled thresholds:
-#     silhouette precision / completeness, and (`lamvs eval tracks`, when this lamvs has it)
-#     depth at the re-triangulated COLMAP tracks.
+#     silhouette precision / completeness, and depth at the COLMAP tracks re-triangulated with
+#     the GT cameras (`lamvs eval tracks`, tests/fixtures/colmap_temple): median relative error
+#     where the final masks keep the pixel, and the share of observations they keep.
 # Writes OUT/summary.md: one row per synthetic scene, their mean, and the temple's figures.
 #
 # Usage: scripts/eval_holdout.sh MODEL.safetensors OUT_DIR   (needs target/release/lamvs)
@@ -76,8 +77,8 @@ if [ "$temple" != 0 ]; then
     grep -o 'kept [0-9]* points' "$out/temple_fuse.txt" | head -1 || true
     cat "$out/temple_silhouette.txt"
   } >> "$summary.tmp"
-  if "$lamvs" eval tracks --help > /dev/null 2>&1 && [ -d "$fixture/colmap_sparse" ]; then
-    "$lamvs" eval tracks "$out/temple" --scene "$fixture" --colmap "$fixture/colmap_sparse" > "$out/temple_tracks.txt" 2>&1 || true
+  if "$lamvs" eval tracks --help > /dev/null 2>&1; then
+    "$lamvs" eval tracks "$out/temple" --scene "$fixture" --colmap tests/fixtures/colmap_temple/sparse_txt > "$out/temple_tracks.txt" 2>&1 || true
     cat "$out/temple_tracks.txt" >> "$summary.tmp"
   fi
 fi
