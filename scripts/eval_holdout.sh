@@ -19,7 +19,8 @@
 #   TEMPLE=0                 skip the temple
 #   PICTURES=1               also OUT/temple_panel.png (reference | depth | confidence | kept
 #                            pixels of view 8) and OUT/temple_render.png (the fused cloud from
-#                            that camera), by `lamvs demo --temple-size 480x640`
+#                            that camera): `lamvs demo --model MODEL`'s pictures (temple input
+#                            288x384, the demo's own setting), so they match the README's demo
 set -euo pipefail
 model=${1:?model safetensors}
 out=${2:?output folder}
@@ -39,7 +40,7 @@ summary="$out/summary.md"
   echo "| seed | preset | rig | abs (intervals) | > 2 intervals % | > 8 intervals % | points | accuracy | completeness |"
   echo "|---|---|---|---|---|---|---|---|---|"
 } > "$summary.tmp"
-sum_abs=0; sum2=0; sum8=0; count=0
+sum_abs=0; sum2=0; sum8=0; count=0; sum_acc=0; sum_comp=0; clouds=0
 for seed in $seeds; do
   rig=$rig_choice
   [ "$rig" = parity ] && rig=$([ $((seed % 2)) -eq 0 ] && echo arc || echo ring)
@@ -63,9 +64,15 @@ for seed in $seeds; do
   sum2=$(awk -v a="$sum2" -v b="$t2" 'BEGIN { print a + b }')
   sum8=$(awk -v a="$sum8" -v b="$t8" 'BEGIN { print a + b }')
   count=$((count + 1))
+  if [ -n "$acc" ] && [ -n "$comp" ]; then
+    sum_acc=$(awk -v a="$sum_acc" -v b="$acc" 'BEGIN { print a + b }')
+    sum_comp=$(awk -v a="$sum_comp" -v b="$comp" 'BEGIN { print a + b }')
+    clouds=$((clouds + 1))
+  fi
 done
-awk -v a="$sum_abs" -v b="$sum2" -v c="$sum8" -v n="$count" \
-  'BEGIN { printf "| **mean** (%d scenes) | | | %.2f | **%.1f** | **%.1f** | | | |\n", n, a / n, b / n, c / n }' >> "$summary.tmp"
+awk -v a="$sum_abs" -v b="$sum2" -v c="$sum8" -v n="$count" -v x="$sum_acc" -v y="$sum_comp" -v k="$clouds" \
+  'BEGIN { printf "| **mean** (%d scenes) | | | %.2f | **%.1f** | **%.1f** | %d clouds | %s | %s |\n", n, a / n, b / n, c / n, k,
+           k ? sprintf("%.3f", x / k) : "–", k ? sprintf("%.3f", y / k) : "–" }' >> "$summary.tmp"
 if [ "$temple" != 0 ]; then
   fixture=tests/fixtures/middlebury_temple
   "$lamvs" infer "$fixture" --model "$model" --out "$out/temple" --views 5 --max-size 480x640 --quiet
@@ -83,7 +90,7 @@ if [ "$temple" != 0 ]; then
   fi
 fi
 if [ "$pictures" != 0 ]; then
-  "$lamvs" demo --model "$model" --temple-size 480x640 --out "$out/demo" --quiet > "$out/demo.txt"
+  "$lamvs" demo --model "$model" --out "$out/demo" --quiet > "$out/demo.txt"
   cp "$out/demo/temple_panel.png" "$out/demo/temple_render.png" "$out/"
 fi
 mv "$summary.tmp" "$summary"
