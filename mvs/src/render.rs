@@ -9,9 +9,11 @@
 
 use crate::error::{MvsError, Result};
 use crate::eval::silhouette::project_pixel;
+use crate::io::cam::read_cam;
 use crate::io::ply::PointCloud;
 use crate::viz::Picture;
 use nalgebra::{Matrix3, Matrix4};
+use std::path::Path;
 
 /// Settings of [`render_cloud`].
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -86,6 +88,64 @@ pub fn render_cloud(
         },
         landed,
     ))
+}
+
+/// The size of the image of the view whose camera is `cam_path`
+/// (`…/cams/{id}_cam.txt` → `…/images/{id}.{jpg,png,jpeg}`), as in the test
+/// layout and the output of `lamvs infer`.
+pub fn image_size_beside(cam_path: &Path) -> Result<(usize, usize)> {
+    let stem = cam_path
+        .file_name()
+        .and_then(|n| n.to_str())
+        .and_then(|n| n.strip_suffix("_cam.txt"));
+    let dir = cam_path.parent().and_then(|p| p.parent());
+    if let (Some(stem), Some(dir)) = (stem, dir) {
+        for ext in ["jpg", "png", "jpeg"] {
+            let p = dir.join("images").join(format!("{stem}.{ext}"));
+            if p.is_file() {
+                let (h, w, _) = crate::io::image::read_rgb8(&p)?;
+                return Ok((h, w));
+            }
+        }
+    }
+    Err(MvsError::dataset(
+        cam_path,
+        "no image beside the camera (expected ../images/{id}.jpg or .png); pass --size HxW",
+    ))
+}
+
+/// `cloud` seen from reference view `id`'s camera as `lamvs infer` wrote it
+/// under `view_dir` (`cams/{id}_cam.txt`, K at the network size; the picture
+/// has the size of `images/{id}.jpg`), black background, splat radius
+/// `splat` px; and how many points landed in the picture.
+pub fn render_from_view(
+    cloud: &PointCloud,
+    view_dir: &Path,
+    id: usize,
+    splat: usize,
+) -> Result<(Picture, usize)> {
+    let cam_path = crate::fusion::ViewFiles::new(view_dir, id).cam;
+    let cam = read_cam(&cam_path)?;
+    let (height, width) = image_size_beside(&cam_path)?;
+    render_cloud(
+        cloud,
+        &cam.intrinsic,
+        &cam.extrinsic,
+        RenderConfig {
+            height,
+            width,
+            splat,
+            background: [0, 0, 0],
+        },
+    )
+}
+
+/// The reference image `lamvs infer` wrote for view `id` under `view_dir`
+/// (`images/{id}.jpg`, the network's input size).
+pub fn reference_picture(view_dir: &Path, id: usize) -> Result<Picture> {
+    let (height, width, rgb) =
+        crate::io::image::read_rgb8(&crate::fusion::ViewFiles::new(view_dir, id).image)?;
+    Ok(Picture { height, width, rgb })
 }
 
 #[cfg(test)]

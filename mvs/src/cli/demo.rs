@@ -17,9 +17,9 @@
 //! `summary.json`). Every number printed comes from this run.
 
 use crate::cli::eval::{depth_scene, depth_view, error_picture};
-use crate::cli::fuse::render_from_view;
 use crate::cli::parse_size;
 use crate::eval::silhouette::silhouette_views;
+use crate::render::{reference_picture, render_from_view};
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
@@ -34,7 +34,7 @@ use crate::eval::depth::DepthScores;
 use crate::eval::silhouette::{silhouette_scores, SilhouetteScores};
 use crate::fusion::{fuse_scene, mask_paths, FusionConfig, FusionPaths, FusionReport, Method};
 use crate::infer::{infer_scene, InferSettings, Preset, Shard};
-use crate::io::image::{read_gray, read_rgb8};
+use crate::io::image::read_gray;
 use crate::io::pfm::read_pfm;
 use crate::io::ply::read_ply;
 use crate::io::write_atomic;
@@ -194,12 +194,6 @@ fn gray_picture(path: &Path) -> Result<Picture> {
         width: g.width,
         rgb: g.data.iter().flat_map(|&v| [v, v, v]).collect(),
     })
-}
-
-/// The reference image `lamvs infer` wrote for view `id`.
-fn reference_picture(view_dir: &Path, id: usize) -> Result<Picture> {
-    let (height, width, rgb) = read_rgb8(&crate::fusion::ViewFiles::new(view_dir, id).image)?;
-    Ok(Picture { height, width, rgb })
 }
 
 /// The panel of view `id`: reference | GT depth | depth | |error| (0–8

@@ -7,13 +7,10 @@ use crate::error::{MvsError, Result};
 use crate::fusion::{
     abs_scales, describe_thresholds, fuse_scene, AbsScale, FusionConfig, FusionPaths, Method,
 };
-use crate::io::cam::read_cam;
-use crate::io::ply::PointCloud;
-use crate::render::{render_cloud, RenderConfig};
-use crate::viz::Picture;
+use crate::render::render_from_view;
 use clap::{Args, ValueEnum};
 use serde_json::json;
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::time::Instant;
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
@@ -52,19 +49,10 @@ pub fn parse_fraction(text: &str) -> std::result::Result<f64, String> {
     }
 }
 
-/// Arguments of `lamvs fuse`.
+/// The filter options of `lamvs fuse`, shared with `lamvs reconstruct`
+/// (flattened into both).
 #[derive(Args, Debug, Clone)]
-pub struct FuseArgs {
-    /// Output root of `lamvs infer`: reads OUT/<scene>/{depth_est,confidence,cams,images}/,
-    /// writes OUT/<scene>/mask/{id}_{photo,geo,final}.png, OUT/<scene>/render/{id}.png,
-    /// OUT/<scene>/fuse.json and the cloud OUT/mvsnet{NNN}_l3.ply (dypcd_dtu on a
-    /// scene folder scanNNN) or OUT/<scene>.ply.
-    pub out: PathBuf,
-    /// The input scene folder (MVSNet test layout): its name is <scene>; pair.txt
-    /// (every listed source is used) and cams/ depth lines (dypcd_dtu's interval) come
-    /// from here.
-    #[arg(long)]
-    pub scene: PathBuf,
+pub struct FilterOptions {
     /// Filter.
     #[arg(long, value_enum, default_value = "dypcd_dtu")]
     pub method: MethodArg,
@@ -89,6 +77,53 @@ pub struct FuseArgs {
     /// dypcd_dtu: source-confidence bound (strict >).
     #[arg(long, default_value_t = 0.15)]
     pub src_conf: f64,
+}
+
+impl FilterOptions {
+    /// The library configuration of these options, with the §8.2 interval
+    /// rule's `L` and scale (those of the inference), validated.
+    pub fn config(&self, num_depth: usize, interval_scale: f64) -> Result<FusionConfig> {
+        let method = match self.method {
+            MethodArg::DypcdDtu => Method::DypcdDtu,
+            MethodArg::Dypcd => Method::Dypcd,
+        };
+        let mut c = FusionConfig::new(method);
+        c.conf = match self.conf.as_slice() {
+            &[a, b, f] => [a, b, f],
+            other => {
+                return Err(MvsError::invalid(
+                    "--conf",
+                    format!("expected 3 values, got {}", other.len()),
+                ))
+            }
+        };
+        c.dist_base = self.dist_base;
+        c.rel_diff_base = self.rel_diff_base;
+        c.abs_diff_base = self.abs_diff_base;
+        c.abs_scale = self.abs_scale;
+        c.src_conf = self.src_conf;
+        c.num_depth = num_depth;
+        c.interval_scale = interval_scale;
+        c.validate()?;
+        Ok(c)
+    }
+}
+
+/// Arguments of `lamvs fuse`.
+#[derive(Args, Debug, Clone)]
+pub struct FuseArgs {
+    /// Output root of `lamvs infer`: reads OUT/<scene>/{depth_est,confidence,cams,images}/,
+    /// writes OUT/<scene>/mask/{id}_{photo,geo,final}.png, OUT/<scene>/render/{id}.png,
+    /// OUT/<scene>/fuse.json and the cloud OUT/mvsnet{NNN}_l3.ply (dypcd_dtu on a
+    /// scene folder scanNNN) or OUT/<scene>.ply.
+    pub out: PathBuf,
+    /// The input scene folder (MVSNet test layout): its name is <scene>; pair.txt
+    /// (every listed source is used) and cams/ depth lines (dypcd_dtu's interval) come
+    /// from here.
+    #[arg(long)]
+    pub scene: PathBuf,
+    #[command(flatten)]
+    pub filter: FilterOptions,
     /// Pair file [default: SCENE/pair.txt].
     #[arg(long)]
     pub pair: Option<PathBuf>,
@@ -116,56 +151,8 @@ pub struct FuseArgs {
 impl FuseArgs {
     /// The library configuration these arguments describe.
     pub fn config(&self) -> Result<FusionConfig> {
-        let method = match self.method {
-            MethodArg::DypcdDtu => Method::DypcdDtu,
-            MethodArg::Dypcd => Method::Dypcd,
-        };
-        let mut c = FusionConfig::new(method);
-        c.conf = match self.conf.as_slice() {
-            &[a, b, f] => [a, b, f],
-            other => {
-                return Err(MvsError::invalid(
-                    "--conf",
-                    format!("expected 3 values, got {}", other.len()),
-                ))
-            }
-        };
-        c.dist_base = self.dist_base;
-        c.rel_diff_base = self.rel_diff_base;
-        c.abs_diff_base = self.abs_diff_base;
-        c.abs_scale = self.abs_scale;
-        c.src_conf = self.src_conf;
-        c.num_depth = self.num_depth;
-        c.interval_scale = self.interval_scale;
-        c.validate()?;
-        Ok(c)
+        self.filter.config(self.num_depth, self.interval_scale)
     }
-}
-
-/// `cloud` seen from reference view `id`'s camera as `lamvs infer` wrote it
-/// under `view_dir` (`cams/{id}_cam.txt`, K at the network size; the picture
-/// has the size of `images/{id}.jpg`), black background, splat radius
-/// `splat` px; and how many points landed in the picture.
-pub fn render_from_view(
-    cloud: &PointCloud,
-    view_dir: &Path,
-    id: usize,
-    splat: usize,
-) -> Result<(Picture, usize)> {
-    let cam_path = crate::fusion::ViewFiles::new(view_dir, id).cam;
-    let cam = read_cam(&cam_path)?;
-    let (height, width) = crate::cli::render::image_size_beside(&cam_path)?;
-    render_cloud(
-        cloud,
-        &cam.intrinsic,
-        &cam.extrinsic,
-        RenderConfig {
-            height,
-            width,
-            splat,
-            background: [0, 0, 0],
-        },
-    )
 }
 
 /// Runs `lamvs fuse`.

@@ -59,6 +59,20 @@ pub struct ColmapArgs {
     /// Output scene folder (created; files with the same names are replaced).
     #[arg(long)]
     pub out: PathBuf,
+    #[command(flatten)]
+    pub ranges: ColmapImportOptions,
+    /// Number of depth intervals written to the depth line (the loader's L).
+    #[arg(long, default_value_t = 192)]
+    pub num_depth: usize,
+    /// No progress bar.
+    #[arg(long)]
+    pub quiet: bool,
+}
+
+/// The depth-range and view-selection options of a COLMAP import, shared with
+/// `lamvs reconstruct` (flattened into both).
+#[derive(Args, Debug, Clone)]
+pub struct ColmapImportOptions {
     /// Sources per view in pair.txt (best first; only views sharing points).
     #[arg(long, default_value_t = 10)]
     pub max_sources: usize,
@@ -69,12 +83,20 @@ pub struct ColmapArgs {
     /// [z_LO·(1 − m), z_HI·(1 + m)] (0.25 = MVSNet's colmap2mvsnet.py).
     #[arg(long, default_value_t = 0.1)]
     pub depth_margin: f64,
-    /// Number of depth intervals written to the depth line (the loader's L).
-    #[arg(long, default_value_t = 192)]
-    pub num_depth: usize,
-    /// No progress bar.
-    #[arg(long)]
-    pub quiet: bool,
+}
+
+impl ColmapImportOptions {
+    /// The library configuration, with `num_depth` intervals in the depth lines.
+    pub fn config(&self, num_depth: usize) -> ColmapImportConfig {
+        ColmapImportConfig {
+            depth: DepthRule {
+                percentiles: self.depth_percentiles,
+                margin: self.depth_margin,
+                num_depth,
+            },
+            max_sources: self.max_sources,
+        }
+    }
 }
 
 #[derive(Args, Debug)]
@@ -198,14 +220,7 @@ fn print_scene(scene: &ImportedScene) {
 
 fn colmap(a: &ColmapArgs) -> Result<()> {
     let start = Instant::now();
-    let config = ColmapImportConfig {
-        depth: DepthRule {
-            percentiles: a.depth_percentiles,
-            margin: a.depth_margin,
-            num_depth: a.num_depth,
-        },
-        max_sources: a.max_sources,
-    };
+    let config = a.ranges.config(a.num_depth);
     let (scene, report) = colmap_scene(&a.sparse, &a.images, &config)?;
     if scene.views.is_empty() {
         return Err(MvsError::dataset(

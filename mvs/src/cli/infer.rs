@@ -33,20 +33,10 @@ pub enum PresetArg {
     Tanks,
 }
 
-/// Arguments of `lamvs infer`.
+/// The network and per-scene options of `lamvs infer`, shared with `lamvs
+/// reconstruct` (flattened into both, so the flags are the same everywhere).
 #[derive(Args, Debug, Clone)]
-pub struct InferArgs {
-    /// Scene folders in the MVSNet test layout (pair.txt, cams/, images/).
-    /// Each writes OUT/<folder name>/.
-    #[arg(required = true)]
-    pub scenes: Vec<PathBuf>,
-    /// Weights: safetensors with the official parameter names (e.g. from
-    /// `lamvs demo` or exported from PyTorch).
-    #[arg(long)]
-    pub model: PathBuf,
-    /// Output root (created).
-    #[arg(long)]
-    pub out: PathBuf,
+pub struct InferOptions {
     /// Network and scene defaults; the flags below override single values.
     #[arg(long, value_enum, default_value = "dtu")]
     pub preset: PresetArg,
@@ -81,15 +71,33 @@ pub struct InferArgs {
     /// the per-scene table].
     #[arg(long, value_parser = parse_size)]
     pub max_size: Option<(usize, usize)>,
+    /// Reference views per forward pass; only views of equal size and
+    /// depth step share one (results do not depend on it).
+    #[arg(long, default_value_t = 1)]
+    pub batch: usize,
+}
+
+/// Arguments of `lamvs infer`.
+#[derive(Args, Debug, Clone)]
+pub struct InferArgs {
+    /// Scene folders in the MVSNet test layout (pair.txt, cams/, images/).
+    /// Each writes OUT/<folder name>/.
+    #[arg(required = true)]
+    pub scenes: Vec<PathBuf>,
+    /// Weights: safetensors with the official parameter names (e.g. from
+    /// `lamvs demo` or exported from PyTorch).
+    #[arg(long)]
+    pub model: PathBuf,
+    /// Output root (created).
+    #[arg(long)]
+    pub out: PathBuf,
+    #[command(flatten)]
+    pub options: InferOptions,
     /// JSON file of per-scene settings, e.g. {"Family": {"max_size":
     /// "1080x2048", "views": 11, "conf": [0.0, 0.6, 0.0]}}; overrides the
     /// preset and the flags for the scenes it names.
     #[arg(long)]
     pub scene_settings: Option<PathBuf>,
-    /// Reference views per forward pass; only views of equal size and
-    /// depth step share one (results do not depend on it).
-    #[arg(long, default_value_t = 1)]
-    pub batch: usize,
     /// Take only the reference views at positions k (0-based, pair.txt
     /// order) with k % n == i, in every scene; run i = 0..n-1 on n machines,
     /// then `lamvs fuse` once.
@@ -110,48 +118,73 @@ pub struct InferArgs {
     pub quiet: bool,
 }
 
+impl InferOptions {
+    /// The run-wide settings of these options with weights `model` and
+    /// output root `out` (all views, one shard, complete views kept,
+    /// pictures written), validated.
+    pub fn settings(&self, model: PathBuf, out: PathBuf) -> Result<InferSettings> {
+        let preset = match self.preset {
+            PresetArg::Dtu => Preset::Dtu,
+            PresetArg::Tanks => Preset::Tanks,
+        };
+        let mut network = preset.network();
+        if let Some(n) = self.train_views {
+            network.train_views = n;
+        }
+        if self.variance_baseline {
+            network.aggregation = crate::model::Aggregation::Variance;
+        }
+        if let Some(d) = &self.ndepths {
+            network.ndepths = d.as_slice().try_into().map_err(|_| {
+                MvsError::invalid(
+                    "ndepths",
+                    format!("expected three values D1,D2,D3, got {}", d.len()),
+                )
+            })?;
+        }
+        if let Some(r) = &self.ratios {
+            network.interval_ratios = r.as_slice().try_into().map_err(|_| {
+                MvsError::invalid(
+                    "ratios",
+                    format!("expected three values r1,r2,r3, got {}", r.len()),
+                )
+            })?;
+        }
+        let settings = InferSettings {
+            model,
+            preset,
+            network,
+            num_depth: self.num_depth,
+            interval_scale: self.interval_scale,
+            out,
+            batch: self.batch,
+            shard: Shard::default(),
+            ref_ids: None,
+            force: false,
+            pictures: true,
+        };
+        settings.validate()?;
+        Ok(settings)
+    }
+
+    /// `--views` and `--max-size`, checked.
+    pub fn overrides(&self) -> Result<SceneOverrides> {
+        Ok(SceneOverrides {
+            n_views: self.views.map(validate_views).transpose()?,
+            max_size: self.max_size.map(validate_max_size).transpose()?,
+        })
+    }
+}
+
 /// The run-wide settings from the arguments.
 pub fn settings_from_args(args: &InferArgs) -> Result<InferSettings> {
-    let preset = match args.preset {
-        PresetArg::Dtu => Preset::Dtu,
-        PresetArg::Tanks => Preset::Tanks,
-    };
-    let mut network = preset.network();
-    if let Some(n) = args.train_views {
-        network.train_views = n;
-    }
-    if args.variance_baseline {
-        network.aggregation = crate::model::Aggregation::Variance;
-    }
-    if let Some(d) = &args.ndepths {
-        network.ndepths = d.as_slice().try_into().map_err(|_| {
-            MvsError::invalid(
-                "ndepths",
-                format!("expected three values D1,D2,D3, got {}", d.len()),
-            )
-        })?;
-    }
-    if let Some(r) = &args.ratios {
-        network.interval_ratios = r.as_slice().try_into().map_err(|_| {
-            MvsError::invalid(
-                "ratios",
-                format!("expected three values r1,r2,r3, got {}", r.len()),
-            )
-        })?;
-    }
-    let settings = InferSettings {
-        model: args.model.clone(),
-        preset,
-        network,
-        num_depth: args.num_depth,
-        interval_scale: args.interval_scale,
-        out: args.out.clone(),
-        batch: args.batch,
-        shard: args.shard,
-        ref_ids: args.ref_ids.clone(),
-        force: args.force,
-        pictures: !args.no_pictures,
-    };
+    let mut settings = args
+        .options
+        .settings(args.model.clone(), args.out.clone())?;
+    settings.shard = args.shard;
+    settings.ref_ids = args.ref_ids.clone();
+    settings.force = args.force;
+    settings.pictures = !args.no_pictures;
     settings.validate()?;
     Ok(settings)
 }
@@ -166,10 +199,7 @@ fn count(n: usize, what: &str) -> String {
 pub fn run(args: &InferArgs) -> Result<()> {
     let start = Instant::now();
     let settings = settings_from_args(args)?;
-    let overrides = SceneOverrides {
-        n_views: args.views.map(validate_views).transpose()?,
-        max_size: args.max_size.map(validate_max_size).transpose()?,
-    };
+    let overrides = args.options.overrides()?;
     let file = args
         .scene_settings
         .as_deref()

@@ -3,12 +3,12 @@
 //! without a point-cloud viewer.
 
 use crate::cli::parse_size;
-use crate::error::{MvsError, Result};
+use crate::error::Result;
 use crate::io::cam::read_cam;
 use crate::io::ply::read_ply;
-use crate::render::{render_cloud, RenderConfig};
+use crate::render::{image_size_beside, render_cloud, RenderConfig};
 use clap::Args;
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 
 /// Arguments of `lamvs render`.
 #[derive(Args, Debug, Clone)]
@@ -28,29 +28,6 @@ pub struct RenderArgs {
     /// Output PNG [default: the PLY's path with extension .png].
     #[arg(long)]
     pub out: Option<PathBuf>,
-}
-
-/// The size of the image of the view whose camera is `cam_path`
-/// (`…/cams/{id}_cam.txt` → `…/images/{id}.{jpg,png,jpeg}`).
-pub fn image_size_beside(cam_path: &Path) -> Result<(usize, usize)> {
-    let stem = cam_path
-        .file_name()
-        .and_then(|n| n.to_str())
-        .and_then(|n| n.strip_suffix("_cam.txt"));
-    let dir = cam_path.parent().and_then(|p| p.parent());
-    if let (Some(stem), Some(dir)) = (stem, dir) {
-        for ext in ["jpg", "png", "jpeg"] {
-            let p = dir.join("images").join(format!("{stem}.{ext}"));
-            if p.is_file() {
-                let (h, w, _) = crate::io::image::read_rgb8(&p)?;
-                return Ok((h, w));
-            }
-        }
-    }
-    Err(MvsError::dataset(
-        cam_path,
-        "no image beside the camera (expected ../images/{id}.jpg or .png); pass --size HxW",
-    ))
 }
 
 /// Runs `lamvs render`.
