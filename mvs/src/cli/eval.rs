@@ -2,7 +2,7 @@
 //! clouds, silhouettes and cameras; a JSON file plus a table on stdout.
 
 use crate::error::{MvsError, Result};
-use crate::eval::align::{camera_alignment, CameraAlignment, Similarity};
+use crate::eval::align::{camera_alignment_with, AlignFit, CameraAlignment, Similarity};
 use crate::eval::cloud::{evaluate_cloud, CloudEvalConfig};
 use crate::eval::depth::{gt_files, mean_scores, read_gt, score_depth, DepthScores};
 use crate::eval::silhouette::{silhouette_scores, silhouette_views};
@@ -122,6 +122,15 @@ pub struct EvalSilhouetteArgs {
     pub json: Option<PathBuf>,
 }
 
+/// `eval cams --fit`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum FitArg {
+    /// Least squares over the camera centres (Umeyama).
+    Centres,
+    /// Least squares over the rays' distances inside the depth ranges.
+    Rays,
+}
+
 #[derive(Args, Debug, Clone)]
 pub struct EvalCamsArgs {
     /// The scene whose cameras are scored (MVSNet layout: pair.txt, cams/).
@@ -132,6 +141,12 @@ pub struct EvalCamsArgs {
     /// Where to write the fitted similarity (SCENE frame -> GT frame).
     #[arg(long)]
     pub sim3_out: Option<PathBuf>,
+    /// What the similarity is fitted to: the camera centres, or the cameras'
+    /// rays inside SCENE's depth ranges (distance of SCENE's rays from the GT
+    /// rays through the same pixels: how the pictures agree, see
+    /// mvs::eval::align; it needs depth lines in SCENE's cams).
+    #[arg(long, value_enum, default_value = "centres")]
+    pub fit: FitArg,
     /// JSON output [default: SCENE/cams_eval.json].
     #[arg(long)]
     pub json: Option<PathBuf>,
@@ -398,26 +413,48 @@ fn run_silhouette(args: &EvalSilhouetteArgs) -> Result<()> {
 }
 
 fn run_cams(args: &EvalCamsArgs) -> Result<()> {
-    let CameraAlignment { similarity, views } = camera_alignment(&args.scene, &args.gt)?;
-    println!("{:>6} {:>14} {:>10}", "view", "centre error", "axis deg");
-    for (id, centre, angle) in &views {
-        println!("{id:>6} {centre:>14.6} {angle:>10.4}");
+    let fit = match args.fit {
+        FitArg::Centres => AlignFit::Centres,
+        FitArg::Rays => AlignFit::Rays,
+    };
+    let CameraAlignment {
+        similarity,
+        views,
+        ray_px,
+    } = camera_alignment_with(&args.scene, &args.gt, fit)?;
+    println!(
+        "{:>6} {:>14} {:>10} {:>8}",
+        "view", "centre error", "axis deg", "rays px"
+    );
+    for (k, (id, centre, angle)) in views.iter().enumerate() {
+        let px = ray_px.get(k).map_or("–".into(), |p| format!("{p:.3}"));
+        println!("{id:>6} {centre:>14.6} {angle:>10.4} {px:>8}");
     }
     let n = views.len() as f64;
     let mean = views.iter().map(|v| v.1).sum::<f64>() / n;
     let max = views.iter().map(|v| v.1).fold(0.0, f64::max);
     let mean_angle = views.iter().map(|v| v.2).sum::<f64>() / n;
+    let ray_mean = (!ray_px.is_empty()).then(|| ray_px.iter().sum::<f64>() / ray_px.len() as f64);
     println!(
-        "{} views: centre error mean {mean:.6} max {max:.6} (GT units), axis error mean {mean_angle:.4} deg; scale {:.8}",
+        "{} views, fit to the {}: centre error mean {mean:.6} max {max:.6} (GT units), axis error mean {mean_angle:.4} deg, rays {} px; scale {:.8}",
         views.len(),
+        match fit {
+            AlignFit::Centres => "centres",
+            AlignFit::Rays => "rays",
+        },
+        ray_mean.map_or("–".into(), |p| format!("{p:.3}")),
         similarity.scale
     );
     if let Some(path) = &args.sim3_out {
         let comment = format!(
-            "{} -> {}: least-squares similarity of {} camera centres (lamvs eval cams)",
+            "{} -> {}: least-squares similarity of {} cameras' {} (lamvs eval cams)",
             args.scene.display(),
             args.gt.display(),
-            views.len()
+            views.len(),
+            match fit {
+                AlignFit::Centres => "centres",
+                AlignFit::Rays => "rays",
+            }
         );
         similarity.write(path, &comment)?;
         println!("wrote {}", path.display());
@@ -434,8 +471,10 @@ fn run_cams(args: &EvalCamsArgs) -> Result<()> {
             "scale": similarity.scale,
             "rotation": [[r[(0, 0)], r[(0, 1)], r[(0, 2)]], [r[(1, 0)], r[(1, 1)], r[(1, 2)]], [r[(2, 0)], r[(2, 1)], r[(2, 2)]]],
             "translation": [similarity.translation.x, similarity.translation.y, similarity.translation.z],
+            "fit": match fit { AlignFit::Centres => "centres", AlignFit::Rays => "rays" },
             "centre_error_mean": mean, "centre_error_max": max, "axis_error_mean_deg": mean_angle,
-            "views": views.iter().map(|(id, c, a)| json!({"id": id, "centre_error": c, "axis_error_deg": a})).collect::<Vec<_>>(),
+            "ray_px_mean": ray_mean,
+            "views": views.iter().enumerate().map(|(k, (id, c, a))| json!({"id": id, "centre_error": c, "axis_error_deg": a, "ray_px": ray_px.get(k)})).collect::<Vec<_>>(),
         }),
     )
 }
