@@ -41,13 +41,7 @@ use crate::io::write_atomic;
 use crate::synth::{generate, Layouts, SynthConfig};
 use crate::viz::{colour_map, Picture};
 
-/// The shipped model: LAMVSNet (`N_t = 5`, `D = 48, 32, 8`, ratios
-/// `4, 1, 0.5`) trained by `lamvs train --layout synth` on synthetic scenes
-/// of seeds within 1000–1999 (provenance: `models/lamvsnet_synth.json`).
-pub const SHIPPED_MODEL: &[u8] = include_bytes!("../../../models/lamvsnet_synth.safetensors");
-
-/// Where [`SHIPPED_MODEL`] comes from in the repository.
-pub const SHIPPED_MODEL_PATH: &str = "models/lamvsnet_synth.safetensors";
+pub use crate::infer::shipped::{SHIPPED_MODEL, SHIPPED_MODEL_PATH};
 
 /// Synthetic seeds the shipped model was trained or validated on (and
 /// their reserve): the demo's scene must not be one of them.

@@ -20,6 +20,7 @@
 pub mod outputs;
 pub mod plan;
 pub mod settings;
+pub mod shipped;
 
 use std::path::{Path, PathBuf};
 use std::time::Instant;
