@@ -123,6 +123,27 @@ impl InferOptions {
     /// output root `out` (all views, one shard, complete views kept,
     /// pictures written), validated.
     pub fn settings(&self, model: PathBuf, out: PathBuf) -> Result<InferSettings> {
+        let mut settings = InferSettings {
+            model,
+            preset: Preset::Dtu,
+            network: Preset::Dtu.network(),
+            num_depth: 192,
+            interval_scale: 1.06,
+            out,
+            batch: 1,
+            shard: Shard::default(),
+            ref_ids: None,
+            force: false,
+            pictures: true,
+        };
+        self.apply(&mut settings)?;
+        Ok(settings)
+    }
+
+    /// Sets the preset, the network, `L`, the interval scale and the batch
+    /// of `settings` from these options (the weights, the output folder and
+    /// the run's view selection stay), and validates the result.
+    pub fn apply(&self, settings: &mut InferSettings) -> Result<()> {
         let preset = match self.preset {
             PresetArg::Dtu => Preset::Dtu,
             PresetArg::Tanks => Preset::Tanks,
@@ -150,21 +171,12 @@ impl InferOptions {
                 )
             })?;
         }
-        let settings = InferSettings {
-            model,
-            preset,
-            network,
-            num_depth: self.num_depth,
-            interval_scale: self.interval_scale,
-            out,
-            batch: self.batch,
-            shard: Shard::default(),
-            ref_ids: None,
-            force: false,
-            pictures: true,
-        };
-        settings.validate()?;
-        Ok(settings)
+        settings.preset = preset;
+        settings.network = network;
+        settings.num_depth = self.num_depth;
+        settings.interval_scale = self.interval_scale;
+        settings.batch = self.batch;
+        settings.validate()
     }
 
     /// `--views` and `--max-size`, checked.
