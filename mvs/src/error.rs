@@ -36,6 +36,13 @@ pub enum MvsError {
         field: &'static str,
         message: String,
     },
+    /// An external program (COLMAP) is missing or failed: names the program,
+    /// what it was asked to do, and how to fix it or where its output went.
+    Tool {
+        /// The program and its subcommand: `"colmap mapper"`.
+        tool: String,
+        message: String,
+    },
     /// A tensor kernel rejected its input (a broken shape contract).
     Tensor(tensor::TensorError),
     /// A recorded network op failed (names the op, node ids and shapes).
@@ -72,6 +79,14 @@ impl MvsError {
         }
     }
 
+    /// A [`MvsError::Tool`] about `tool`.
+    pub fn tool(tool: impl Into<String>, message: impl Into<String>) -> Self {
+        MvsError::Tool {
+            tool: tool.into(),
+            message: message.into(),
+        }
+    }
+
     /// A [`MvsError::InvalidArgument`] naming `field`.
     pub fn invalid(field: &'static str, message: impl Into<String>) -> Self {
         MvsError::InvalidArgument {
@@ -97,6 +112,7 @@ impl fmt::Display for MvsError {
             MvsError::Image { path, message } => write!(f, "{}: image: {message}", path.display()),
             MvsError::Dataset { path, message } => write!(f, "{}: {message}", path.display()),
             MvsError::InvalidArgument { field, message } => write!(f, "{field}: {message}"),
+            MvsError::Tool { tool, message } => write!(f, "{tool}: {message}"),
             MvsError::Tensor(e) => write!(f, "tensor: {e}"),
             MvsError::Autograd(e) => write!(f, "autograd: {e}"),
             MvsError::Layers(e) => write!(f, "{e}"),

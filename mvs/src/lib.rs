@@ -32,6 +32,7 @@ pub mod import;
 pub mod infer;
 pub mod io;
 pub mod model;
+pub mod reconstruct;
 pub mod render;
 pub mod synth;
 pub mod train;
