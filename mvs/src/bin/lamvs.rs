@@ -15,6 +15,8 @@
 //!   of a point cloud from a camera.
 //! * `import`: COLMAP or Middlebury cameras to the test layout, an official
 //!   PyTorch checkpoint to safetensors.
+//! * `reconstruct`: photographs to a point cloud in one command, the cameras
+//!   by COLMAP, then import, infer, fuse, a picture and a report; resumable.
 //! * `forward`: one golden case against the PyTorch reference; `bench`:
 //!   timings with the reference script's protocol.
 
@@ -108,6 +110,19 @@ enum Command {
     /// cameras (to the MVSNet test layout), or an official PyTorch checkpoint
     /// (to safetensors).
     Import(mvs::cli::import::ImportArgs),
+    /// Photographs to a point cloud: COLMAP for the cameras, then import, infer,
+    /// fuse, a picture and a report.
+    ///
+    /// Runs COLMAP's feature_extractor (CPU SIFT), exhaustive_matcher and mapper
+    /// on the photographs (output captured to DIR/colmap.log), imports the largest
+    /// model to the MVSNet test layout (DIR/scene), infers every view with the
+    /// shipped model (or --model), fuses the depth maps (DIR/infer/scene.ply) and
+    /// draws the cloud from the middle view's camera (DIR/render.png); prints and
+    /// writes a report (DIR/report.json). Resumable: every step ends with a
+    /// completion marker (DIR/steps/), a rerun continues after the last completed
+    /// step and redoes the steps whose settings changed. Photographs COLMAP cannot
+    /// register are named and left out. Needs COLMAP: scripts/install_colmap.sh.
+    Reconstruct(Box<mvs::cli::reconstruct::ReconstructArgs>),
     /// Analyses of trained models: the preservation ratio of late vs early aggregation.
     Analyze(mvs::cli::analyze::AnalyzeArgs),
 }
@@ -374,6 +389,7 @@ fn main() -> ExitCode {
         Command::Eval(args) => mvs::cli::eval::run(&args),
         Command::Render(args) => mvs::cli::render::run(&args),
         Command::Import(args) => mvs::cli::import::run(&args),
+        Command::Reconstruct(args) => mvs::cli::reconstruct::run(&args),
         Command::Analyze(args) => mvs::cli::analyze::run(&args),
     };
     match result {

@@ -11,6 +11,7 @@ pub mod forward;
 pub mod fuse;
 pub mod import;
 pub mod infer;
+pub mod reconstruct;
 pub mod render;
 pub mod train;
 
