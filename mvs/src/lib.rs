@@ -6,8 +6,9 @@
 //! with exact ground truth), [`import`] (COLMAP, Middlebury, PyTorch
 //! checkpoints). The network: [`model`]. Around it: [`train`] (SPEC §7),
 //! [`infer`] (the test recipe, SPEC §8), [`fusion`] (SPEC §9), [`eval`]
-//! (SPEC §11), [`render`] and [`viz`] (pictures). The `lamvs` binary
-//! (`src/bin/lamvs.rs`) is the command line.
+//! (SPEC §11), [`render`] and [`viz`] (pictures), and [`reconstruct`]
+//! (photographs to a cloud, with COLMAP for the cameras). The `lamvs`
+//! binary (`src/bin/lamvs.rs`) is the command line.
 //!
 //! Cargo features (both on by default): `cli` — the command line's argument
 //! structs and runners (`mvs::cli`, clap), progress bars (indicatif) and the

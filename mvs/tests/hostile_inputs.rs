@@ -4,6 +4,8 @@
 
 mod common;
 
+use common::png_claiming;
+
 use mvs::io::cam::{format_cam, parse_cam, CamFile, DepthLine, DepthStepRule};
 use mvs::io::pair::parse_pair;
 use nalgebra::{Matrix3, Matrix4};
@@ -241,47 +243,6 @@ fn num_depth_beyond_the_bound_is_an_error() {
 }
 
 // ---- images --------------------------------------------------------------
-
-/// CRC-32 (IEEE) of PNG chunks.
-fn crc32(bytes: &[u8]) -> u32 {
-    let mut c = !0u32;
-    for &b in bytes {
-        c ^= u32::from(b);
-        for _ in 0..8 {
-            c = if c & 1 != 0 {
-                0xEDB8_8320 ^ (c >> 1)
-            } else {
-                c >> 1
-            };
-        }
-    }
-    !c
-}
-
-/// A tiny PNG whose header claims `w × h` grey pixels.
-fn png_claiming(w: u32, h: u32) -> Vec<u8> {
-    let mut png = b"\x89PNG\r\n\x1a\n".to_vec();
-    let chunk = |png: &mut Vec<u8>, kind: &[u8], data: &[u8]| {
-        png.extend((data.len() as u32).to_be_bytes());
-        let mut body = kind.to_vec();
-        body.extend_from_slice(data);
-        png.extend_from_slice(&body);
-        png.extend(crc32(&body).to_be_bytes());
-    };
-    let mut ihdr = Vec::new();
-    ihdr.extend(w.to_be_bytes());
-    ihdr.extend(h.to_be_bytes());
-    ihdr.extend([8, 0, 0, 0, 0]);
-    chunk(&mut png, b"IHDR", &ihdr);
-    // A deflate stream of a few zero rows (truncated image data).
-    chunk(
-        &mut png,
-        b"IDAT",
-        &[0x78, 0x9c, 0x63, 0x00, 0x00, 0x00, 0x01, 0x00, 0x01],
-    );
-    chunk(&mut png, b"IEND", &[]);
-    png
-}
 
 #[test]
 fn png_decompression_bomb_is_refused_by_the_pixel_budget() {
