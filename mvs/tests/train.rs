@@ -489,7 +489,7 @@ fn validation_every_k_steps_keeps_the_best_and_leaves_training_unchanged() {
     assert_eq!(steps, (0..=8).collect::<Vec<_>>());
     let (best, lowest) = best_and_lowest(&often.out);
     assert_eq!(best["thres2_iv"].as_f64().unwrap(), lowest);
-    let ckpt = Checkpoint::<f32>::load(&often.out.join("checkpoints/best.ckpt")).unwrap();
+    let ckpt = Checkpoint::<f32>::load(often.out.join("checkpoints/best.ckpt")).unwrap();
     assert_eq!(ckpt.step, best["step"].as_u64().unwrap());
 
     // Resumed with another K, the record carries over and only a better one replaces it.
