@@ -6,7 +6,8 @@
 #            similarity's scale): isolates the depth-range rule;
 #   colmap   the imported scene (tests/fixtures/colmap_temple/sparse_bin), its cloud scored
 #            (a) in COLMAP's frame against its own cameras and (b) moved into the GT frame by the
-#            similarity of `lamvs eval cams`, against the GT cameras.
+#            similarity of `lamvs eval cams` (fitted to the camera centres, and to the cameras'
+#            rays: `--fit rays`), against the GT cameras.
 # All runs: N' = 5, input 288x384 (SIZE), dypcd_dtu (METHOD), silhouette scores at radius 1.
 # Usage: scripts/colmap_vs_gt.sh MODEL.safetensors OUT_DIR   (needs target/release/lamvs)
 set -euo pipefail
@@ -20,7 +21,9 @@ mkdir -p "$out"
 "$lamvs" import colmap tests/fixtures/colmap_temple/sparse_bin --images "$temple/images" \
   --out "$out/temple-colmap" --quiet
 "$lamvs" eval cams "$out/temple-colmap" --gt "$temple" --sim3-out "$out/sim3.txt" \
-  --json "$out/cams_eval.json" | grep "views: centre error"
+  --json "$out/cams_eval.json" | grep "views, fit"
+"$lamvs" eval cams "$out/temple-colmap" --gt "$temple" --fit rays --sim3-out "$out/sim3_rays.txt" \
+  --json "$out/cams_eval_rays.json" | grep "views, fit"
 # gt-crange: GT cams whose last line (the depth line) is the imported one times the scale.
 scale=$(grep -v '^#' "$out/sim3.txt" | head -1)
 rm -rf "$out/gt-crange" && cp -r "$temple" "$out/gt-crange"
@@ -41,3 +44,5 @@ echo "colmap frame:  $(score "$out/infer/temple-colmap.ply" --scene "$out/temple
   --masks "$temple/masks" --json "$out/colmap-own.json")"
 echo "colmap -> gt:  $(score "$out/infer/temple-colmap.ply" --scene "$temple" --sim3 "$out/sim3.txt" \
   --json "$out/colmap-moved.json")"
+echo "colmap -> gt (rays fit): $(score "$out/infer/temple-colmap.ply" --scene "$temple" \
+  --sim3 "$out/sim3_rays.txt" --json "$out/colmap-moved-rays.json")"
