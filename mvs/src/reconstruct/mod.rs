@@ -23,7 +23,10 @@
 //! COLMAP writes into `*.partial` names that are renamed when it succeeds,
 //! so a killed COLMAP never leaves a half database under the final name.
 //! Inference additionally resumes view by view (its own per-view markers)
-//! when it was interrupted with the same key.
+//! when it was interrupted with the same key. The photographs enter the first
+//! key by name, size and modification time; COLMAP's version is recorded (in
+//! the markers and the report) but is no part of any key, so upgrading COLMAP
+//! does not throw away a finished matching (`redo` does).
 //!
 //! Photographs COLMAP cannot register are named in the report and left out;
 //! fewer registered photographs (with a depth range) than the `N'` views
