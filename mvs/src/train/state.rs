@@ -99,6 +99,24 @@ pub fn load_checkpoint(
     config: &TrainConfig,
     net: &mut LamvsNet,
 ) -> Result<(Adam, TrainState)> {
+    let (ckpt, state) = read_trainer_checkpoint(path)?;
+    let conflicts = settings_conflicts(&state.settings, config);
+    if !conflicts.is_empty() {
+        return Err(MvsError::dataset(
+            path,
+            format!(
+                "a checkpoint of another configuration; these settings differ (checkpoint -> now):\n  {}",
+                conflicts.join("\n  ")
+            ),
+        ));
+    }
+    let adam = restore_into(ckpt, path, config, net)?;
+    Ok((adam, state))
+}
+
+/// A checkpoint written by `lamvs train` and its trainer state (present,
+/// readable, of this version).
+fn read_trainer_checkpoint(path: &Path) -> Result<(Checkpoint<f32>, TrainState)> {
     let ckpt = Checkpoint::<f32>::load(path)?;
     let text = ckpt.trainer_state.clone().ok_or_else(|| {
         MvsError::dataset(
@@ -117,25 +135,26 @@ pub fn load_checkpoint(
             ),
         ));
     }
-    let conflicts = settings_conflicts(&state.settings, config);
-    if !conflicts.is_empty() {
-        return Err(MvsError::dataset(
-            path,
-            format!(
-                "a checkpoint of another configuration; these settings differ (checkpoint -> now):\n  {}",
-                conflicts.join("\n  ")
-            ),
-        ));
-    }
+    Ok((ckpt, state))
+}
+
+/// Restores the weights, buffers and Adam state of `ckpt` into `net`
+/// (checking the model tag); on error `net` is unchanged.
+fn restore_into(
+    ckpt: Checkpoint<f32>,
+    path: &Path,
+    config: &TrainConfig,
+    net: &mut LamvsNet,
+) -> Result<Adam> {
     let mut params = net.params().clone();
-    let resume = ckpt
+    let restored = ckpt
         .restore(&config.model_tag(), &mut params)
         .map_err(|e| MvsError::dataset(path, e.to_string()))?;
-    let adam = resume
+    let adam = restored
         .optimizer
         .ok_or_else(|| MvsError::dataset(path, "holds no optimiser state"))?;
     *net.params_mut() = params;
-    Ok((adam, state))
+    Ok(adam)
 }
 
 /// Settings a fork may change: what the data is and how it is drawn (and,
@@ -170,15 +189,7 @@ pub fn fork_checkpoint(
     net: &mut LamvsNet,
     bpe: u64,
 ) -> Result<(Adam, TrainState, Vec<String>)> {
-    let ckpt = Checkpoint::<f32>::load(path)?;
-    let text = ckpt.trainer_state.clone().ok_or_else(|| {
-        MvsError::dataset(
-            path,
-            "holds no trainer state (not written by `lamvs train`); use it as --init weights instead",
-        )
-    })?;
-    let parent: TrainState = serde_json::from_str(&text)
-        .map_err(|e| MvsError::dataset(path, format!("unreadable trainer state: {e}")))?;
+    let (ckpt, parent) = read_trainer_checkpoint(path)?;
     let all = settings_conflicts(&parent.settings, config);
     let key_of = |line: &String| line.split(':').next().unwrap_or_default().to_string();
     let (changed, fixed): (Vec<String>, Vec<String>) = all
@@ -194,14 +205,7 @@ pub fn fork_checkpoint(
             ),
         ));
     }
-    let mut params = net.params().clone();
-    let restored = ckpt
-        .restore(&config.model_tag(), &mut params)
-        .map_err(|e| MvsError::dataset(path, e.to_string()))?;
-    let adam = restored
-        .optimizer
-        .ok_or_else(|| MvsError::dataset(path, "holds no optimiser state"))?;
-    *net.params_mut() = params;
+    let adam = restore_into(ckpt, path, config, net)?;
     let state = TrainState {
         version: TRAIN_STATE_VERSION,
         settings: config.settings(),
