@@ -1,7 +1,7 @@
 //! Gradient checks of the network ops (convolutions, batch norm,
 //! grid_sample, resizes), small sizes, f64.
 
-mod common;
+use crate::common;
 
 use autograd::Var;
 use common::{check, uniform};

@@ -1,7 +1,7 @@
 //! A gradient check for every differentiable op, through the public
 //! `autograd::gradcheck` (finite differences in f64 against `backward`).
 
-mod common;
+use crate::common;
 
 use autograd::Var;
 use common::{check, signed_away_from_zero, uniform};

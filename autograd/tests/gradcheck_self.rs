@@ -1,7 +1,7 @@
 //! The gradient checker must not pass silently: it is compared against known
 //! derivatives and fed deliberately wrong gradients.
 
-mod common;
+use crate::common;
 
 use autograd::gradcheck::{
     analytic_gradients, compare_gradients, gradcheck, output_weights, CheckMode, GradcheckConfig,

@@ -3,7 +3,7 @@
 //! used, on the committed golden case; the counting itself is tested in
 //! `mvs::analyze::preservation` on hand-made volumes.
 
-mod model_support;
+use crate::model_support;
 
 use model_support::Case;
 use mvs::model::{Intermediates, LamvsConfig, LamvsNet, Mode};

@@ -3,7 +3,7 @@
 //! command must succeed, write its files and print its table; bad arguments
 //! and a missing scene are errors with a message.
 
-mod common;
+use crate::common;
 
 use common::TempDir;
 use mvs::fusion::gt_layout::{write_gt_as_inference, GtLayoutConfig};

@@ -3,7 +3,7 @@
 //! files and their content, resuming, `--force`, shards, batches, any `N'`,
 //! and a clear error for each kind of bad input.
 
-mod common;
+use crate::common;
 
 use common::TempDir;
 use mvs::data::{MvsDataset, TestConfig, TestDataset};

@@ -11,7 +11,7 @@
 //! * Hostile models: truncated lines, a huge count, foreign image names, a
 //!   camera of the wrong size, mismatched masks.
 
-mod common;
+use crate::common;
 
 use common::TempDir;
 use mvs::eval::tracks::{

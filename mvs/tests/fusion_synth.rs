@@ -4,7 +4,7 @@
 //! the scene depth; GT depth with Gaussian noise of known σ must score worse.
 //! Also: every bad-input case of `lamvs fuse` is an error naming the file.
 
-mod common;
+use crate::common;
 
 use common::TempDir;
 use mvs::eval::cloud::{evaluate_cloud, CloudEvalConfig, CloudScores};

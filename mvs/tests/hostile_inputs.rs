@@ -2,7 +2,7 @@
 //! gives an error naming the file or field and the bound, never a panic, an
 //! abort or a run that only fails after writing.
 
-mod common;
+use crate::common;
 
 use common::png_claiming;
 

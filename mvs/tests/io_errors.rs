@@ -1,7 +1,7 @@
 //! Malformed inputs give errors that name the file, the line or field, and
 //! what was expected.
 
-mod common;
+use crate::common;
 use common::TempDir;
 
 use mvs::io::cam::{format_cam, parse_cam, read_cam, CamFile, DepthLine};

@@ -2,7 +2,7 @@
 //! single-byte corruption of a small one, and seeded random bytes either
 //! parse or return an error.
 
-mod common;
+use crate::common;
 use common::XorShift;
 
 use mvs::io::cam::{format_cam, parse_cam, CamFile, DepthLine};

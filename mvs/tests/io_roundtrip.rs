@@ -1,7 +1,7 @@
 //! Every file format written and read back, plus hand-made files that pin
 //! the byte-level conventions (PFM row order and endianness, PLY records).
 
-mod common;
+use crate::common;
 use common::TempDir;
 
 use mvs::io::cam::{

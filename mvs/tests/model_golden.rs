@@ -4,7 +4,7 @@
 //! `s1_64x96_v3`: seed 1, N' = 3 < N_t = 5). Eval: BN running statistics, no
 //! graph. Train: BN batch statistics, loss, backward, running statistics.
 
-mod model_support;
+use crate::model_support;
 
 use layers::safetensors;
 use model_support::{max_abs_diff, rel_norm_diff, Case};

@@ -2,7 +2,7 @@
 //! and names, strict weight loading, cameras and warping, hypotheses, the
 //! WTA head, the N' ≠ N_t paths and the configuration checks.
 
-mod model_support;
+use crate::model_support;
 
 use autograd::Var;
 use layers::safetensors;

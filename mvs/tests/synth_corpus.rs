@@ -2,7 +2,7 @@
 //! reads from the same scene written by `generate`, and its ground truth is
 //! geometrically consistent. Scenes are 64 × 80 with 12 cameras.
 
-mod common;
+use crate::common;
 use common::TempDir;
 
 use mvs::data::{DtuTrainConfig, DtuTrainDataset, MvsDataset, Sample};

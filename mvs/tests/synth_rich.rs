@@ -3,7 +3,7 @@
 //! with the rich preset, and the corpus's samples (GT coverage, depth range,
 //! reprojection into a source view).
 
-mod common;
+use crate::common;
 use common::{TempDir, XorShift};
 
 use mvs::data::MvsDataset;

@@ -2,7 +2,7 @@
 //! truth, sensible view selection, and every loader on the generated
 //! layouts. Scenes are 64 × 80 with 12 views (a fraction of a second each).
 
-mod common;
+use crate::common;
 use common::TempDir;
 
 use mvs::data::views::training_sources;

@@ -2,7 +2,7 @@
 //! kill during a checkpoint write, bad input caught before the first step,
 //! crops, the 5 → 9 view `conv0` policy, and `lamvs export`.
 
-mod common;
+use crate::common;
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
