@@ -121,8 +121,8 @@ pub fn increasing_finite(field: &'static str, values: &[f32], what: &str) -> Res
     Ok(())
 }
 
-/// Environment variable that sets the memory a run may plan for, in MiB,
-/// instead of the machine's `MemTotal`.
+/// Environment variable that lowers the memory a run may plan for, in MiB
+/// (one of the limits [`memory_limit`] takes the smallest of).
 pub const MEMORY_LIMIT_ENV: &str = "LAMVS_MEMORY_LIMIT_MIB";
 
 /// A rough estimate of the peak bytes of one network pass over `batch`
@@ -168,38 +168,137 @@ pub fn network_bytes(
     values.checked_mul(4)?.checked_mul(batch as u64)
 }
 
-/// The memory a run may plan for: `LAMVS_MEMORY_LIMIT_MIB` if set, else the
-/// machine's `MemTotal` (`/proc/meminfo`); `None` where neither is known.
-pub fn memory_limit_bytes() -> Option<u64> {
+/// The memory a run may plan for and the limit that sets it.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct MemoryLimit {
+    pub bytes: u64,
+    /// What imposes it, as the error names it (`RLIMIT_AS (ulimit -v)`).
+    pub source: String,
+}
+
+/// The smallest of the limits that bind this process: `LAMVS_MEMORY_LIMIT_MIB`,
+/// the machine's `MemTotal` (`/proc/meminfo`), the soft `RLIMIT_AS` and
+/// `RLIMIT_DATA` (`/proc/self/limits`, so no libc call) and the memory limit of
+/// the process's cgroup and its ancestors (v2 `memory.max`, v1
+/// `memory.limit_in_bytes`). `None` where none is known (not Linux, nothing
+/// set). A process killed by the kernel or aborted by the allocator loses its
+/// work; a refusal before the first allocation loses nothing.
+pub fn memory_limit() -> Option<MemoryLimit> {
+    let read = |path: &str| std::fs::read_to_string(path).ok();
+    let mut limits = Vec::new();
     if let Some(mib) = std::env::var(MEMORY_LIMIT_ENV)
         .ok()
         .and_then(|v| v.trim().parse::<u64>().ok())
     {
-        return Some(mib.saturating_mul(1 << 20));
+        limits.push((mib.saturating_mul(1 << 20), MEMORY_LIMIT_ENV.to_string()));
     }
-    let info = std::fs::read_to_string("/proc/meminfo").ok()?;
+    if let Some(kib) = read("/proc/meminfo").and_then(|info| meminfo_total_kib(&info)) {
+        limits.push((
+            kib.saturating_mul(1024),
+            "the machine's MemTotal".to_string(),
+        ));
+    }
+    if let Some(text) = read("/proc/self/limits") {
+        for (name, source) in [
+            ("Max address space", "RLIMIT_AS (ulimit -v)"),
+            ("Max data size", "RLIMIT_DATA (ulimit -d)"),
+        ] {
+            if let Some(bytes) = rlimit_soft(&text, name) {
+                limits.push((bytes, source.to_string()));
+            }
+        }
+    }
+    if let Some(cgroups) = read("/proc/self/cgroup") {
+        for (file, relative) in cgroup_memory_files(&cgroups) {
+            if let Some(bytes) = read(&file).and_then(|t| cgroup_limit(&t)) {
+                limits.push((bytes, format!("the cgroup limit {relative}")));
+            }
+        }
+    }
+    limits
+        .into_iter()
+        .min_by_key(|(bytes, _)| *bytes)
+        .map(|(bytes, source)| MemoryLimit { bytes, source })
+}
+
+fn meminfo_total_kib(info: &str) -> Option<u64> {
     let line = info.lines().find(|l| l.starts_with("MemTotal:"))?;
-    let kib: u64 = line.split_whitespace().nth(1)?.parse().ok()?;
-    Some(kib.saturating_mul(1024))
+    line.split_whitespace().nth(1)?.parse().ok()
+}
+
+/// The soft limit of the `/proc/self/limits` row `name` in bytes; `None` for
+/// `unlimited` or an unreadable row.
+fn rlimit_soft(limits: &str, name: &str) -> Option<u64> {
+    let row = limits.lines().find(|l| l.starts_with(name))?;
+    row[name.len()..].split_whitespace().next()?.parse().ok()
+}
+
+/// A cgroup memory file's limit; `None` for `max` or the v1 "no limit"
+/// value (page-rounded `i64::MAX`, anything at or above 2^62).
+fn cgroup_limit(text: &str) -> Option<u64> {
+    let bytes: u64 = text.trim().parse().ok()?;
+    (bytes < 1 << 62).then_some(bytes)
+}
+
+/// The memory-limit files of the process's cgroup and of each ancestor, with
+/// the cgroup's path for the message. The path `/proc/self/cgroup` names may
+/// lie outside a container's mount (whose root is then the cgroup itself), so
+/// the mount root's own file is tried too.
+fn cgroup_memory_files(cgroups: &str) -> Vec<(String, String)> {
+    let mut files = Vec::new();
+    for line in cgroups.lines() {
+        let mut fields = line.splitn(3, ':');
+        let (Some(id), Some(controllers), Some(path)) =
+            (fields.next(), fields.next(), fields.next())
+        else {
+            continue;
+        };
+        let (root, file) = if id == "0" && controllers.is_empty() {
+            ("/sys/fs/cgroup", "memory.max")
+        } else if controllers.split(',').any(|c| c == "memory") {
+            ("/sys/fs/cgroup/memory", "memory.limit_in_bytes")
+        } else {
+            continue;
+        };
+        let mut dir = std::path::Path::new(path);
+        loop {
+            let relative = dir.to_string_lossy().trim_start_matches('/').to_string();
+            let full = if relative.is_empty() {
+                format!("{root}/{file}")
+            } else {
+                format!("{root}/{relative}/{file}")
+            };
+            files.push((full, format!("{}/{file}", dir.display())));
+            match dir.parent() {
+                Some(parent) => dir = parent,
+                None => break,
+            }
+        }
+    }
+    files.sort();
+    files.dedup_by(|a, b| a.0 == b.0);
+    files
 }
 
 /// Refuses a run whose estimate ([`network_bytes`]) exceeds the memory
-/// limit ([`memory_limit_bytes`]), before anything is allocated. `what`
-/// names the run in the error (`bench infer at 8192x8192, 5 views`).
+/// limit ([`memory_limit`]), before anything is allocated. `field` names the
+/// argument that drives the need (`--size`), `what` the run
+/// (`bench infer at 8192x8192, 5 views`); the error names the limit too.
 pub fn fits_in_memory(field: &'static str, what: &str, estimate: Option<u64>) -> Result<()> {
-    let Some(limit) = memory_limit_bytes() else {
+    let Some(limit) = memory_limit() else {
         return Ok(());
     };
     let mib = |b: u64| b / (1 << 20);
     match estimate {
-        Some(bytes) if bytes <= limit => Ok(()),
+        Some(bytes) if bytes <= limit.bytes => Ok(()),
         Some(bytes) => Err(MvsError::invalid(
             field,
             format!(
-                "{what} needs about {} MiB, more than the {} MiB of memory \
-                 (set {MEMORY_LIMIT_ENV} to plan for another amount)",
+                "{what} needs about {} MiB, more than the {} MiB this process may use \
+                 (set by {}; {MEMORY_LIMIT_ENV} can only lower it)",
                 mib(bytes),
-                mib(limit)
+                mib(limit.bytes),
+                limit.source
             ),
         )),
         None => Err(MvsError::invalid(
@@ -212,6 +311,35 @@ pub fn fits_in_memory(field: &'static str, what: &str, estimate: Option<u64>) ->
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn memory_limits_are_read_from_proc_and_cgroup_files() {
+        let limits = "Limit                     Soft Limit           Hard Limit           Units\n\
+                      Max data size             unlimited            unlimited            bytes\n\
+                      Max address space         2147483648           unlimited            bytes\n";
+        assert_eq!(rlimit_soft(limits, "Max address space"), Some(2 << 30));
+        assert_eq!(rlimit_soft(limits, "Max data size"), None);
+        assert_eq!(cgroup_limit("max\n"), None);
+        assert_eq!(cgroup_limit("9223372036854771712\n"), None);
+        assert_eq!(cgroup_limit("1073741824\n"), Some(1 << 30));
+        assert_eq!(
+            meminfo_total_kib("MemTotal:       24576000 kB\nMemFree: 1 kB"),
+            Some(24576000)
+        );
+        let files = cgroup_memory_files("4:memory:/a/b\n1:cpu:/\n0::/user.slice/x\n");
+        let names: Vec<&str> = files.iter().map(|(f, _)| f.as_str()).collect();
+        assert_eq!(
+            names,
+            [
+                "/sys/fs/cgroup/memory.max",
+                "/sys/fs/cgroup/memory/a/b/memory.limit_in_bytes",
+                "/sys/fs/cgroup/memory/a/memory.limit_in_bytes",
+                "/sys/fs/cgroup/memory/memory.limit_in_bytes",
+                "/sys/fs/cgroup/user.slice/memory.max",
+                "/sys/fs/cgroup/user.slice/x/memory.max",
+            ]
+        );
+    }
 
     #[test]
     fn helpers_name_the_field_range_and_value() {

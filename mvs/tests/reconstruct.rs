@@ -195,7 +195,8 @@ fn model_without(dir: &Path, drop: &[&str]) -> PathBuf {
 }
 
 /// `lamvs reconstruct PHOTOS --out OUT` with the fake COLMAP of `bin` on
-/// PATH and its model `model`; without `--max-size`, [`SMALL`].
+/// PATH and its model `model` (callers add [`SMALL`] or their own `--max-size`:
+/// without one, inference runs at the full 480x640).
 fn fake_run(bin: &Path, model: &Path, calls: &Path, photos: &Path, out: &Path) -> Command {
     let mut cmd = lamvs();
     let path = format!(
@@ -436,6 +437,7 @@ fn a_kill_in_the_mapper_or_in_inference_resumes_from_there() {
     assert!(!out.join("steps/mapper.json").exists());
     assert!(out.join("colmap/sparse.partial").is_dir());
     let again = ok(&fake_run(&bin, &model, &log, &photos, &out)
+        .args(SMALL)
         .output()
         .unwrap());
     assert_eq!(ran(&again)[0], "mapper", "{again}");
@@ -524,6 +526,7 @@ fn photographs_colmap_does_not_register_are_named_and_left_out() {
     let out = tmp.path().join("run");
     let log = tmp.path().join("calls.txt");
     let stdout = ok(&fake_run(&bin, &model, &log, &photos, &out)
+        .args(SMALL)
         .output()
         .unwrap());
     assert!(

@@ -351,8 +351,14 @@ pub fn run(args: &TrainArgs) -> Result<()> {
         crate::train::Layout::Blended => (576, 768),
         crate::train::Layout::Synth => config.synth.size,
     });
+    // The flag that sets the window names the need (with the batch in the text).
+    let window_flag = match (config.crop, config.layout) {
+        (Some(_), _) => "crop",
+        (None, crate::train::Layout::Synth) => "synth_size",
+        (None, _) => "layout",
+    };
     crate::check::fits_in_memory(
-        "crop",
+        window_flag,
         &format!(
             "training at {h}x{w}, batch {}, {} views",
             config.batch_size, config.model.train_views
