@@ -1,6 +1,7 @@
-//! Checked helpers for configuration fields and input counts, and the upper
+//! Checked helpers for configuration fields and input counts, the upper
 //! bounds every count read from a file or a flag is held to before anything
-//! is allocated.
+//! is allocated, and the check that no command writes over its own input
+//! ([`outputs_apart`]).
 //!
 //! Each helper returns [`MvsError::InvalidArgument`] naming the field, the
 //! allowed range and the value found (`num_depth: need 2..=4096, got 0`), so
@@ -9,6 +10,7 @@
 
 use crate::error::{MvsError, Result};
 use std::fmt::Display;
+use std::path::{Component, Path, PathBuf};
 
 /// Views of one scene, sample or pair-file block (DTU has 49, the largest
 /// BlendedMVS scene a few hundred; a count above this is a corrupt header).
@@ -209,6 +211,112 @@ pub fn fits_in_memory(field: &'static str, what: &str, estimate: Option<u64>) ->
     }
 }
 
+/// A file or folder a command reads or writes, and the flag or argument
+/// that named it (`--json`, `PLY`, `--scene`). A folder stands for
+/// everything under it.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Place {
+    pub flag: &'static str,
+    pub path: PathBuf,
+}
+
+impl Place {
+    pub fn new(flag: &'static str, path: impl Into<PathBuf>) -> Place {
+        Place {
+            flag,
+            path: path.into(),
+        }
+    }
+}
+
+/// The places `base/name` for each of `names`, all named by `flag`.
+pub fn places_in(flag: &'static str, base: &Path, names: &[&str]) -> Vec<Place> {
+    names
+        .iter()
+        .map(|n| Place::new(flag, base.join(n)))
+        .collect()
+}
+
+/// What every command reads of a scene in the MVSNet test layout.
+pub const SCENE_READS: &[&str] = &["pair.txt", "cams", "images"];
+
+/// `path` made absolute with symbolic links and `..` resolved, also when it
+/// does not exist yet (an output): the nearest existing ancestor is
+/// canonicalised and the rest appended (lexically, which is exact there, as
+/// nothing below a missing folder can be a link).
+pub fn resolve_path(path: &Path) -> PathBuf {
+    let abs = match std::env::current_dir() {
+        Ok(cwd) if path.is_relative() => cwd.join(path),
+        _ => path.to_path_buf(),
+    };
+    let parts: Vec<Component> = abs.components().collect();
+    for k in (1..=parts.len()).rev() {
+        let head: PathBuf = parts[..k].iter().collect();
+        if let Ok(mut resolved) = std::fs::canonicalize(&head) {
+            for part in &parts[k..] {
+                match part {
+                    Component::ParentDir => {
+                        resolved.pop();
+                    }
+                    Component::Normal(name) => resolved.push(name),
+                    _ => {}
+                }
+            }
+            return resolved;
+        }
+    }
+    abs
+}
+
+/// Refuses, before anything is written, a command whose output could
+/// overwrite one of its inputs: an output that is an input, lies inside an
+/// input folder, or is a folder holding an input (paths compared after
+/// [`resolve_path`], so `a/../b`, `./b` and links are seen through).
+///
+/// Callers name what they really touch, as precisely as they know it before
+/// reading: `lamvs infer --out DIR` writes `DIR/<scene>/cams` and the other
+/// result folders, not all of `DIR`, and reads `SCENE/cams`, `SCENE/images`
+/// and `SCENE/pair.txt`; so `--out` set to the scene's parent (where
+/// `DIR/<scene>/cams` *is* `SCENE/cams`) is refused while `lamvs fuse DIR`,
+/// which reads `DIR/<scene>/depth_est` and writes `DIR/<scene>/mask`, is
+/// not. The error names the output's flag and both paths.
+pub fn outputs_apart(inputs: &[Place], outputs: &[Place]) -> Result<()> {
+    let inputs: Vec<(&Place, PathBuf)> =
+        inputs.iter().map(|p| (p, resolve_path(&p.path))).collect();
+    for out in outputs {
+        let written = resolve_path(&out.path);
+        for (input, read) in &inputs {
+            let relation = if written == *read {
+                "is"
+            } else if written.starts_with(read) {
+                "lies inside"
+            } else if read.starts_with(&written) {
+                "holds"
+            } else {
+                continue;
+            };
+            return Err(MvsError::invalid(
+                out.flag,
+                format!(
+                    "the output {} {relation} the input {} ({}){}: the command would write over \
+                     its own input; choose an output apart from the inputs",
+                    out.path.display(),
+                    input.path.display(),
+                    input.flag,
+                    if *read == input.path && written == out.path {
+                        String::new()
+                    } else if written == *read {
+                        format!(" [both resolve to {}]", read.display())
+                    } else {
+                        format!(" [resolved: {} and {}]", written.display(), read.display())
+                    }
+                ),
+            ));
+        }
+    }
+    Ok(())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -234,5 +342,35 @@ mod tests {
         let huge = network_bytes(&config, 1, 5, 8192, 8192, false).unwrap();
         assert!(huge > 32 << 30, "{huge}");
         assert!(network_bytes(&config, usize::MAX, usize::MAX, 16384, 16384, true).is_none());
+    }
+
+    #[test]
+    fn outputs_apart_refuses_same_inside_and_holding() {
+        let dir = std::env::temp_dir().join(format!("lamvs-check-apart-{}", std::process::id()));
+        let scene = dir.join("scan1");
+        std::fs::create_dir_all(scene.join("cams")).unwrap();
+        let inputs = [
+            Place::new("SCENE", scene.join("cams")),
+            Place::new("PLY", dir.join("a.ply")),
+        ];
+        let refused = |out: PathBuf| outputs_apart(&inputs, &[Place::new("--out", out)]);
+        // The same path (also through `..` and a missing folder), inside, holding.
+        let e = refused(dir.join("x/../a.ply")).unwrap_err().to_string();
+        assert!(
+            e.starts_with("--out: the output ") && e.contains(" is the input "),
+            "{e}"
+        );
+        assert!(
+            e.contains("a.ply (PLY)") && e.contains("both resolve to"),
+            "{e}"
+        );
+        assert!(refused(scene.join("cams/new.json")).is_err());
+        let e = refused(scene.clone()).unwrap_err().to_string();
+        assert!(e.contains(" holds the input "), "{e}");
+        // Beside an input, or a sibling with a common name prefix, is fine.
+        assert!(refused(scene.join("mask")).is_ok());
+        assert!(refused(dir.join("a.ply.eval.json")).is_ok());
+        assert!(refused(dir.join("scan1/cams2")).is_ok());
+        let _ = std::fs::remove_dir_all(&dir);
     }
 }

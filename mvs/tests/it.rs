@@ -29,6 +29,7 @@ mod model_golden;
 mod model_gradcheck;
 mod model_units;
 mod reconstruct;
+mod reliability;
 mod synth_corpus;
 mod synth_rich;
 mod synth_scene;

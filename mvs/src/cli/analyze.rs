@@ -11,12 +11,13 @@ use serde_json::json;
 use crate::analyze::{
     class_picture, preservation_of_dataset, stack_vertically, SampleClasses, StageCounts,
 };
+use crate::check::{outputs_apart, Place};
 use crate::cli::parse_size;
 use crate::data::{TestConfig, TestDataset};
 use crate::error::{MvsError, Result};
 use crate::infer::load_model;
 use crate::infer::settings::{validate_max_size, validate_views};
-use crate::io::write_atomic;
+use crate::io::{path_text, write_atomic};
 use crate::model::{Aggregation, LamvsConfig};
 
 /// Arguments of `lamvs analyze`.
@@ -110,6 +111,11 @@ pub fn run_preservation(args: &PreservationArgs) -> Result<()> {
     if let Some(v) = &args.variance_model {
         models.push(("variance", v.clone(), Aggregation::Variance));
     }
+    // The pictures are named preservation_{scene}_{id}.png beside the JSON
+    // file: OUT may be anything but an input or a folder holding one.
+    let mut inputs: Vec<Place> = models.iter().map(|m| Place::new("--model", &m.1)).collect();
+    inputs.extend(args.data.iter().map(|d| Place::new("--data", d)));
+    outputs_apart(&inputs, &[Place::new("--out", &args.out)])?;
     let mut datasets = Vec::with_capacity(args.data.len());
     for dir in &args.data {
         let config = TestConfig {
@@ -206,13 +212,13 @@ pub fn run_preservation(args: &PreservationArgs) -> Result<()> {
         "views": views,
         "train_views": args.train_views,
         "max_size": [max_h, max_w],
-        "scenes": args.data.iter().map(|d| d.display().to_string()).collect::<Vec<_>>(),
+        "scenes": args.data.iter().map(|d| path_text(d)).collect::<Vec<_>>(),
         "samples": samples,
-        "picture": png.display().to_string(),
+        "picture": path_text(&png),
         "picture_rows": pictures.iter().map(|(n, _)| *n).collect::<Vec<_>>(),
         "models": rows.iter().map(|(name, path, total)| json!({
             "name": name,
-            "weights": path.display().to_string(),
+            "weights": path_text(path),
             "stages": total.iter().map(stage_json).collect::<Vec<_>>(),
         })).collect::<Vec<_>>(),
     });

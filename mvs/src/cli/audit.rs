@@ -12,6 +12,7 @@ use crate::audit::{
     compare_traces, precision_plot, precision_table, record_run, record_with_f64, AuditRun,
     AuditSpec, DumpSpec, Trace,
 };
+use crate::check::{outputs_apart, places_in, Place};
 use crate::cli::demo::SHIPPED_MODEL;
 use crate::data::{MvsDataset, Sample, TestConfig, TestDataset};
 use crate::error::{MvsError, Result};
@@ -219,6 +220,18 @@ fn run_inner(args: &AuditArgs) -> Result<bool> {
             "give a golden case or a scene (with --view), or --compare A.jsonl B.jsonl",
         ));
     };
+    let mut inputs = vec![Place::new("INPUT", input)];
+    inputs.extend(args.model.as_ref().map(|p| Place::new("--model", p)));
+    let written = [
+        "trace.jsonl",
+        "trace.txt",
+        "trace_f64.jsonl",
+        "precision.md",
+        "precision.png",
+        "dump",
+        "pictures",
+    ];
+    outputs_apart(&inputs, &places_in("--out", &args.out, &written))?;
     let start = Instant::now();
     let bar = crate::cli::demo::progress(
         2 + args.pictures as u64,

@@ -16,6 +16,7 @@
 //! that view's camera; then a summary table (stdout, `summary.md`,
 //! `summary.json`). Every number printed comes from this run.
 
+use crate::check::{outputs_apart, places_in, Place};
 use crate::cli::eval::{depth_scene, depth_view, error_picture};
 use crate::cli::parse_size;
 use crate::eval::silhouette::silhouette_views;
@@ -329,14 +330,14 @@ fn table(runs: &[SceneRun]) -> String {
 fn scene_json(r: &SceneRun) -> Value {
     json!({
         "scene": r.label,
-        "dir": r.dir,
+        "dir": crate::io::path_text(&r.dir),
         "name": r.name,
         "views": r.views,
         "input_size": [r.size.0, r.size.1],
         "infer_seconds": r.infer_seconds,
         "fuse_seconds": r.fuse_seconds,
         "points": r.fusion.cloud.points.len(),
-        "ply": r.fusion.ply,
+        "ply": crate::io::path_text(&r.fusion.ply),
         "depth": r.depth.as_ref().map(|d| d.json()),
         "cloud": r.cloud.as_ref().map(|c| c.json()),
         "silhouette": r.silhouette.as_ref().map(|s| {
@@ -410,6 +411,29 @@ pub fn run(args: &DemoArgs) -> Result<()> {
              or --no-temple",
         ));
     }
+    let mut inputs = Vec::new();
+    if !args.no_temple {
+        inputs.extend(places_in(
+            "--temple",
+            &temple,
+            &["pair.txt", "cams", "images", "masks"],
+        ));
+    }
+    inputs.extend(args.model.as_ref().map(|p| Place::new("--model", p)));
+    let mut written = vec![
+        "scene",
+        "infer",
+        "summary.json",
+        "summary.md",
+        "synthetic_panel.png",
+        "synthetic_render.png",
+        "temple_panel.png",
+        "temple_render.png",
+    ];
+    if args.model.is_none() {
+        written.push("model.safetensors");
+    }
+    outputs_apart(&inputs, &places_in("--out", &args.out, &written))?;
 
     // 0. The model.
     let model = match &args.model {
@@ -565,7 +589,7 @@ pub fn run(args: &DemoArgs) -> Result<()> {
     );
     let seconds = start.elapsed().as_secs_f64();
     let summary = json!({
-        "model": model,
+        "model": crate::io::path_text(&model),
         "embedded_model": args.model.is_none(),
         "seed": args.seed,
         "scenes": runs.iter().map(scene_json).collect::<Vec<_>>(),

@@ -2,6 +2,7 @@
 //! clouds, silhouettes and cameras, and depth maps at re-triangulated COLMAP
 //! tracks; a JSON file plus a table on stdout.
 
+use crate::check::{outputs_apart, places_in, Place};
 use crate::error::{MvsError, Result};
 use crate::eval::align::{camera_alignment_with, AlignFit, CameraAlignment, Similarity};
 use crate::eval::cloud::{evaluate_cloud, CloudEvalConfig};
@@ -12,6 +13,7 @@ use crate::io::cam::{read_cam, DepthStepRule};
 use crate::io::pair::read_pair;
 use crate::io::pfm::read_pfm;
 use crate::io::ply::read_ply;
+use crate::io::{path_text, path_text_opt};
 use crate::viz::colour_map;
 use clap::{Args, Subcommand};
 use serde_json::{json, Value};
@@ -320,6 +322,20 @@ fn run_depth(args: &EvalDepthArgs) -> Result<()> {
         .gt
         .clone()
         .unwrap_or_else(|| args.scene.join("depth_gt"));
+    let path = args
+        .json
+        .clone()
+        .unwrap_or_else(|| view_dir.join("eval").join("depth.json"));
+    let mut inputs = places_in("--scene", &args.scene, &["pair.txt", "cams"]);
+    inputs.push(Place::new("OUT", view_dir.join("depth_est")));
+    inputs.push(Place::new("--gt", &gt_dir));
+    outputs_apart(
+        &inputs,
+        &[
+            Place::new("OUT", view_dir.join("eval")),
+            Place::new("--json", &path),
+        ],
+    )?;
     let DepthSceneEval { views, mean } = depth_scene(
         &args.out,
         &args.scene,
@@ -334,17 +350,13 @@ fn run_depth(args: &EvalDepthArgs) -> Result<()> {
     let mut json_views = Vec::new();
     for (id, scores, png) in &views {
         println!("{}", depth_row(&format!("{id}"), scores));
-        json_views.push(json!({"id": id, "scores": scores.json(), "error_png": png}));
+        json_views.push(json!({"id": id, "scores": scores.json(), "error_png": path_text(png)}));
     }
     println!("{}", depth_row("scene", &mean));
     println!("(abs in scene units, abs/int in hypothesis intervals; >k: share of valid pixels with error > k)");
-    let path = args
-        .json
-        .clone()
-        .unwrap_or_else(|| view_dir.join("eval").join("depth.json"));
     write_json(
         &path,
-        &json!({"scene": scene, "gt": gt_dir, "views": json_views, "scene_mean": mean.json()}),
+        &json!({"scene": scene, "gt": path_text(&gt_dir), "views": json_views, "scene_mean": mean.json()}),
     )
 }
 
@@ -367,6 +379,13 @@ fn read_points(ply: &Path, sim3: Option<&Path>) -> Result<Vec<[f32; 3]>> {
 }
 
 fn run_cloud(args: &EvalCloudArgs) -> Result<()> {
+    let path = args
+        .json
+        .clone()
+        .unwrap_or_else(|| args.ply.with_extension("eval.json"));
+    let mut inputs = vec![Place::new("PLY", &args.ply), Place::new("--gt", &args.gt)];
+    inputs.extend(args.sim3.as_ref().map(|p| Place::new("--sim3", p)));
+    outputs_apart(&inputs, &[Place::new("--json", &path)])?;
     let points = read_points(&args.ply, args.sim3.as_deref())?;
     let gt = read_ply(&args.gt)?;
     let config = CloudEvalConfig {
@@ -397,23 +416,28 @@ fn run_cloud(args: &EvalCloudArgs) -> Result<()> {
         100.0 * s.recall,
         100.0 * s.fscore
     );
-    let path = args
-        .json
-        .clone()
-        .unwrap_or_else(|| args.ply.with_extension("eval.json"));
     let mut value = s.json();
-    value["ply"] = json!(args.ply);
-    value["gt"] = json!(args.gt);
-    value["sim3"] = json!(args.sim3);
+    value["ply"] = json!(path_text(&args.ply));
+    value["gt"] = json!(path_text(&args.gt));
+    value["sim3"] = json!(path_text_opt(args.sim3.as_deref()));
     write_json(&path, &value)
 }
 
 fn run_silhouette(args: &EvalSilhouetteArgs) -> Result<()> {
-    let points = read_points(&args.ply, args.sim3.as_deref())?;
     let mask_dir = args
         .masks
         .clone()
         .unwrap_or_else(|| args.scene.join("masks"));
+    let path = args
+        .json
+        .clone()
+        .unwrap_or_else(|| args.ply.with_extension("silhouette.json"));
+    let mut inputs = places_in("--scene", &args.scene, &["pair.txt", "cams"]);
+    inputs.push(Place::new("PLY", &args.ply));
+    inputs.push(Place::new("--masks", &mask_dir));
+    inputs.extend(args.sim3.as_ref().map(|p| Place::new("--sim3", p)));
+    outputs_apart(&inputs, &[Place::new("--json", &path)])?;
+    let points = read_points(&args.ply, args.sim3.as_deref())?;
     let views = silhouette_views(&args.scene, &mask_dir)?;
     let s = silhouette_scores(&points, &views, args.radius)?;
     println!("{:>6} {:>10} {:>10}", "view", "inside %", "covered %");
@@ -433,14 +457,10 @@ fn run_silhouette(args: &EvalSilhouetteArgs) -> Result<()> {
         100.0 * s.completeness,
         args.radius
     );
-    let path = args
-        .json
-        .clone()
-        .unwrap_or_else(|| args.ply.with_extension("silhouette.json"));
     let mut value = s.json();
-    value["ply"] = json!(args.ply);
-    value["masks"] = json!(mask_dir);
-    value["sim3"] = json!(args.sim3);
+    value["ply"] = json!(path_text(&args.ply));
+    value["masks"] = json!(path_text(&mask_dir));
+    value["sim3"] = json!(path_text_opt(args.sim3.as_deref()));
     write_json(&path, &value)
 }
 
@@ -449,6 +469,15 @@ fn run_cams(args: &EvalCamsArgs) -> Result<()> {
         FitArg::Centres => AlignFit::Centres,
         FitArg::Rays => AlignFit::Rays,
     };
+    let path = args
+        .json
+        .clone()
+        .unwrap_or_else(|| args.scene.join("cams_eval.json"));
+    let mut inputs = places_in("SCENE", &args.scene, &["pair.txt", "cams"]);
+    inputs.extend(places_in("--gt", &args.gt, &["pair.txt", "cams"]));
+    let mut outputs = vec![Place::new("--json", &path)];
+    outputs.extend(args.sim3_out.as_ref().map(|p| Place::new("--sim3-out", p)));
+    outputs_apart(&inputs, &outputs)?;
     let CameraAlignment {
         similarity,
         views,
@@ -491,15 +520,11 @@ fn run_cams(args: &EvalCamsArgs) -> Result<()> {
         similarity.write(path, &comment)?;
         println!("wrote {}", path.display());
     }
-    let path = args
-        .json
-        .clone()
-        .unwrap_or_else(|| args.scene.join("cams_eval.json"));
     let r = &similarity.rotation;
     write_json(
         &path,
         &json!({
-            "scene": args.scene, "gt": args.gt,
+            "scene": path_text(&args.scene), "gt": path_text(&args.gt),
             "scale": similarity.scale,
             "rotation": [[r[(0, 0)], r[(0, 1)], r[(0, 2)]], [r[(1, 0)], r[(1, 1)], r[(1, 2)]], [r[(2, 0)], r[(2, 1)], r[(2, 2)]]],
             "translation": [similarity.translation.x, similarity.translation.y, similarity.translation.z],
@@ -534,6 +559,14 @@ fn run_tracks(args: &EvalTracksArgs) -> Result<()> {
         min_angle_deg: args.min_angle,
         ..TracksConfig::default()
     };
+    let path = args
+        .json
+        .clone()
+        .unwrap_or_else(|| view_dir.join("eval").join("tracks.json"));
+    let mut inputs = places_in("--scene", &args.scene, &["pair.txt", "cams"]);
+    inputs.extend(places_in("OUT", &view_dir, &["depth_est", "cams", "mask"]));
+    inputs.push(Place::new("--colmap", &args.colmap));
+    outputs_apart(&inputs, &[Place::new("--json", &path)])?;
     let report = evaluate_tracks(&view_dir, &args.scene, &args.colmap, &config)?;
     let (t, s) = (&report.tracks, &report.scores);
     println!(
@@ -639,13 +672,9 @@ fn run_tracks(args: &EvalTracksArgs) -> Result<()> {
             100.0 * sig
         );
     }
-    let path = args
-        .json
-        .clone()
-        .unwrap_or_else(|| view_dir.join("eval").join("tracks.json"));
-    json_value["scene"] = json!(args.scene);
-    json_value["colmap"] = json!(args.colmap);
-    json_value["out"] = json!(view_dir);
+    json_value["scene"] = json!(path_text(&args.scene));
+    json_value["colmap"] = json!(path_text(&args.colmap));
+    json_value["out"] = json!(path_text(&view_dir));
     write_json(&path, &json_value)
 }
 

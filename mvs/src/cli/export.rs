@@ -7,6 +7,7 @@ use std::path::PathBuf;
 use clap::Args;
 use layers::Checkpoint;
 
+use crate::check::{outputs_apart, Place};
 use crate::error::Result;
 use crate::model::weights::save_weights;
 
@@ -22,6 +23,10 @@ pub struct ExportArgs {
 
 /// Runs `lamvs export`.
 pub fn run(args: &ExportArgs) -> Result<()> {
+    outputs_apart(
+        &[Place::new("CHECKPOINT", &args.checkpoint)],
+        &[Place::new("--out", &args.out)],
+    )?;
     let ckpt = Checkpoint::<f32>::load(&args.checkpoint)?;
     save_weights(&ckpt.params, &args.out)?;
     println!(

@@ -117,6 +117,13 @@ pub fn run(args: &ForwardArgs) -> ExitCode {
 /// `Ok(true)` when everything compared is within tolerance.
 fn forward(args: &ForwardArgs) -> crate::Result<bool> {
     args.validate()?;
+    // The outputs have the golden names of the case's own reference files.
+    if let Some(out) = &args.out {
+        crate::check::outputs_apart(
+            &[crate::check::Place::new("CASE_DIR", &args.case)],
+            &[crate::check::Place::new("--out", out)],
+        )?;
+    }
     let case = GoldenCase::open(&args.case)?;
     let m = case.manifest();
     println!(

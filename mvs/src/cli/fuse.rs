@@ -2,11 +2,14 @@
 //! and fusion (SPEC §9) of the per-view files `lamvs infer` wrote under
 //! `OUT/<scene>/`, into masks, one PLY and a picture of the cloud.
 
+use crate::check::{outputs_apart, places_in, Place};
 use crate::cli::demo::progress;
 use crate::error::{MvsError, Result};
 use crate::fusion::{
-    abs_scales, describe_thresholds, fuse_scene, AbsScale, FusionConfig, FusionPaths, Method,
+    abs_scales, describe_thresholds, fuse_scene, ply_name, AbsScale, FusionConfig, FusionPaths,
+    Method,
 };
+use crate::io::{path_text, path_text_opt};
 use crate::render::render_from_view;
 use clap::{Args, ValueEnum};
 use serde_json::json;
@@ -162,6 +165,26 @@ pub fn run(args: &FuseArgs) -> Result<()> {
     if let Some(p) = &args.pair {
         paths.pair = p.clone();
     }
+    // Fuse reads infer's maps under OUT/<scene>/ and writes beside them: only
+    // a written file that is a read one is refused (e.g. --scene OUT/<scene>
+    // keeps working, its cams/ are only read).
+    let view_dir = paths.view_dir();
+    let mut inputs = places_in(
+        "OUT",
+        &view_dir,
+        &["depth_est", "confidence", "cams", "images"],
+    );
+    inputs.push(Place::new("--scene", paths.scene_dir.join("cams")));
+    inputs.push(Place::new("--pair", &paths.pair));
+    let mut outputs = places_in("OUT", &view_dir, &["mask", "fuse.json"]);
+    outputs.push(Place::new(
+        "OUT",
+        paths.out.join(ply_name(&paths.scene, config.method)),
+    ));
+    if !args.no_render {
+        outputs.push(Place::new("OUT", view_dir.join("render")));
+    }
+    outputs_apart(&inputs, &outputs)?;
     let pair = crate::io::pair::read_pair(&paths.pair)?;
     let refs: Vec<usize> = pair
         .entries
@@ -229,7 +252,7 @@ pub fn run(args: &FuseArgs) -> Result<()> {
     let summary = json!({
         "method": config.method.name(),
         "scene": paths.scene,
-        "pair": paths.pair,
+        "pair": path_text(&paths.pair),
         "conf": config.conf,
         "dist_base": config.dist_base,
         "rel_diff_base": config.rel_diff_base,
@@ -237,8 +260,8 @@ pub fn run(args: &FuseArgs) -> Result<()> {
         "src_conf": config.src_conf,
         "abs_scale_overridden": scales.overridden,
         "thresholds": describe_thresholds(&config, &scales),
-        "ply": report.ply,
-        "render": render_path,
+        "ply": path_text(&report.ply),
+        "render": path_text_opt(render_path.as_deref()),
         "points": report.cloud.points.len(),
         "seconds": seconds,
         "views": report.views.iter().map(|v| json!({

@@ -1,5 +1,6 @@
 //! `lamvs import {colmap|middlebury|torch}`: real inputs from other tools.
 
+use crate::check::{outputs_apart, places_in, Place};
 use crate::import::colmap::{colmap_scene, ColmapImportConfig, ModelFormat};
 use crate::import::middlebury::{middlebury_scene, MiddleburyConfig, MiddleburyDepth};
 use crate::import::scene::{write_scene, DepthRule, ImportedScene};
@@ -182,6 +183,25 @@ pub fn run(args: &ImportArgs) -> Result<()> {
     }
 }
 
+/// Refuses an output scene folder whose files would overwrite the inputs:
+/// `model` (the sparse model or par file, named by `model_flag`) or an image
+/// a view is made from.
+fn check_apart(
+    model_flag: &'static str,
+    model: &Path,
+    scene: &ImportedScene,
+    out: &Path,
+) -> Result<()> {
+    let mut inputs = vec![Place::new(model_flag, model)];
+    for view in &scene.views {
+        inputs.push(Place::new("--images", view.image.path()));
+    }
+    outputs_apart(
+        &inputs,
+        &places_in("--out", out, &["images", "cams", "pair.txt", "views.txt"]),
+    )
+}
+
 fn write_with_progress(out: &Path, scene: &ImportedScene, quiet: bool) -> Result<()> {
     let bar = super::demo::progress(
         scene.views.len() as u64,
@@ -239,6 +259,7 @@ fn colmap(a: &ColmapArgs) -> Result<()> {
         report.points,
         report.points_ignored
     );
+    check_apart("SPARSE", &a.sparse, &scene, &a.out)?;
     write_with_progress(&a.out, &scene, a.quiet)?;
     print_scene(&scene);
     println!(
@@ -275,6 +296,7 @@ fn middlebury(a: &MiddleburyArgs) -> Result<()> {
     };
     let scene = middlebury_scene(&a.par, &images, &config)?;
     println!("read {}: {} cameras", a.par.display(), scene.views.len());
+    check_apart("PAR", &a.par, &scene, &a.out)?;
     write_with_progress(&a.out, &scene, a.quiet)?;
     print_scene(&scene);
     println!(
@@ -287,6 +309,10 @@ fn middlebury(a: &MiddleburyArgs) -> Result<()> {
 }
 
 fn torch(a: &TorchArgs) -> Result<()> {
+    outputs_apart(
+        &[Place::new("CKPT", &a.ckpt)],
+        &[Place::new("--out", &a.out)],
+    )?;
     let ckpt = read_checkpoint(&a.ckpt)?;
     let conv0 = ckpt
         .tensors

@@ -13,8 +13,10 @@ use std::time::Instant;
 use clap::{Args, ValueEnum};
 use indicatif::{ProgressBar, ProgressStyle};
 
+use crate::check::{outputs_apart, places_in, Place, SCENE_READS};
 use crate::cli::parse_size;
 use crate::error::{MvsError, Result};
+use crate::infer::outputs::WRITTEN;
 use crate::infer::plan::scene_name;
 use crate::infer::settings::{validate_max_size, validate_views};
 use crate::infer::{
@@ -240,6 +242,20 @@ pub fn run(args: &InferArgs) -> Result<()> {
         }
         plans.push(plan);
     }
+    // No scene's outputs may overwrite an input: `--out` set to a scene's
+    // parent folder would write SCENE/cams itself.
+    let mut inputs = vec![Place::new("--model", &settings.model)];
+    inputs.extend(
+        args.scene_settings
+            .as_ref()
+            .map(|p| Place::new("--scene-settings", p)),
+    );
+    let mut outputs = Vec::new();
+    for plan in &plans {
+        inputs.extend(places_in("SCENE", &plan.dir, SCENE_READS));
+        outputs.extend(places_in("--out", &plan.out_dir, WRITTEN));
+    }
+    outputs_apart(&inputs, &outputs)?;
     // The largest network input of each scene must fit in memory.
     for plan in &plans {
         if let Some(&(h, w)) = plan.selected().map(|v| &v.size).max_by_key(|(h, w)| h * w) {

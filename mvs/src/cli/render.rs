@@ -2,6 +2,7 @@
 //! (z-buffered splats, [`crate::render`]), so a result can be looked at
 //! without a point-cloud viewer.
 
+use crate::check::{outputs_apart, Place};
 use crate::cli::parse_size;
 use crate::error::Result;
 use crate::io::cam::read_cam;
@@ -32,6 +33,21 @@ pub struct RenderArgs {
 
 /// Runs `lamvs render`.
 pub fn run(args: &RenderArgs) -> Result<()> {
+    let out = args
+        .out
+        .clone()
+        .unwrap_or_else(|| args.ply.with_extension("png"));
+    let mut inputs = vec![Place::new("PLY", &args.ply), Place::new("--cam", &args.cam)];
+    if args.size.is_none() {
+        // The view's image beside the camera gives the size.
+        let images = args
+            .cam
+            .parent()
+            .and_then(|d| d.parent())
+            .map(|d| d.join("images"));
+        inputs.extend(images.map(|d| Place::new("--cam", d)));
+    }
+    outputs_apart(&inputs, &[Place::new("--out", &out)])?;
     let cloud = read_ply(&args.ply)?;
     let cam = read_cam(&args.cam)?;
     let (height, width) = match args.size {
@@ -49,10 +65,6 @@ pub fn run(args: &RenderArgs) -> Result<()> {
             background: [0, 0, 0],
         },
     )?;
-    let out = args
-        .out
-        .clone()
-        .unwrap_or_else(|| args.ply.with_extension("png"));
     picture.write_png(&out)?;
     println!(
         "wrote {} ({height}x{width}, {landed} of {} points in view)",

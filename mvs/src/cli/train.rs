@@ -186,8 +186,16 @@ pub struct TrainArgs {
     #[arg(long, conflicts_with_all = ["resume", "init"])]
     pub fork: Option<PathBuf>,
     /// Run folder: log.txt, settings.json, train/val .jsonl + .csv, curves.png, checkpoints/.
+    /// A folder that already holds a run is refused unless --resume, --fork or --force
+    /// is given.
     #[arg(long)]
     pub out: PathBuf,
+    /// --out holds an earlier run: remove that run's files first (checkpoints/,
+    /// log.txt, settings.json, train/val .jsonl + .csv, curves.png; nothing else in
+    /// the folder is touched). Done only after every setting and input has been
+    /// checked, so a refused run deletes nothing.
+    #[arg(long, conflicts_with = "resume")]
+    pub force: bool,
     /// No progress bar.
     #[arg(long)]
     pub quiet: bool,
@@ -336,6 +344,7 @@ pub fn config_from_args(args: &TrainArgs) -> Result<TrainConfig> {
     };
     c.resume = args.resume.clone();
     c.fork = args.fork.clone();
+    c.force = args.force;
     c.quiet = args.quiet;
     c.validate()?;
     Ok(c)

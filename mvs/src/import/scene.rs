@@ -140,6 +140,15 @@ pub enum ImageSource {
     Convert(PathBuf),
 }
 
+impl ImageSource {
+    /// The input image file.
+    pub fn path(&self) -> &Path {
+        match self {
+            ImageSource::Copy(p) | ImageSource::Undistort(p, _) | ImageSource::Convert(p) => p,
+        }
+    }
+}
+
 /// One view of an imported scene.
 #[derive(Debug, Clone, PartialEq)]
 pub struct SceneView {

@@ -116,9 +116,9 @@ pub fn write_manifest(
         "format": "lamvs infer 1",
         "lamvs_version": env!("CARGO_PKG_VERSION"),
         "scene": plan.name,
-        "scene_dir": scene_dir.display().to_string(),
+        "scene_dir": crate::io::path_text(&scene_dir),
         "model": {
-            "path": model_path.display().to_string(),
+            "path": crate::io::path_text(&model_path),
             "bytes": model.bytes,
             "fnv1a64": model.digest,
         },

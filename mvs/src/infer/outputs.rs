@@ -39,6 +39,19 @@ use crate::viz::write_map_png;
 /// Folder of the completion markers.
 pub const MARKER_DIR: &str = "done";
 
+/// Everything infer writes under `out/<scene>/`: the folders of the table
+/// above and the manifest (what [`crate::check::outputs_apart`] compares
+/// with the inputs).
+pub const WRITTEN: &[&str] = &[
+    "depth_est",
+    "confidence",
+    "cams",
+    "images",
+    "pictures",
+    MARKER_DIR,
+    "infer.json",
+];
+
 /// The official files of view `id`, relative to the scene's output folder,
 /// in the order of the table above.
 pub fn official_files(id: usize) -> [String; 8] {

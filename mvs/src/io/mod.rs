@@ -147,6 +147,19 @@ pub fn remove_stale_temps(dir: &Path, max_age: Duration) -> usize {
     removed
 }
 
+/// A path as text for a JSON report or marker: every path that reaches JSON
+/// goes through here. serde refuses a path that is not UTF-8 (`json!(path)`
+/// panics on it), so invalid bytes become U+FFFD, as `Path::display` shows
+/// them; a UTF-8 path is unchanged (old settings and markers still match).
+pub fn path_text(path: &Path) -> String {
+    path.to_string_lossy().into_owned()
+}
+
+/// [`path_text`] of an optional path (`null` in JSON when absent).
+pub fn path_text_opt(path: Option<&Path>) -> Option<String> {
+    path.map(path_text)
+}
+
 /// Parses one whitespace-separated number token as a finite `f64`.
 pub(crate) fn parse_finite(token: &str) -> Option<f64> {
     token.parse::<f64>().ok().filter(|v| v.is_finite())

@@ -483,8 +483,8 @@ impl ReconstructReport {
             .fold(f64::NEG_INFINITY, f64::max);
         json!({
             "format": "lamvs reconstruct report 1",
-            "photos": self.photos,
-            "out": self.out,
+            "photos": crate::io::path_text(&self.photos),
+            "out": crate::io::path_text(&self.out),
             "images_found": self.images_found.len(),
             "images": self.images_found,
             "ignored_files": self.ignored.iter().map(|(n, w)| json!({"name": n, "reason": w})).collect::<Vec<_>>(),
@@ -1213,6 +1213,30 @@ pub fn reconstruct(
     let start = Instant::now();
     config.validate()?;
     let layout = Layout::new(&config.out);
+    // DIR may hold the photographs in a folder of its own, but nothing the
+    // run writes may be (or hold) them or the model: DIR itself as the
+    // photo folder would also make render.png a photograph of the next run.
+    let mut inputs = vec![crate::check::Place::new("PHOTOS", &config.photos)];
+    if let ModelSource::File(p) = &config.model {
+        inputs.push(crate::check::Place::new("--model", p));
+    }
+    let mut outputs = crate::check::places_in(
+        "--out",
+        &layout.dir,
+        &[
+            "colmap",
+            "colmap.log",
+            SCENE_NAME,
+            "infer",
+            "steps",
+            "render.png",
+            "report.json",
+        ],
+    );
+    if config.model == ModelSource::Shipped {
+        outputs.push(crate::check::Place::new("--out", layout.shipped_model()));
+    }
+    crate::check::outputs_apart(&inputs, &outputs)?;
     std::fs::create_dir_all(&layout.dir).map_err(|e| MvsError::io(&layout.dir, "creating", e))?;
 
     // 0. The photographs, and what can be refused before COLMAP runs.

@@ -72,7 +72,7 @@ pub fn list_files(dir: &Path, paths: &[&str]) -> Result<Vec<(String, u64)>> {
                 walk(dir, &rel.join(name), out)?;
             }
         } else {
-            out.push((rel.to_string_lossy().into_owned(), meta.len()));
+            out.push((crate::io::path_text(rel), meta.len()));
         }
         Ok(())
     }

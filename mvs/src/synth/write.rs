@@ -132,7 +132,7 @@ pub fn generate(
     let files: Vec<String> = written
         .iter()
         .filter_map(|p| p.strip_prefix(out).ok())
-        .map(|p| p.to_string_lossy().into_owned())
+        .map(crate::io::path_text)
         .collect();
     let marker = serde_json::json!({ "scenes": names, "files": files });
     write_atomic(

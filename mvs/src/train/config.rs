@@ -251,6 +251,10 @@ pub struct TrainConfig {
     /// A checkpoint of another run to branch from: its weights, Adam state
     /// and step, with this run's data settings ([`super::state::fork_checkpoint`]).
     pub fork: Option<PathBuf>,
+    /// Clear the previous run's files from `out` (those of
+    /// [`super::run::RUN_FILES`], nothing else) before starting; without it
+    /// a folder holding a run is refused unless `resume` or `fork` is set.
+    pub force: bool,
     /// No progress bar.
     pub quiet: bool,
 }
@@ -308,6 +312,7 @@ impl TrainConfig {
             out: out.into(),
             resume: None,
             fork: None,
+            force: false,
             quiet: true,
         }
     }
@@ -373,6 +378,12 @@ impl TrainConfig {
                 "--fork starts a new run from another run's checkpoint; --resume continues this one: give one",
             ));
         }
+        if self.force && self.resume.is_some() {
+            return Err(MvsError::invalid(
+                "force",
+                "--force clears the run folder that --resume continues: give one",
+            ));
+        }
         if self.schedule_unit == ScheduleUnit::MaxSteps && self.max_steps.is_none() {
             return Err(MvsError::invalid(
                 "schedule_unit",
@@ -384,6 +395,17 @@ impl TrainConfig {
                 return Err(MvsError::invalid(
                     "crop",
                     format!("need positive multiples of 32, got {h}x{w}"),
+                ));
+            }
+        }
+        if self.layout == Layout::Synth && self.crop.is_none() {
+            let (h, w) = self.synth.size;
+            if h == 0 || w == 0 || h % 32 != 0 || w % 32 != 0 {
+                return Err(MvsError::invalid(
+                    "synth_size",
+                    format!(
+                        "the network needs positive multiples of 32, got {h}x{w} (or give --crop)"
+                    ),
                 ));
             }
         }
@@ -424,7 +446,7 @@ impl TrainConfig {
     /// every checkpoint, and compared on resume.
     pub fn settings(&self) -> Value {
         json!({
-            "data": self.data.display().to_string(),
+            "data": crate::io::path_text(&self.data),
             "layout": self.layout.name(),
             "recipe": self.recipe.name(),
             "train_list": self.train_list,
@@ -466,7 +488,7 @@ impl TrainConfig {
             "max_steps": self.max_steps,
             "init": match &self.init {
                 InitWeights::Random => "random".to_string(),
-                InitWeights::Safetensors(p) => p.display().to_string(),
+                InitWeights::Safetensors(p) => crate::io::path_text(p),
             },
         })
     }

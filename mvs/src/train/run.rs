@@ -181,6 +181,101 @@ fn keep_if_best(
     Ok(true)
 }
 
+/// Everything a run writes into its folder (`--force` removes exactly these;
+/// the STOP file is the user's and handled at the start of the loop).
+pub const RUN_FILES: &[&str] = &[
+    "checkpoints",
+    "log.txt",
+    "settings.json",
+    "train.csv",
+    "train.jsonl",
+    "val.csv",
+    "val.jsonl",
+    "curves.png",
+];
+
+/// The files of an earlier run in `out` (an empty `checkpoints/`, left by a
+/// start that failed, does not count).
+pub fn previous_run_files(out: &Path) -> Vec<PathBuf> {
+    RUN_FILES
+        .iter()
+        .map(|name| out.join(name))
+        .filter(|p| match std::fs::read_dir(p) {
+            Ok(mut entries) => entries.next().is_some(),
+            Err(_) => p.exists(),
+        })
+        .collect()
+}
+
+/// Refuses a run folder that already holds a run, unless this run resumes
+/// it, forks into it (the fork makes its own check) or `--force` was given.
+fn refuse_previous_run(config: &TrainConfig) -> Result<()> {
+    let found = previous_run_files(&config.out);
+    if found.is_empty() || config.force || config.resume.is_some() || config.fork.is_some() {
+        return Ok(());
+    }
+    let names: Vec<String> = found
+        .iter()
+        .filter_map(|p| p.file_name())
+        .map(|n| n.to_string_lossy().into_owned())
+        .collect();
+    Err(MvsError::invalid(
+        "out",
+        format!(
+            "{} already holds a run ({}): --resume {} continues it, --fork starts a new run \
+             from a checkpoint, --force clears that run's files ({}) first",
+            config.out.display(),
+            names.join(", "),
+            last_checkpoint(&config.out).display(),
+            RUN_FILES.join(", ")
+        ),
+    ))
+}
+
+/// `--force`: removes the previous run's files ([`RUN_FILES`]) from `out`.
+fn clear_previous_run(out: &Path) -> Result<()> {
+    for path in RUN_FILES.iter().map(|name| out.join(name)) {
+        let removed = if path.is_dir() {
+            std::fs::remove_dir_all(&path)
+        } else {
+            std::fs::remove_file(&path)
+        };
+        match removed {
+            Err(e) if e.kind() != std::io::ErrorKind::NotFound => {
+                return Err(MvsError::io(&path, "removing the previous run's file", e));
+            }
+            _ => {}
+        }
+    }
+    Ok(())
+}
+
+/// No file of the run may be one it reads: the data, `--init`, `--fork`.
+/// (`--resume` is the run's own checkpoint: read whole before the first
+/// write, it is meant to be overwritten as the run goes on.)
+fn check_outputs_apart(config: &TrainConfig) -> Result<()> {
+    use crate::check::{outputs_apart, places_in, Place};
+    let mut inputs = match config.layout {
+        super::Layout::Dtu => places_in(
+            "--data",
+            &config.data,
+            &["Cameras", "Rectified", "Depths_raw"],
+        ),
+        super::Layout::Blended => config
+            .train_list
+            .iter()
+            .chain(&config.val_list)
+            .map(|scene| Place::new("--data", config.data.join(scene)))
+            .collect(),
+        super::Layout::Synth => Vec::new(),
+    };
+    if let InitWeights::Safetensors(p) = &config.init {
+        inputs.push(Place::new("--init", p));
+    }
+    inputs.extend(config.fork.as_ref().map(|p| Place::new("--fork", p)));
+    outputs_apart(&inputs, &places_in("--out", &config.out, RUN_FILES))
+}
+
 /// The log files a fork takes from its parent run (cut back to the fork's step).
 const LOG_FILES: &[&str] = &["train.csv", "train.jsonl", "val.csv", "val.jsonl"];
 
@@ -326,8 +421,10 @@ pub fn train(config: &TrainConfig) -> Result<TrainSummary> {
 }
 
 fn train_in_pool(config: &TrainConfig) -> Result<TrainSummary> {
-    // --- Preflight: every check that can fail does so before the first step.
-    prepare_out(&config.out)?;
+    // --- Preflight: every check that can fail does so before the first step,
+    // and before the run folder is created or cleared.
+    check_outputs_apart(config)?;
+    refuse_previous_run(config)?;
     let train_set = open_dataset(config, true)?;
     let val_set = if super::data::has_validation(config) {
         Some(open_dataset(config, false)?)
@@ -359,16 +456,22 @@ fn train_in_pool(config: &TrainConfig) -> Result<TrainSummary> {
             if idx.is_empty() {
                 return Err(MvsError::invalid("val_list", "no validation samples"));
             }
-            validation_sample(v.as_ref(), config, idx[0])?;
+            Inputs::from_sample(&validation_sample(v.as_ref(), config, idx[0])?)?.dims()?;
             idx
         }
         None => Vec::new(),
     };
 
+    // The network's shape rules (sides multiples of 32, views) on the probes.
+    Inputs::from_sample(&probe)?.dims()?;
     let mut net = LamvsNet::<f32>::new(config.model.clone(), config.seed)?;
     if let InitWeights::Safetensors(path) = &config.init {
         super::init::load_init(&mut net, path)?;
     }
+    if config.force {
+        clear_previous_run(&config.out)?;
+    }
+    prepare_out(&config.out)?;
     let tag = config.model_tag();
     let mut fork_note = None;
     let (mut adam, mut state) = match (&config.resume, &config.fork) {
