@@ -136,6 +136,44 @@ fn bench_infer_with_huge_views_or_size_is_an_error() {
     );
 }
 
+/// The memory plan takes the process's own limits, not only the machine's
+/// RAM: under `ulimit -v` (RLIMIT_AS) of 2 GiB a 1024x1280 inference (about
+/// 3 GiB by the plan) is refused naming that limit, and the environment
+/// variable can lower the limit but not raise it.
+#[test]
+fn the_memory_plan_obeys_the_address_space_limit() {
+    let run = |env: &str| {
+        let out = Command::new("bash")
+            .arg("-c")
+            .arg(format!(
+                "ulimit -v 2097152 && {env} exec \"$0\" bench infer --size 1024x1280 --repeats 1"
+            ))
+            .arg(env!("CARGO_BIN_EXE_lamvs"))
+            .env_remove("LAMVS_MEMORY_LIMIT_MIB")
+            .output()
+            .unwrap();
+        (
+            out.status.code(),
+            String::from_utf8_lossy(&out.stderr).into_owned(),
+        )
+    };
+    for env in ["", "LAMVS_MEMORY_LIMIT_MIB=100000"] {
+        let (code, stderr) = run(env);
+        assert_eq!(code, Some(1), "{env}: {stderr}");
+        assert!(
+            stderr.contains("more than the 2048 MiB this process may use (set by RLIMIT_AS"),
+            "{env}: {stderr}"
+        );
+    }
+    let (code, stderr) = run("LAMVS_MEMORY_LIMIT_MIB=1000");
+    assert_eq!(code, Some(1), "{stderr}");
+    assert!(
+        stderr
+            .contains("more than the 1000 MiB this process may use (set by LAMVS_MEMORY_LIMIT_MIB"),
+        "{stderr}"
+    );
+}
+
 #[test]
 fn demo_with_zero_views_or_odd_size_fails_before_writing() {
     let dir = common::TempDir::new("hostile-demo");
