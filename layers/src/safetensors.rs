@@ -32,6 +32,35 @@ use crate::params::{Array, ArrayData, Params};
 /// The reference implementation's limit on the JSON header (100 MB).
 pub const MAX_HEADER_LEN: u64 = 100_000_000;
 
+/// The most JSON values a header may hold. A parsed value costs tens of
+/// bytes against the 2 a hostile `0,0,0,…` header spends on it, so a 98 MB
+/// header would build a 1.5 GB tree; counted before parsing. A tensor takes
+/// about 8 values, so the bound allows some 100,000 tensors per file.
+pub const MAX_HEADER_VALUES: usize = 1 << 20;
+
+/// An upper bound on the number of JSON values in `text`: one, plus one per
+/// `,` and per opening bracket outside strings.
+fn json_value_bound(text: &str) -> usize {
+    let (mut count, mut in_string, mut escaped) = (1usize, false, false);
+    for &b in text.as_bytes() {
+        if in_string {
+            match (escaped, b) {
+                (true, _) => escaped = false,
+                (false, b'\\') => escaped = true,
+                (false, b'"') => in_string = false,
+                _ => {}
+            }
+        } else {
+            match b {
+                b'"' => in_string = true,
+                b',' | b'[' | b'{' => count += 1,
+                _ => {}
+            }
+        }
+    }
+    count
+}
+
 /// The tensors and string metadata of one file.
 #[derive(Debug, Clone, PartialEq, Default)]
 pub struct SafeTensors {
@@ -151,6 +180,13 @@ pub fn parse(bytes: &[u8]) -> Result<SafeTensors> {
         .map_err(|e| err(format!("the header is not UTF-8: {e}")))?;
     if !text.starts_with('{') {
         return Err(err("the header must be a JSON object starting with '{'"));
+    }
+    let values = json_value_bound(text);
+    if values > MAX_HEADER_VALUES {
+        return Err(err(format!(
+            "the header holds up to {values} JSON values, more than the limit of \
+             {MAX_HEADER_VALUES} (about 100,000 tensors)"
+        )));
     }
     let json: Json = serde_json::from_str(text.trim_end_matches(' '))
         .map_err(|e| err(format!("the header is not valid JSON: {e}")))?;
@@ -435,6 +471,17 @@ mod tests {
         out.extend_from_slice(header.as_bytes());
         out.extend_from_slice(data);
         out
+    }
+
+    #[test]
+    fn a_header_of_millions_of_tiny_values_is_refused_before_parsing() {
+        let mut header = String::from("{\"__metadata__\":{\"a\":\"x,[{\\\",\"},\"t\":[");
+        header.push_str(&"0,".repeat(MAX_HEADER_VALUES));
+        header.push_str("0]}");
+        let e = parse(&file_with_header(&header, &[])).unwrap_err().to_string();
+        assert!(e.contains("more than the limit of 1048576"), "{e}");
+        // Commas and brackets inside strings (with an escaped quote) do not count.
+        assert_eq!(json_value_bound("{\"a\":\"x,[{\\\",\"}"), 2);
     }
 
     #[test]
