@@ -478,7 +478,9 @@ mod tests {
         let mut header = String::from("{\"__metadata__\":{\"a\":\"x,[{\\\",\"},\"t\":[");
         header.push_str(&"0,".repeat(MAX_HEADER_VALUES));
         header.push_str("0]}");
-        let e = parse(&file_with_header(&header, &[])).unwrap_err().to_string();
+        let e = parse(&file_with_header(&header, &[]))
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("more than the limit of 1048576"), "{e}");
         // Commas and brackets inside strings (with an escaped quote) do not count.
         assert_eq!(json_value_bound("{\"a\":\"x,[{\\\",\"}"), 2);

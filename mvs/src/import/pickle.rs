@@ -34,7 +34,10 @@
 //! left; containers live in one arena and the stack and memo hold indices
 //! into it, so a `BINGET` never copies (no exponential blow-up from shared
 //! references); every opcode consumes at least one byte, so the arena, the
-//! stack and the memo hold at most as many items as the pickle has bytes.
+//! stack and the memo hold at most as many items as the pickle has bytes;
+//! what an opcode copies out of existing objects (REDUCE arguments, a
+//! tensor's size and stride) is charged to a budget of 4 items per byte, so
+//! a shared value is counted once per use.
 
 use crate::error::{MvsError, Result};
 use std::collections::HashMap;
@@ -227,6 +230,9 @@ struct Machine<'a> {
     objects: Vec<Object>,
     /// Per dict object: string key -> item position.
     dict_index: HashMap<usize, HashMap<String, usize>>,
+    /// Items copied out of existing objects so far (REDUCE arguments,
+    /// tensor sizes and strides, persistent ids), against [`Machine::copy_budget`].
+    copied: usize,
 }
 
 impl Machine<'_> {
@@ -271,6 +277,28 @@ impl Machine<'_> {
             .to_string();
         self.pos += end + 1;
         Ok(text)
+    }
+
+    /// The most items the machine may copy out of existing objects: a
+    /// memoised tuple reused by `BINGET` costs one byte per use but its whole
+    /// length per copy, so without this a 20 MB pickle can ask for gigabytes
+    /// (a 1M-int size tuple under a thousand tensors). Real checkpoints copy
+    /// a few items per tensor, far below their byte count.
+    fn copy_budget(&self) -> usize {
+        self.data.len().saturating_mul(4).saturating_add(1 << 16)
+    }
+
+    /// Counts `n` copied items against [`Machine::copy_budget`].
+    fn charge_copy(&mut self, n: usize, what: &str) -> Result<()> {
+        self.copied = self.copied.saturating_add(n);
+        if self.copied > self.copy_budget() {
+            return Err(self.err(format!(
+                "{what}: the objects built from shared (memoised) values would copy more than \
+                 {} items, 4 per byte of the pickle (a hostile or corrupt file)",
+                self.copy_budget()
+            )));
+        }
+        Ok(())
     }
 
     fn new_obj(&mut self, o: Object) -> Value {
@@ -399,6 +427,7 @@ impl Machine<'_> {
             Some(Object::Tuple(a)) => a.clone(),
             _ => return Err(self.err("REDUCE arguments are not a tuple")),
         };
+        self.charge_copy(args.len(), "REDUCE")?;
         match g {
             Global::OrderedDict => {
                 if !args.is_empty() {
@@ -436,6 +465,10 @@ impl Machine<'_> {
                 let offset = self.int_arg(args[1], "_rebuild_tensor_v2 storage offset")?;
                 let shape = self.int_tuple(args[2], "_rebuild_tensor_v2 size")?;
                 let stride = self.int_tuple(args[3], "_rebuild_tensor_v2 stride")?;
+                self.charge_copy(
+                    shape.len() + stride.len() + storage.key.len(),
+                    "_rebuild_tensor_v2",
+                )?;
                 if shape.len() != stride.len() {
                     return Err(self.err(format!(
                         "_rebuild_tensor_v2: size has {} dims but stride {}",
@@ -461,6 +494,7 @@ impl Machine<'_> {
             Some(Object::Tuple(t)) => t.clone(),
             _ => return Err(self.err("persistent id is not a tuple")),
         };
+        self.charge_copy(items.len(), "BINPERSID")?;
         let bad =
             || "expected the persistent id ('storage', torch.<dtype>Storage, key, location, numel)";
         if items.len() != 5 || self.str_of(items[0]) != Some("storage") {
@@ -735,6 +769,7 @@ pub fn unpickle(path: &Path, entry: &str, data: &[u8]) -> Result<Pickle> {
         stack: Vec::new(),
         marks: Vec::new(),
         memo: HashMap::new(),
+        copied: 0,
         objects: Vec::new(),
         dict_index: HashMap::new(),
     };
@@ -795,6 +830,36 @@ mod tests {
         let e = run(b"\x80\x02\x81.").unwrap_err().to_string();
         assert!(e.contains("NEWOBJ"), "{e}");
         assert!(run(b"\x80\x02(\x85.").is_err()); // TUPLE1 across a mark
+    }
+
+    #[test]
+    fn a_memoised_size_tuple_reused_by_many_tensors_is_refused_by_the_copy_budget() {
+        // One 50,000-dim size tuple, memoised, then 100 tensors that each
+        // name it as size and stride: 100 kB of pickle asking for 100 copies
+        // of 100,000 items (a thousand times that is a 20 MB pickle asking
+        // for gigabytes).
+        let mut p = vec![0x80, 2];
+        p.extend(b"ctorch._utils\n_rebuild_tensor_v2\nq\x01");
+        p.extend(b"(X\x07\x00\x00\x00storagectorch\nFloatStorage\nX\x01\x00\x00\x000");
+        p.extend(b"X\x03\x00\x00\x00cpuK\x01tQq\x02(");
+        for _ in 0..50_000 {
+            p.extend(b"K\x01");
+        }
+        p.extend(b"tq\x03");
+        for _ in 0..100 {
+            p.extend(b"h\x01(h\x02K\x00h\x03h\x03tR0");
+        }
+        p.extend(b"N.");
+        let e = run(&p).unwrap_err().to_string();
+        assert!(
+            e.contains("_rebuild_tensor_v2: the objects built from shared"),
+            "{e}"
+        );
+        // Three tensors fit the budget (14 bytes per tensor, then `N.`).
+        let three = p.len() - 2 - 97 * 14;
+        let mut q = p[..three].to_vec();
+        q.extend(b"N.");
+        assert!(run(&q).is_ok(), "{:?}", run(&q).err());
     }
 
     #[test]
