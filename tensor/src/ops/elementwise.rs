@@ -273,10 +273,23 @@ pub enum UnaryOp {
     Log,
     /// `√x` (`torch.sqrt`).
     Sqrt,
-    /// `max(x, 0)` (`torch.relu`).
+    /// `max(x, 0)` (`torch.relu`; NaN stays NaN, see [`relu`]).
     Relu,
     /// `|x|` (`torch.abs`).
     Abs,
+}
+
+/// `max(x, 0)` as `torch.relu` computes it: NaN stays NaN (a bare `x > 0`
+/// test would turn it into 0 and hide a broken input from the finiteness
+/// checks downstream), and −0 becomes +0. Every ReLU in the crate, scalar or
+/// in a convolution's epilogue, rounds through this rule.
+#[inline(always)]
+pub fn relu<T: Element>(x: T) -> T {
+    if x <= T::zero() {
+        T::zero()
+    } else {
+        x
+    }
 }
 
 impl UnaryOp {
@@ -286,13 +299,7 @@ impl UnaryOp {
             UnaryOp::Exp => x.exp(),
             UnaryOp::Log => x.ln(),
             UnaryOp::Sqrt => x.sqrt(),
-            UnaryOp::Relu => {
-                if x > T::zero() {
-                    x
-                } else {
-                    T::zero()
-                }
-            }
+            UnaryOp::Relu => relu(x),
             UnaryOp::Abs => x.abs(),
         }
     }
@@ -527,6 +534,20 @@ pub fn naive_binary<T: Element>(op: BinaryOp, a: &Tensor<T>, b: &Tensor<T>) -> R
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn relu_keeps_nan_and_maps_negative_zero_to_zero() {
+        let x = Tensor::from_vec(&[4], vec![f32::NAN, -1.0, -0.0, 2.0]).unwrap();
+        let y = unary(UnaryOp::Relu, &x);
+        assert!(y.data()[0].is_nan());
+        assert_eq!(
+            y.data()[1..]
+                .iter()
+                .map(|v| v.to_bits())
+                .collect::<Vec<_>>(),
+            [0, 0, 2.0f32.to_bits()]
+        );
+    }
     use crate::ops::testing::{assert_close, check_gradient, random, t64};
 
     const OPS: [BinaryOp; 4] = [BinaryOp::Add, BinaryOp::Sub, BinaryOp::Mul, BinaryOp::Div];

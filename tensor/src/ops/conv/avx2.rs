@@ -103,7 +103,7 @@ pub(super) unsafe fn tile_kernel(
                         out = _mm256_add_ps(out, bv);
                     }
                     if relu {
-                        out = _mm256_max_ps(out, _mm256_setzero_ps());
+                        out = super::epilogue::relu_m256(out);
                     }
                     let mask = lane_mask((1u32 << half) - 1);
                     _mm256_maskstore_ps(y.add((c0 + c) * out_plane + off + 8 * h), mask, out);

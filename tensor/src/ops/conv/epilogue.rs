@@ -2,6 +2,7 @@
 //! stores it, so that bias and ReLU cost no extra pass over the output.
 
 use crate::element::Element;
+use crate::ops::elementwise::relu;
 
 /// The per-output-channel bias and the optional ReLU a convolution applies
 /// when it stores its result:
@@ -68,10 +69,31 @@ impl<'a, T: Element> Epilogue<'a, T> {
         }
         let b = self.bias_of(o);
         match (self.bias.is_some(), self.relu) {
-            (true, true) => values.iter_mut().for_each(|v| *v = (*v + b).max(T::zero())),
+            (true, true) => values.iter_mut().for_each(|v| *v = relu(*v + b)),
             (true, false) => values.iter_mut().for_each(|v| *v += b),
-            (false, true) => values.iter_mut().for_each(|v| *v = v.max(T::zero())),
+            (false, true) => values.iter_mut().for_each(|v| *v = relu(*v)),
             (false, false) => {}
         }
     }
+}
+
+/// [`relu`] on 16 lanes: `max(v, 0)` (−0 → +0, as `vmaxps` with the zero
+/// second gives), then the NaN lanes put back.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+#[inline]
+pub(super) unsafe fn relu_m512(v: std::arch::x86_64::__m512) -> std::arch::x86_64::__m512 {
+    use std::arch::x86_64::*;
+    let nan = _mm512_cmp_ps_mask::<_CMP_UNORD_Q>(v, v);
+    _mm512_mask_mov_ps(_mm512_max_ps(v, _mm512_setzero_ps()), nan, v)
+}
+
+/// [`relu`] on 8 lanes (AVX2), as [`relu_m512`].
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+#[inline]
+pub(super) unsafe fn relu_m256(v: std::arch::x86_64::__m256) -> std::arch::x86_64::__m256 {
+    use std::arch::x86_64::*;
+    let nan = _mm256_cmp_ps::<_CMP_UNORD_Q>(v, v);
+    _mm256_blendv_ps(_mm256_max_ps(v, _mm256_setzero_ps()), v, nan)
 }

@@ -311,7 +311,6 @@ unsafe fn tile_kernel(
             }
         }
     }
-    let zero = _mm512_setzero_ps();
     for (c, acc_c) in acc.iter().enumerate().take(co) {
         let bv = bias.map(|b| _mm512_set1_ps(b[c]));
         for v in 0..NV {
@@ -324,7 +323,7 @@ unsafe fn tile_kernel(
                 out = _mm512_add_ps(out, bv);
             }
             if relu {
-                out = _mm512_max_ps(out, zero);
+                out = super::epilogue::relu_m512(out);
             }
             let mask = ((1u32 << lanes) - 1) as u16;
             _mm512_mask_storeu_ps(y.add(c * out_plane + off), mask, out);

@@ -956,3 +956,38 @@ fn conv_output_does_not_depend_on_a_recycled_buffer() {
     assert_eq!(conv3d(&x, &w, None, &p).unwrap(), first);
     assert_eq!(conv_transpose3d(&x, &wt, None, &pt).unwrap(), first_t);
 }
+
+/// A NaN survives the ReLU epilogue on every kernel family, as in
+/// `torch.relu`: a NaN bias makes its whole output channel NaN, the other
+/// channels stay finite (a `max(v, 0)` that drops NaN would hide it as 0).
+#[test]
+fn relu_epilogue_keeps_nan_on_every_kernel_family() {
+    let x = random(&[1, 4, 12, 16], 610, -1.0, 1.0).cast::<f32>();
+    let w = random(&[16, 4, 3, 3], 611, -1.0, 1.0).cast::<f32>();
+    let mut b = vec![0.1f32; 16];
+    b[5] = f32::NAN;
+    let ep = Epilogue {
+        bias: Some(&b),
+        relu: true,
+    };
+    let plane = 12 * 16;
+    for imp in [
+        ConvImpl::Auto,
+        ConvImpl::Portable,
+        ConvImpl::Direct,
+        ConvImpl::WinogradF2,
+        ConvImpl::WinogradF4,
+    ] {
+        let y = conv2d_fused_with(&x, &w, ep, &Conv2dParams::uniform(1, 1), imp).unwrap();
+        for (c, channel) in y.data().chunks(plane).enumerate() {
+            if c == 5 {
+                assert!(channel.iter().all(|v| v.is_nan()), "{imp:?}");
+            } else {
+                assert!(
+                    channel.iter().all(|v| v.is_finite() && *v >= 0.0),
+                    "{imp:?}"
+                );
+            }
+        }
+    }
+}

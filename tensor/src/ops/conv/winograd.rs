@@ -412,7 +412,7 @@ fn portable_forward<const A: usize, const M: usize, T: Transform<A, M>>(
                             }
                             let mut val = val + b;
                             if relu {
-                                val = val.max(0.0);
+                                val = crate::ops::elementwise::relu(val);
                             }
                             // SAFETY: (n, co, oh, ow) lies in `y` and belongs to
                             // this task's tile row only.
@@ -769,7 +769,6 @@ mod avx512 {
             }
         }
         // 3. output transform, bias, ReLU, interleaved masked stores
-        let zero = _mm512_setzero_ps();
         for (v, sl) in s.iter().enumerate() {
             if !sl.live {
                 continue;
@@ -797,7 +796,7 @@ mod avx512 {
                     let phases: [__m512; M] = std::array::from_fn(|bb| {
                         let val = _mm512_add_ps(out[bb].0, b);
                         if relu {
-                            _mm512_max_ps(val, zero)
+                            crate::ops::conv::epilogue::relu_m512(val)
                         } else {
                             val
                         }
