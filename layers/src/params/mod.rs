@@ -559,6 +559,9 @@ impl<T: Element> Params<T> {
                 mismatch,
             });
         }
+        for (name, array) in &filtered {
+            check_loadable(name, array)?;
+        }
         for (name, array) in filtered {
             let i = self.index[&name];
             let entry = &mut self.entries[i].1;
@@ -584,6 +587,35 @@ impl<T: Element> Params<T> {
     ) -> Result<()> {
         self.load_arrays(source).map_err(|e| e.at_path(path))
     }
+}
+
+/// Refuses weights that would only give nonsense: a NaN or ±∞ anywhere (an
+/// all-NaN confidence map later, or a silently wrong depth), and a negative
+/// BatchNorm `running_var` (its square root is NaN in eval mode). The error
+/// names the tensor, the flat index and the value.
+fn check_loadable(name: &str, array: &Array) -> Result<()> {
+    let bad = |index: usize, value: f64, what: &str| LayersError::InvalidArgument {
+        op: "load",
+        message: format!(
+            "tensor {name:?}{:?}: element {index} is {value} ({what})",
+            array.shape
+        ),
+    };
+    let values: Box<dyn Iterator<Item = f64> + '_> = match &array.data {
+        ArrayData::F32(v) => Box::new(v.iter().map(|&x| x as f64)),
+        ArrayData::F64(v) => Box::new(v.iter().copied()),
+        _ => return Ok(()),
+    };
+    let variance = name.ends_with("running_var");
+    for (i, x) in values.enumerate() {
+        if !x.is_finite() {
+            return Err(bad(i, x, "weights must be finite"));
+        }
+        if variance && x < 0.0 {
+            return Err(bad(i, x, "a BatchNorm running variance must be ≥ 0"));
+        }
+    }
+    Ok(())
 }
 
 /// One line per entry (`name  kind dtype[shape]`), then the totals: the
@@ -618,6 +650,47 @@ impl<T: Element> std::fmt::Display for Params<T> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn non_finite_weights_and_negative_variances_are_refused_and_nothing_changes() {
+        let mut p = Params::<f32>::new();
+        p.add_parameter("c.weight", Tensor::ones(&[2, 2])).unwrap();
+        p.add_buffer("bn.running_var", Tensor::ones(&[2])).unwrap();
+        let arrays = |w: [f32; 4], v: [f32; 2]| {
+            vec![
+                (
+                    "c.weight".to_string(),
+                    Array::new(&[2, 2], ArrayData::F32(w.to_vec())).unwrap(),
+                ),
+                (
+                    "bn.running_var".to_string(),
+                    Array::new(&[2], ArrayData::F32(v.to_vec())).unwrap(),
+                ),
+            ]
+        };
+        let e = p
+            .load_arrays(&arrays([0.5, f32::NAN, 0.5, 0.5], [1.0, 1.0]))
+            .unwrap_err();
+        assert_eq!(
+            e.to_string(),
+            "load: tensor \"c.weight\"[2, 2]: element 1 is NaN (weights must be finite)"
+        );
+        let e = p
+            .load_arrays(&arrays([0.5; 4], [1.0, -0.5]))
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("\"bn.running_var\"[2]: element 1 is -0.5 (a BatchNorm running variance must be ≥ 0)"), "{e}");
+        let e = p
+            .load_arrays(&arrays([0.5, 0.5, f32::INFINITY, 0.5], [1.0, 1.0]))
+            .unwrap_err();
+        assert!(e.to_string().contains("element 2 is inf"), "{e}");
+        assert_eq!(
+            p.tensor("c.weight").unwrap().data(),
+            &[1.0; 4],
+            "nothing changed"
+        );
+        p.load_arrays(&arrays([0.5; 4], [0.0, 2.0])).unwrap();
+    }
 
     fn bn_block() -> Params<f32> {
         let mut p = Params::new();
