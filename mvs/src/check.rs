@@ -125,6 +125,74 @@ pub fn increasing_finite(field: &'static str, values: &[f32], what: &str) -> Res
 
 /// Environment variable that lowers the memory a run may plan for, in MiB
 /// (one of the limits [`memory_limit`] takes the smallest of).
+/// Most cells per axis a grid of points may have (a voxel size, a thinning
+/// radius): `2^40` keeps every cell index exact in f64 and far from the
+/// saturation of the `i64` keys, where distinct cells would merge (a voxel
+/// of 1e-300 made every positive point one voxel).
+pub const MAX_GRID_CELLS_PER_AXIS: f64 = (1u64 << 40) as f64;
+
+/// Largest compute thread count a flag or `RAYON_NUM_THREADS` may ask for.
+pub const MAX_THREADS: usize = 256;
+
+/// Checks a thread count (`--threads`, `RAYON_NUM_THREADS`): `1 ..=
+/// MAX_THREADS`. Why a fixed bound and not the machine's cores: a run's
+/// settings stay valid on another machine (resume), and 256 threads are
+/// already far more than any machine this runs on uses well.
+pub fn threads(field: &'static str, value: usize) -> Result<()> {
+    if !(1..=MAX_THREADS).contains(&value) {
+        return Err(MvsError::invalid(
+            field,
+            format!(
+                "need 1..={MAX_THREADS} compute threads, got {value} (this machine has {})",
+                std::thread::available_parallelism().map_or(1, |n| n.get())
+            ),
+        ));
+    }
+    Ok(())
+}
+
+/// Checks `RAYON_NUM_THREADS` if set (rayon would start that many threads
+/// at the first parallel loop; a huge value exhausted the process).
+pub fn rayon_threads_env() -> Result<()> {
+    let Ok(text) = std::env::var("RAYON_NUM_THREADS") else {
+        return Ok(());
+    };
+    match text.trim().parse::<usize>() {
+        // 0 is rayon's "one per core".
+        Ok(0) => Ok(()),
+        Ok(n) => threads("RAYON_NUM_THREADS", n),
+        Err(_) => Err(MvsError::invalid(
+            "RAYON_NUM_THREADS",
+            format!("expected a thread count 0..={MAX_THREADS} (0 = one per core), got `{text}`"),
+        )),
+    }
+}
+
+/// Checks the cell size `size` of a grid over `points`: positive, finite,
+/// and at most [`MAX_GRID_CELLS_PER_AXIS`] cells from the origin to the
+/// farthest coordinate. Errors name `field`, the smallest size accepted and
+/// the cloud's reach.
+pub fn grid_cell(field: &'static str, size: f64, points: &[[f32; 3]]) -> Result<()> {
+    positive(field, size)?;
+    let reach = points
+        .iter()
+        .flatten()
+        .map(|v| (*v as f64).abs())
+        .filter(|v| v.is_finite())
+        .fold(0.0f64, f64::max);
+    let min = reach / MAX_GRID_CELLS_PER_AXIS;
+    if size < min {
+        return Err(MvsError::invalid(
+            field,
+            format!(
+                "a cell of {size} on a cloud reaching {reach} from the origin would need more \
+                 than 2^40 cells per axis; expected at least {min:e}"
+            ),
+        ));
+    }
+    Ok(())
+}
+
 pub const MEMORY_LIMIT_ENV: &str = "LAMVS_MEMORY_LIMIT_MIB";
 
 /// A rough estimate of the peak bytes of one network pass over `batch`

@@ -5,7 +5,10 @@
 //! `(2r + 1)²` square around that pixel wherever it is nearer than what the
 //! pixel already holds (strictly: of equal depths the first point wins, so
 //! the picture does not depend on anything but the point order). Points
-//! behind the camera are skipped; uncovered pixels keep the background.
+//! behind the camera or outside the picture are skipped; uncovered pixels
+//! keep the background. The radius is clamped to the picture's diagonal
+//! ([`max_splat`]) and the work is O(points + pixels) whatever the radius
+//! ([`render_cloud`]).
 
 use crate::error::{MvsError, Result};
 use crate::eval::silhouette::project_pixel;
@@ -25,14 +28,78 @@ pub struct RenderConfig {
     pub background: [u8; 3],
 }
 
-/// The cloud seen from camera `(k, e)` (module docs), and how many points
-/// landed in the image.
+/// What [`render_cloud`] did.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct RenderStats {
+    /// Points whose pixel lies in the picture (in front of the camera).
+    pub landed: usize,
+    /// Pixels painted (not background).
+    pub painted: usize,
+    /// The splat radius used: the one asked for, clamped to
+    /// [`max_splat`] of the picture.
+    pub splat: usize,
+}
+
+/// The largest useful splat radius of an `h × w` picture: its diagonal
+/// (rounded up); a larger square covers nothing more.
+pub fn max_splat(h: usize, w: usize) -> usize {
+    (h as f64).hypot(w as f64).ceil() as usize
+}
+
+/// A pixel's winner: the depth and index of the point painted there
+/// (`usize::MAX`: none). Ordered by depth, then by index, so the nearest
+/// point wins and of equal depths the first one.
+type Winner = (f64, usize);
+
+const NOBODY: Winner = (f64::INFINITY, usize::MAX);
+
+fn wins(a: Winner, b: Winner) -> bool {
+    a.0 < b.0 || (a.0 == b.0 && a.1 <= b.1)
+}
+
+/// `out[i]` = the winner of `src[i − r ..= i + r]` (clipped to the line):
+/// a monotone queue, so O(n) whatever `r`.
+fn window_winner(
+    src: &[Winner],
+    r: usize,
+    out: &mut [Winner],
+    queue: &mut std::collections::VecDeque<usize>,
+) {
+    let n = src.len();
+    queue.clear();
+    let mut next = 0;
+    for (i, slot) in out.iter_mut().enumerate().take(n) {
+        let hi = i.saturating_add(r).min(n - 1);
+        while next <= hi {
+            while queue.back().is_some_and(|&b| wins(src[next], src[b])) {
+                queue.pop_back();
+            }
+            queue.push_back(next);
+            next += 1;
+        }
+        let lo = i.saturating_sub(r);
+        while queue.front().is_some_and(|&f| f < lo) {
+            queue.pop_front();
+        }
+        *slot = queue.front().map_or(NOBODY, |&f| src[f]);
+    }
+}
+
+/// The cloud seen from camera `(k, e)` (module docs), and what was drawn.
+///
+/// Painting each point's square directly costs `(2r + 1)²` per point (a
+/// `--splat 3000` on 30k points ran for minutes). The same picture comes
+/// from two passes: the nearest point of every pixel (`r = 0`), then the
+/// winner over each pixel's `(2r + 1)²` window, which is separable (rows,
+/// then columns) and O(pixels) per pass whatever `r`: a pixel's winner is
+/// the nearest of the points whose square covers it, i.e. of the points
+/// landing in the window around it.
 pub fn render_cloud(
     cloud: &PointCloud,
     k: &Matrix3<f64>,
     e: &Matrix4<f64>,
     config: RenderConfig,
-) -> Result<(Picture, usize)> {
+) -> Result<(Picture, RenderStats)> {
     let (h, w) = (config.height, config.width);
     if h == 0 || w == 0 || h.saturating_mul(w) > 1 << 28 {
         return Err(MvsError::invalid(
@@ -50,35 +117,49 @@ pub fn render_cloud(
             ),
         ));
     }
-    let mut zbuf = vec![f64::INFINITY; h * w];
-    let mut rgb: Vec<u8> = config
-        .background
-        .iter()
-        .copied()
-        .cycle()
-        .take(h * w * 3)
-        .collect();
-    let r = config.splat as isize;
+    let r = config.splat.min(max_splat(h, w));
+    // 1. The nearest point of every pixel (strictly nearer replaces).
+    let mut best = vec![NOBODY; h * w];
     let mut landed = 0;
     for (i, &p) in cloud.points.iter().enumerate() {
         let Some((x, y, z)) = project_pixel(k, e, h, w, p) else {
             continue;
         };
         landed += 1;
-        let colour = cloud.colors.get(i).copied().unwrap_or([255, 255, 255]);
-        for dy in -r..=r {
-            for dx in -r..=r {
-                let (xx, yy) = (x as isize + dx, y as isize + dy);
-                if xx < 0 || yy < 0 || xx as usize >= w || yy as usize >= h {
-                    continue;
-                }
-                let j = yy as usize * w + xx as usize;
-                if z < zbuf[j] {
-                    zbuf[j] = z;
-                    rgb[3 * j..3 * j + 3].copy_from_slice(&colour);
-                }
+        let j = y * w + x;
+        if z < best[j].0 {
+            best[j] = (z, i);
+        }
+    }
+    // 2. The winner over each pixel's window: rows, then columns.
+    if r > 0 {
+        let mut queue = std::collections::VecDeque::new();
+        let mut line = vec![NOBODY; w.max(h)];
+        let mut col = vec![NOBODY; h];
+        for row in best.chunks_mut(w) {
+            window_winner(row, r, &mut line[..w], &mut queue);
+            row.copy_from_slice(&line[..w]);
+        }
+        for x in 0..w {
+            for y in 0..h {
+                col[y] = best[y * w + x];
+            }
+            window_winner(&col, r, &mut line[..h], &mut queue);
+            for y in 0..h {
+                best[y * w + x] = line[y];
             }
         }
+    }
+    let mut rgb = Vec::with_capacity(h * w * 3);
+    let mut painted = 0;
+    for &(_, i) in &best {
+        let colour = if i == usize::MAX {
+            config.background
+        } else {
+            painted += 1;
+            cloud.colors.get(i).copied().unwrap_or([255, 255, 255])
+        };
+        rgb.extend_from_slice(&colour);
     }
     Ok((
         Picture {
@@ -86,7 +167,11 @@ pub fn render_cloud(
             width: w,
             rgb,
         },
-        landed,
+        RenderStats {
+            landed,
+            painted,
+            splat: r,
+        },
     ))
 }
 
@@ -117,13 +202,13 @@ pub fn image_size_beside(cam_path: &Path) -> Result<(usize, usize)> {
 /// `cloud` seen from reference view `id`'s camera as `lamvs infer` wrote it
 /// under `view_dir` (`cams/{id}_cam.txt`, K at the network size; the picture
 /// has the size of `images/{id}.jpg`), black background, splat radius
-/// `splat` px; and how many points landed in the picture.
+/// `splat` px; and what was drawn.
 pub fn render_from_view(
     cloud: &PointCloud,
     view_dir: &Path,
     id: usize,
     splat: usize,
-) -> Result<(Picture, usize)> {
+) -> Result<(Picture, RenderStats)> {
     let cam_path = crate::fusion::ViewFiles::new(view_dir, id).cam;
     let cam = read_cam(&cam_path)?;
     let (height, width) = image_size_beside(&cam_path)?;
@@ -182,5 +267,66 @@ mod tests {
         assert_eq!(px2(15, 6), 255);
         assert_eq!(px2(14, 5), 255);
         assert_eq!(px2(13, 6), 9);
+    }
+
+    /// The naive painter: every point's clipped square, strictly nearer wins.
+    fn naive(cloud: &PointCloud, k: &Matrix3<f64>, e: &Matrix4<f64>, c: RenderConfig) -> Vec<u8> {
+        let (h, w, r) = (c.height, c.width, c.splat as i64);
+        let mut z_buf = vec![f64::INFINITY; h * w];
+        let mut rgb: Vec<u8> = c.background.iter().copied().cycle().take(h * w * 3).collect();
+        for (i, &p) in cloud.points.iter().enumerate() {
+            let Some((x, y, z)) = project_pixel(k, e, h, w, p) else {
+                continue;
+            };
+            for yy in (y as i64 - r).max(0)..=(y as i64 + r).min(h as i64 - 1) {
+                for xx in (x as i64 - r).max(0)..=(x as i64 + r).min(w as i64 - 1) {
+                    let j = yy as usize * w + xx as usize;
+                    if z < z_buf[j] {
+                        z_buf[j] = z;
+                        rgb[3 * j..3 * j + 3].copy_from_slice(&cloud.colors[i]);
+                    }
+                }
+            }
+        }
+        rgb
+    }
+
+    #[test]
+    fn window_passes_match_the_naive_painter_and_huge_splats_paint() {
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
+        let k = Matrix3::new(40.0, 0.0, 11.0, 0.0, 40.0, 6.5, 0.0, 0.0, 1.0);
+        let e = Matrix4::identity();
+        let n = 60;
+        let cloud = PointCloud {
+            // Depths from a few values, so equal depths (first wins) occur.
+            points: (0..n)
+                .map(|_| {
+                    let z = [1.0f32, 2.0, 3.0][rng.gen_range(0..3)];
+                    [rng.gen_range(-0.4..0.4) * z, rng.gen_range(-0.3..0.3) * z, z]
+                })
+                .collect(),
+            colors: (0..n).map(|i| [i as u8, 3 * i as u8, 255 - i as u8]).collect(),
+        };
+        for splat in [0, 1, 2, 3, 7, 30] {
+            let c = RenderConfig {
+                height: 13,
+                width: 23,
+                splat,
+                background: [1, 2, 3],
+            };
+            let (pic, stats) = render_cloud(&cloud, &k, &e, c).unwrap();
+            assert_eq!(pic.rgb, naive(&cloud, &k, &e, c), "splat {splat}");
+            assert_eq!(stats.splat, splat.min(max_splat(13, 23)));
+        }
+        // A radius that wrapped before (usize::MAX as isize = -1) paints everything.
+        let c = RenderConfig {
+            height: 13,
+            width: 23,
+            splat: usize::MAX,
+            background: [1, 2, 3],
+        };
+        let (_, stats) = render_cloud(&cloud, &k, &e, c).unwrap();
+        assert_eq!((stats.painted, stats.splat), (13 * 23, 27));
     }
 }

@@ -340,6 +340,13 @@ fn synth(args: SynthArgs) -> mvs::Result<()> {
     };
     config.score_points = args.score_points;
     config.validate()?;
+    // One run at a time writes OUT (its completion marker lists one run's files).
+    let _lock = mvs::io::lock::lock_output(
+        "out",
+        &args.out,
+        "lamvs synth",
+        mvs::io::lock::LockMode::Exclusive,
+    )?;
     let bar = if args.quiet {
         ProgressBar::hidden()
     } else {
@@ -376,6 +383,10 @@ fn synth(args: SynthArgs) -> mvs::Result<()> {
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
+    if let Err(e) = mvs::check::rayon_threads_env() {
+        eprintln!("error: {e}");
+        return ExitCode::FAILURE;
+    }
     let result = match cli.command {
         Command::Synth(args) => synth(args),
         Command::Forward(args) => return mvs::cli::forward::run(&args),

@@ -434,6 +434,12 @@ pub fn run(args: &DemoArgs) -> Result<()> {
         written.push("model.safetensors");
     }
     outputs_apart(&inputs, &places_in("--out", &args.out, &written))?;
+    let _lock = crate::io::lock::lock_output(
+        "out",
+        &args.out,
+        "lamvs demo",
+        crate::io::lock::LockMode::Exclusive,
+    )?;
 
     // 0. The model.
     let model = match &args.model {

@@ -6,6 +6,8 @@ use crate::check::{outputs_apart, places_in, Place};
 use crate::error::{MvsError, Result};
 use crate::eval::align::{camera_alignment_with, AlignFit, CameraAlignment, Similarity};
 use crate::eval::cloud::{evaluate_cloud, CloudEvalConfig};
+use crate::infer::outputs::{current_key, official_files, view_state, ViewState};
+use crate::io::lock::{lock_output, LockMode};
 use crate::eval::depth::{gt_files, mean_scores, read_gt, score_depth, DepthScores};
 use crate::eval::silhouette::{silhouette_scores, silhouette_views};
 use crate::eval::tracks::{evaluate_tracks, reprojection_summary, ErrorStats, TracksConfig};
@@ -29,7 +31,9 @@ pub struct EvalArgs {
 
 #[derive(Subcommand, Debug, Clone)]
 pub enum EvalCommand {
-    /// Depth maps OUT/<scene>/depth_est/{id}.pfm against GT: mean abs error and the
+    /// Depth maps OUT/<scene>/depth_est/{id}.pfm of the current infer run (views whose
+    /// marker done/{id}.json carries infer.json's settings key; others are skipped and
+    /// listed) against GT: mean abs error and the
     /// share of pixels with error > 2, 4, 8, in scene units and in hypothesis
     /// intervals, per view and per scene (mean over views). Writes
     /// OUT/<scene>/eval/depth.json and OUT/<scene>/eval/{id}_error.png (|error| from
@@ -282,12 +286,16 @@ pub struct DepthSceneEval {
     pub views: Vec<(usize, DepthScores, PathBuf)>,
     /// The mean over views ([`mean_scores`]).
     pub mean: DepthScores,
+    /// Views of pair.txt not scored because their estimate is not of the
+    /// scene's current infer run: id and why.
+    pub skipped: Vec<(usize, String)>,
 }
 
-/// [`depth_view`] over every view of `scene`'s `pair.txt` that has an
-/// estimate under `out/<scene>/`; writes each view's
+/// [`depth_view`] over every view of `scene`'s `pair.txt` whose estimate
+/// under `out/<scene>/` belongs to the current infer run (its marker carries
+/// the settings key of `infer.json`, [`view_state`]); writes each view's
 /// `out/<scene>/eval/{id}_error.png` ([`error_picture`]). Returns the
-/// per-view scores (error maps dropped) and their mean.
+/// per-view scores (error maps dropped), their mean and the views skipped.
 pub fn depth_scene(
     out: &Path,
     scene: &Path,
@@ -296,14 +304,35 @@ pub fn depth_scene(
     interval_scale: f64,
 ) -> Result<DepthSceneEval> {
     let view_dir = out.join(scene_name(scene));
+    let key = current_key(&view_dir)?;
     let mut views = Vec::new();
+    let mut skipped = Vec::new();
     for id in scene_views(scene)? {
+        let needed = [official_files(id)[0].clone()];
+        let state = view_state(&view_dir, id, &key, &needed);
+        if state != ViewState::Current {
+            skipped.push((id, state.reason()));
+            continue;
+        }
         let Some(v) = depth_view(&view_dir, scene, gt_dir, id, num_depth, interval_scale)? else {
             continue;
         };
         let png = view_dir.join("eval").join(format!("{id:08}_error.png"));
         error_picture(&v)?.write_png(&png)?;
         views.push((id, v.scores, png));
+    }
+    if views.is_empty() {
+        let list: Vec<String> = skipped
+            .iter()
+            .map(|(id, why)| format!("view {id}: {why}"))
+            .collect();
+        return Err(MvsError::dataset(
+            &view_dir,
+            format!(
+                "no view is usable (settings key {key} of infer.json): {}",
+                list.join("; ")
+            ),
+        ));
     }
     let rows: Vec<DepthScores> = views.iter().map(|v| v.1).collect();
     let mean = mean_scores(&rows).ok_or_else(|| {
@@ -312,7 +341,11 @@ pub fn depth_scene(
             "no view with both an estimate and valid GT pixels",
         )
     })?;
-    Ok(DepthSceneEval { views, mean })
+    Ok(DepthSceneEval {
+        views,
+        mean,
+        skipped,
+    })
 }
 
 fn run_depth(args: &EvalDepthArgs) -> Result<()> {
@@ -336,7 +369,21 @@ fn run_depth(args: &EvalDepthArgs) -> Result<()> {
             Place::new("--json", &path),
         ],
     )?;
-    let DepthSceneEval { views, mean } = depth_scene(
+    // Infer or fuse writing OUT meanwhile would change what is scored.
+    let _lock = match args.out.is_dir() {
+        true => Some(lock_output(
+            "OUT",
+            &args.out,
+            "lamvs eval depth",
+            LockMode::Exclusive,
+        )?),
+        false => None,
+    };
+    let DepthSceneEval {
+        views,
+        mean,
+        skipped,
+    } = depth_scene(
         &args.out,
         &args.scene,
         &gt_dir,
@@ -353,10 +400,16 @@ fn run_depth(args: &EvalDepthArgs) -> Result<()> {
         json_views.push(json!({"id": id, "scores": scores.json(), "error_png": path_text(png)}));
     }
     println!("{}", depth_row("scene", &mean));
+    for (id, why) in &skipped {
+        println!("skipped view {id}: {why}");
+    }
     println!("(abs in scene units, abs/int in hypothesis intervals; >k: share of valid pixels with error > k)");
     write_json(
         &path,
-        &json!({"scene": scene, "gt": path_text(&gt_dir), "views": json_views, "scene_mean": mean.json()}),
+        &json!({
+            "scene": scene, "gt": path_text(&gt_dir), "views": json_views, "scene_mean": mean.json(),
+            "skipped": skipped.iter().map(|(id, why)| json!({"id": id, "reason": why})).collect::<Vec<_>>(),
+        }),
     )
 }
 

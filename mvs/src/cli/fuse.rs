@@ -9,6 +9,7 @@ use crate::fusion::{
     abs_scales, describe_thresholds, fuse_scene, ply_name, AbsScale, FusionConfig, FusionPaths,
     Method,
 };
+use crate::io::lock::{lock_output, LockMode};
 use crate::io::{path_text, path_text_opt};
 use crate::render::render_from_view;
 use clap::{Args, ValueEnum};
@@ -115,7 +116,9 @@ impl FilterOptions {
 /// Arguments of `lamvs fuse`.
 #[derive(Args, Debug, Clone)]
 pub struct FuseArgs {
-    /// Output root of `lamvs infer`: reads OUT/<scene>/{depth_est,confidence,cams,images}/,
+    /// Output root of `lamvs infer`: reads OUT/<scene>/{depth_est,confidence,cams,images}/
+    /// of the views whose completion marker OUT/<scene>/done/{id}.json carries the
+    /// settings key of OUT/<scene>/infer.json (others are skipped and listed), and
     /// writes OUT/<scene>/mask/{id}_{photo,geo,final}.png, OUT/<scene>/render/{id}.png,
     /// OUT/<scene>/fuse.json and the cloud OUT/mvsnet{NNN}_l3.ply (dypcd_dtu on a
     /// scene folder scanNNN) or OUT/<scene>.ply.
@@ -140,7 +143,8 @@ pub struct FuseArgs {
     /// the first reference of pair.txt].
     #[arg(long)]
     pub render_view: Option<usize>,
-    /// Splat radius of the picture, pixels (a (2r+1)^2 square per point).
+    /// Splat radius of the picture, pixels (a (2r+1)^2 square per point; clamped to the
+    /// picture's diagonal; the time is the same for any radius).
     #[arg(long, default_value_t = 1)]
     pub splat: usize,
     /// Do not write the picture.
@@ -155,6 +159,16 @@ impl FuseArgs {
     /// The library configuration these arguments describe.
     pub fn config(&self) -> Result<FusionConfig> {
         self.filter.config(self.num_depth, self.interval_scale)
+    }
+}
+
+/// `", splat clamped to R"` when the radius asked for was larger than the
+/// picture's diagonal (`fuse`, `render`).
+pub fn splat_note(asked: usize, used: usize) -> String {
+    if asked > used {
+        format!(", splat {asked} clamped to the picture diagonal {used}")
+    } else {
+        String::new()
     }
 }
 
@@ -185,6 +199,12 @@ pub fn run(args: &FuseArgs) -> Result<()> {
         outputs.push(Place::new("OUT", view_dir.join("render")));
     }
     outputs_apart(&inputs, &outputs)?;
+    // One run at a time writes OUT (infer, fuse, eval depth, ...); a missing
+    // OUT is fusion's error below, not created here.
+    let _lock = match args.out.is_dir() {
+        true => Some(lock_output("OUT", &args.out, "lamvs fuse", LockMode::Exclusive)?),
+        false => None,
+    };
     let pair = crate::io::pair::read_pair(&paths.pair)?;
     let refs: Vec<usize> = pair
         .entries
@@ -219,6 +239,9 @@ pub fn run(args: &FuseArgs) -> Result<()> {
     let report = fuse_scene(&paths, &config, &|| bar.inc(1))?;
     bar.finish_and_clear();
     let seconds = start.elapsed().as_secs_f64();
+    for line in report.skipped_lines() {
+        println!("{line}");
+    }
     let pixels: usize = report.views.iter().map(|v| v.pixels).sum();
     let photo: usize = report.views.iter().map(|v| v.photo).sum();
     let geo: usize = report.views.iter().map(|v| v.geo).sum();
@@ -240,12 +263,15 @@ pub fn run(args: &FuseArgs) -> Result<()> {
     let mut render_path = None;
     if !args.no_render {
         let id = args.render_view.unwrap_or(report.refs[0]);
-        let (picture, landed) = render_from_view(&report.cloud, &paths.view_dir(), id, args.splat)?;
+        let (picture, drawn) = render_from_view(&report.cloud, &paths.view_dir(), id, args.splat)?;
         let path = paths.view_dir().join("render").join(format!("{id:08}.png"));
         picture.write_png(&path)?;
         println!(
-            "wrote {} (the cloud from view {id}'s camera, {landed} points in view)",
-            path.display()
+            "wrote {} (the cloud from view {id}'s camera, {} points in view, {} pixels painted{})",
+            path.display(),
+            drawn.landed,
+            drawn.painted,
+            splat_note(args.splat, drawn.splat)
         );
         render_path = Some(path);
     }
@@ -264,6 +290,11 @@ pub fn run(args: &FuseArgs) -> Result<()> {
         "render": path_text_opt(render_path.as_deref()),
         "points": report.cloud.points.len(),
         "seconds": seconds,
+        "skipped": report.skipped.iter().map(|v| json!({"id": v.id, "reason": v.reason}))
+            .collect::<Vec<_>>(),
+        "dropped_sources": report.dropped_sources.iter().map(|d| json!({
+            "reference": d.reference, "source": d.source, "reason": d.reason,
+        })).collect::<Vec<_>>(),
         "views": report.views.iter().map(|v| json!({
             "id": v.id, "sources": v.sources, "pixels": v.pixels, "photo": v.photo,
             "geo": v.geo, "points": v.points, "abs_scale": v.abs_scale,

@@ -17,6 +17,7 @@ use crate::check::{outputs_apart, places_in, Place, SCENE_READS};
 use crate::cli::parse_size;
 use crate::error::{MvsError, Result};
 use crate::infer::outputs::WRITTEN;
+use crate::io::lock::{lock_output, LockMode};
 use crate::infer::plan::scene_name;
 use crate::infer::settings::{validate_max_size, validate_views};
 use crate::infer::{
@@ -276,6 +277,14 @@ pub fn run(args: &InferArgs) -> Result<()> {
             )?;
         }
     }
+    // One run at a time writes --out; shards of one job array share it
+    // (disjoint view files, identical manifests).
+    let mode = if settings.shard.count > 1 {
+        LockMode::Shared
+    } else {
+        LockMode::Exclusive
+    };
+    let _lock = lock_output("out", &settings.out, "lamvs infer", mode)?;
     for plan in &plans {
         write_manifest(plan, &settings, &model)?;
     }

@@ -23,7 +23,9 @@ pub struct RenderArgs {
     /// CAM_DIR/../images/{id}.jpg|png, as in the test layout and infer's output].
     #[arg(long, value_parser = parse_size)]
     pub size: Option<(usize, usize)>,
-    /// Splat radius in pixels (each point paints a (2r+1)^2 square).
+    /// Splat radius in pixels (each point paints a (2r+1)^2 square, clipped to the
+    /// picture; a radius above the picture's diagonal is clamped to it; the time is
+    /// the same for any radius).
     #[arg(long, default_value_t = 1)]
     pub splat: usize,
     /// Output PNG [default: the PLY's path with extension .png].
@@ -54,7 +56,7 @@ pub fn run(args: &RenderArgs) -> Result<()> {
         Some(s) => s,
         None => image_size_beside(&args.cam)?,
     };
-    let (picture, landed) = render_cloud(
+    let (picture, drawn) = render_cloud(
         &cloud,
         &cam.intrinsic,
         &cam.extrinsic,
@@ -67,9 +69,12 @@ pub fn run(args: &RenderArgs) -> Result<()> {
     )?;
     picture.write_png(&out)?;
     println!(
-        "wrote {} ({height}x{width}, {landed} of {} points in view)",
+        "wrote {} ({height}x{width}, {} of {} points in view, {} pixels painted{})",
         out.display(),
-        cloud.points.len()
+        drawn.landed,
+        cloud.points.len(),
+        drawn.painted,
+        crate::cli::fuse::splat_note(args.splat, drawn.splat)
     );
     Ok(())
 }

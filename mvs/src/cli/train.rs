@@ -147,7 +147,8 @@ pub struct TrainArgs {
     /// (offset a multiple of 4); validation takes the centred window [default: full images].
     #[arg(long, value_parser = parse_size)]
     pub crop: Option<(usize, usize)>,
-    /// Compute threads.
+    /// Compute threads, 1..=256 (RAYON_NUM_THREADS, bounded the same way, sets the
+    /// other commands' pools).
     #[arg(long, default_value_t = 2)]
     pub threads: usize,
     /// Master seed: initial weights, sample order, view shuffles, crops.

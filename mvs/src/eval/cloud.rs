@@ -180,6 +180,13 @@ pub fn evaluate_cloud(
             "a point has a non-finite coordinate",
         ));
     }
+    // The grids' cells must resolve the clouds (check::grid_cell).
+    if config.downsample > 0.0 {
+        crate::check::grid_cell("downsample", config.downsample, data)?;
+    }
+    let voxel = config.threshold / 2.0;
+    crate::check::grid_cell("threshold", voxel, data)?;
+    crate::check::grid_cell("threshold", voxel, gt)?;
     let thinned: Vec<[f32; 3]> = if config.downsample > 0.0 {
         let mut visit: Vec<usize> = (0..data.len()).collect();
         visit.shuffle(&mut ChaCha8Rng::seed_from_u64(config.seed));
@@ -197,7 +204,6 @@ pub fn evaluate_cloud(
     let accuracy = DistanceStats::of(&acc, config.max_dist);
     let completeness = DistanceStats::of(&comp, config.max_dist);
 
-    let voxel = config.threshold / 2.0;
     let (dv, gv) = (voxel_mean(data, voxel), voxel_mean(gt, voxel));
     let (dt, gtt) = (KdTree::new(&dv), KdTree::new(&gv));
     let precision = share_below(

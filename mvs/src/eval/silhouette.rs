@@ -87,6 +87,38 @@ pub fn project_pixel(
     }
 }
 
+/// `mask` (`h × w`) grown by the `(2r + 1)²` square: a pixel is set when a
+/// set pixel lies within `r` of it on both axes. Separable (rows, then
+/// columns) with running counts, so O(pixels) whatever `r` (painting each
+/// point's square cost `(2r + 1)²` per point, and a huge `r` wrapped).
+pub fn dilate(mask: &mut [bool], h: usize, w: usize, r: usize) {
+    if r == 0 || h == 0 || w == 0 {
+        return;
+    }
+    let mut line = vec![false; h.max(w)];
+    let mut sums = vec![0usize; h.max(w) + 1];
+    let mut grow = |src: &mut dyn FnMut(usize) -> bool, n: usize, out: &mut [bool]| {
+        for i in 0..n {
+            sums[i + 1] = sums[i] + usize::from(src(i));
+        }
+        for (i, o) in out.iter_mut().enumerate().take(n) {
+            let hi = i.saturating_add(r).min(n - 1) + 1;
+            *o = sums[hi] > sums[i.saturating_sub(r)];
+        }
+    };
+    for y in 0..h {
+        let row = &mask[y * w..(y + 1) * w];
+        grow(&mut |x| row[x], w, &mut line);
+        mask[y * w..(y + 1) * w].copy_from_slice(&line[..w]);
+    }
+    for x in 0..w {
+        grow(&mut |y| mask[y * w + x], h, &mut line);
+        for y in 0..h {
+            mask[y * w + x] = line[y];
+        }
+    }
+}
+
 /// Scores `points` against `views` (module docs).
 pub fn silhouette_scores(
     points: &[[f32; 3]],
@@ -124,18 +156,10 @@ pub fn silhouette_scores(
             inside_count += usize::from(inside);
             all_inside[i] &= inside;
             if let Some((x, y)) = *hit {
-                let r = radius as isize;
-                for dy in -r..=r {
-                    for dx in -r..=r {
-                        let (xx, yy) = (x as isize + dx, y as isize + dy);
-                        if xx >= 0 && yy >= 0 && (xx as usize) < v.width && (yy as usize) < v.height
-                        {
-                            covered[yy as usize * v.width + xx as usize] = true;
-                        }
-                    }
-                }
+                covered[y * v.width + x] = true;
             }
         }
+        dilate(&mut covered, v.height, v.width, radius);
         let sil = v.inside.iter().filter(|&&b| b).count();
         let cov = v
             .inside
@@ -193,6 +217,28 @@ pub fn silhouette_views(scene: &Path, mask_dir: &Path) -> Result<Vec<SilhouetteV
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn dilation_matches_the_naive_squares() {
+        let (h, w) = (7, 11);
+        let mut mask = vec![false; h * w];
+        for j in [0, 15, 40, 76] {
+            mask[j] = true;
+        }
+        for r in [0, 1, 2, 5, usize::MAX] {
+            let mut naive = vec![false; h * w];
+            for (j, _) in mask.iter().enumerate().filter(|m| *m.1) {
+                let (y, x) = (j / w, j % w);
+                for (k, n) in naive.iter_mut().enumerate() {
+                    let (yy, xx) = (k / w, k % w);
+                    *n |= yy.abs_diff(y) <= r && xx.abs_diff(x) <= r;
+                }
+            }
+            let mut fast = mask.clone();
+            dilate(&mut fast, h, w, r);
+            assert_eq!(fast, naive, "r = {r}");
+        }
+    }
 
     #[test]
     fn hand_made_silhouettes() {

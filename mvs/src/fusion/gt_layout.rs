@@ -1,7 +1,10 @@
 //! The per-view files of SPEC §8.4 made from a test-layout scene's ground
 //! truth instead of the network: `depth_est` = GT depth (plus optional
 //! Gaussian noise of known σ), every confidence = 1, the scene's cameras with
-//! the zeroed depth line, the images as JPEG. Fusing them checks the filter
+//! the zeroed depth line, the images as JPEG; and, as infer does, an
+//! `infer.json` whose settings key names the noise and seed and each view's
+//! completion marker last, so fusion and `eval depth` take these views as
+//! one current run. Fusing them checks the filter
 //! and the scores end to end with known answers (tests, `scripts/bench_fuse.sh`).
 
 use crate::error::{MvsError, Result};
@@ -15,6 +18,7 @@ use std::path::Path;
 use tensor::Tensor;
 
 use super::ViewFiles;
+use crate::infer::outputs::{official_files, remove_marker, write_marker};
 
 /// Settings of [`write_gt_as_inference`].
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -42,7 +46,25 @@ pub fn write_gt_as_inference(
         .collect();
     ids.sort_unstable();
     ids.dedup();
+    // The manifest first (as infer writes it): readers take the views whose
+    // markers carry its key.
+    let key = format!(
+        "gt-as-inference sigma={} seed={}",
+        config.noise_sigma, config.seed
+    );
+    let manifest = serde_json::json!({
+        "format": "lamvs gt-as-inference 1",
+        "scene_dir": crate::io::path_text(scene_dir),
+        "noise_sigma": config.noise_sigma,
+        "seed": config.seed,
+        "settings_key": key,
+    });
+    crate::io::write_atomic(
+        &out_view_dir.join("infer.json"),
+        format!("{manifest:#}\n").as_bytes(),
+    )?;
     for &id in &ids {
+        remove_marker(out_view_dir, id)?;
         let gt_path = scene_dir.join("depth_gt").join(format!("{id:08}.pfm"));
         let gt = read_pfm(&gt_path)?;
         let &[h, w] = gt.shape() else {
@@ -99,6 +121,18 @@ pub fn write_gt_as_inference(
             ));
         }
         write_rgb8(&files.image, h, w, &rgb)?;
+        let names = official_files(id);
+        let written = [0, 3, 4, 5, 6, 7]
+            .iter()
+            .map(|&i| {
+                let p = out_view_dir.join(&names[i]);
+                let len = std::fs::metadata(&p)
+                    .map_err(|e| MvsError::io(&p, "reading the size of", e))?
+                    .len();
+                Ok((names[i].clone(), len))
+            })
+            .collect::<Result<Vec<_>>>()?;
+        write_marker(out_view_dir, id, &key, &written, 0.0)?;
     }
     Ok(ids)
 }

@@ -10,6 +10,13 @@
 //! `pair.txt` (every listed source is used) and, for dypcd_dtu, the depth lines
 //! of `cams/` (the hypothesis interval that scales the absolute thresholds).
 //!
+//! Only the views of the scene's current infer run are read: the settings
+//! key of `OUT/<scene>/infer.json` and each view's completion marker
+//! `done/{id:08}.json` ([`crate::infer::outputs::view_state`]). A reference
+//! without a current marker is skipped, a source without one is left out of
+//! its references' tests; both are reported ([`FusionReport::skipped`],
+//! [`FusionReport::dropped_sources`]).
+//!
 //! Outputs: `OUT/<scene>/mask/{id:08}_{photo,geo,final}.png` (0 / 255),
 //! the cloud `OUT/mvsnet{NNN}_l3.ply` (dypcd_dtu on a folder `scanNNN`) or
 //! `OUT/{scene}.ply`, points of all reference views in pair.txt order, each
@@ -24,6 +31,7 @@ pub mod gt_layout;
 pub mod reproject;
 
 use crate::error::{MvsError, Result};
+use crate::infer::outputs::{current_key, official_files, view_state, ViewState};
 use crate::io::cam::{read_cam, DepthStepRule};
 use crate::io::image::{read_rgb8, write_gray, GrayImage};
 use crate::io::pair::{read_pair, PairFile};
@@ -414,6 +422,115 @@ pub struct FusionReport {
     pub cloud: PointCloud,
     /// Reference views in pair order that were fused.
     pub refs: Vec<usize>,
+    /// Reference views of pair.txt not fused, and why (in pair order).
+    pub skipped: Vec<SkippedView>,
+    /// Sources left out of a fused reference's tests, and why.
+    pub dropped_sources: Vec<DroppedSource>,
+}
+
+impl FusionReport {
+    /// What fusion left out and why, one line per view.
+    pub fn skipped_lines(&self) -> Vec<String> {
+        let mut lines: Vec<String> = self
+            .skipped
+            .iter()
+            .map(|v| format!("skipped reference view {}: {}", v.id, v.reason))
+            .collect();
+        lines.extend(self.dropped_sources.iter().map(|d| {
+            format!(
+                "view {}: source {} left out: {}",
+                d.reference, d.source, d.reason
+            )
+        }));
+        lines
+    }
+}
+
+/// A reference view [`fuse_scene`] did not fuse.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SkippedView {
+    pub id: usize,
+    pub reason: String,
+}
+
+/// A source of a fused reference that was left out of its tests.
+#[derive(Debug, Clone, PartialEq)]
+pub struct DroppedSource {
+    pub reference: usize,
+    pub source: usize,
+    pub reason: String,
+}
+
+/// The files fusion reads of a reference view and of a source view
+/// (relative to `OUT/<scene>`, as the markers list them).
+fn needed_files(id: usize, reference: bool) -> Vec<String> {
+    let f = official_files(id);
+    // depth, confidence final, stage2, stage1, cam, image
+    let picks: &[usize] = if reference {
+        &[0, 3, 4, 5, 6, 7]
+    } else {
+        &[0, 3, 6]
+    };
+    picks.iter().map(|&i| f[i].clone()).collect()
+}
+
+/// The plan restricted to the views of the run with settings `key`
+/// ([`view_state`]): a reference that is not current is skipped; a source
+/// that is not current is dropped from its reference's tests, and a
+/// reference left with fewer sources than `method` needs is skipped.
+#[allow(clippy::type_complexity)]
+fn current_plan(
+    view_dir: &Path,
+    key: &str,
+    plan: Vec<(usize, Vec<usize>)>,
+    method: Method,
+) -> (Vec<(usize, Vec<usize>)>, Vec<SkippedView>, Vec<DroppedSource>) {
+    let min = if method == Method::DypcdDtu { 2 } else { 1 };
+    let mut states: BTreeMap<(usize, bool), ViewState> = BTreeMap::new();
+    let mut state = |id: usize, reference: bool| {
+        states
+            .entry((id, reference))
+            .or_insert_with(|| view_state(view_dir, id, key, &needed_files(id, reference)))
+            .clone()
+    };
+    let (mut kept, mut skipped, mut dropped) = (Vec::new(), Vec::new(), Vec::new());
+    for (r, sources) in plan {
+        let s = state(r, true);
+        if s != ViewState::Current {
+            skipped.push(SkippedView {
+                id: r,
+                reason: s.reason(),
+            });
+            continue;
+        }
+        let total = sources.len();
+        let mut usable = Vec::with_capacity(total);
+        let mut lost = Vec::new();
+        for src in sources {
+            match state(src, false) {
+                ViewState::Current => usable.push(src),
+                other => lost.push(DroppedSource {
+                    reference: r,
+                    source: src,
+                    reason: other.reason(),
+                }),
+            }
+        }
+        if usable.len() < min {
+            skipped.push(SkippedView {
+                id: r,
+                reason: format!(
+                    "{} of its {total} sources current ({} needs {min})",
+                    usable.len(),
+                    method.name()
+                ),
+            });
+            continue;
+        }
+        dropped.extend(lost);
+        kept.push((r, usable));
+    }
+    (kept, skipped, dropped)
 }
 
 /// The reference views with sources, and their source lists; checks
@@ -521,13 +638,32 @@ pub fn fuse_scene(
             "no reference view with sources; nothing to fuse",
         ));
     }
-    // Every view named anywhere must have its files before any work starts.
+    // Only the views of the scene's current infer run are read: a view
+    // whose marker is missing or carries other settings (a killed rerun
+    // with other settings) is skipped as a reference and as a source.
+    let key = current_key(&view_dir)?;
+    let (plan, skipped, dropped_sources) = current_plan(&view_dir, &key, plan, config.method);
+    if plan.is_empty() {
+        let list: Vec<String> = skipped
+            .iter()
+            .map(|s| format!("view {}: {}", s.id, s.reason))
+            .collect();
+        return Err(MvsError::dataset(
+            &view_dir,
+            format!(
+                "no reference view is usable (settings key {key} of infer.json): {}",
+                list.join("; ")
+            ),
+        ));
+    }
     let mut ids: Vec<usize> = plan
         .iter()
         .flat_map(|(r, s)| std::iter::once(*r).chain(s.iter().copied()))
         .collect();
     ids.sort_unstable();
     ids.dedup();
+    // Every view fused must have its files before any work starts (the
+    // markers list them; this names the file if one went missing since).
     for (r, sources) in &plan {
         for &id in std::iter::once(r).chain(sources) {
             let files = ViewFiles::new(&view_dir, id);
@@ -661,6 +797,8 @@ pub fn fuse_scene(
         ply,
         cloud,
         refs,
+        skipped,
+        dropped_sources,
     })
 }
 

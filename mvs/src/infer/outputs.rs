@@ -17,6 +17,12 @@
 //! lists every file with its byte size and the settings key; a view counts
 //! as complete when its marker has the current key and every listed file
 //! exists with that size.
+//!
+//! Readers of these files (`lamvs fuse`, `lamvs eval depth`) take only the
+//! views of the scene's current run: [`current_key`] (the key in
+//! `infer.json`, written before any view of a run) and [`view_state`] per
+//! view, so a killed rerun with other settings is never read as a mix of
+//! old and new views.
 
 use std::path::Path;
 
@@ -253,6 +259,95 @@ pub fn is_complete(dir: &Path, id: usize, key: &str) -> bool {
         let size = std::fs::metadata(dir.join(rel)).map(|m| m.len()).ok();
         size.is_some() && size == len.as_u64()
     })
+}
+
+/// Why a view's files are not (or are) those of the scene's current infer
+/// run, for readers of infer's output (`fuse`, `eval depth`).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum ViewState {
+    /// Its marker carries the run's settings key and every file the reader
+    /// needs is listed there, present with the listed size.
+    Current,
+    /// No marker (never inferred, or a redo was interrupted).
+    NoMarker,
+    /// A marker written with other settings (a rerun with other settings
+    /// has not redone this view yet): the key found.
+    OtherSettings(String),
+    /// The marker is current but a needed file is missing, resized or not
+    /// listed: that file (relative).
+    Incomplete(String),
+}
+
+impl ViewState {
+    /// Why the view is skipped, for messages and reports.
+    pub fn reason(&self) -> String {
+        match self {
+            ViewState::Current => "current".into(),
+            ViewState::NoMarker => "no completion marker".into(),
+            ViewState::OtherSettings(k) => {
+                format!("other settings (marker key {k}, not the key of infer.json)")
+            }
+            ViewState::Incomplete(f) => format!("{f} missing or not the size its marker lists"),
+        }
+    }
+}
+
+/// The settings key of the infer run that last wrote `dir` (its
+/// `infer.json`): the run whose views readers take. An error names the
+/// file when it is missing or has no key (not an output of `lamvs infer`).
+pub fn current_key(dir: &Path) -> Result<String> {
+    let path = dir.join("infer.json");
+    if !path.is_file() {
+        return Err(MvsError::dataset(
+            dir,
+            "has no infer.json: expected the output folder of lamvs infer (its manifest \
+             names the settings whose views are read; rerun lamvs infer into this --out)",
+        ));
+    }
+    let text = read_text(&path)?;
+    let value: serde_json::Value = serde_json::from_str(&text).map_err(|e| {
+        MvsError::parse(
+            &path,
+            format!("line {} column {}", e.line(), e.column()),
+            format!("expected the JSON manifest of lamvs infer: {e}"),
+        )
+    })?;
+    value
+        .get("settings_key")
+        .and_then(|k| k.as_str())
+        .map(str::to_string)
+        .ok_or_else(|| {
+            MvsError::parse(
+                &path,
+                "field `settings_key`",
+                "expected a string (the settings key every view's marker carries)",
+            )
+        })
+}
+
+/// The state of view `id` under `dir` for a reader of files `needed`
+/// (relative to `dir`) and the run's settings `key`.
+pub fn view_state(dir: &Path, id: usize, key: &str, needed: &[String]) -> ViewState {
+    let Ok(text) = read_text(&dir.join(marker_file(id))) else {
+        return ViewState::NoMarker;
+    };
+    let Ok(marker) = serde_json::from_str::<serde_json::Value>(&text) else {
+        return ViewState::NoMarker;
+    };
+    match marker.get("settings_key").and_then(|k| k.as_str()) {
+        Some(k) if k == key => {}
+        Some(k) => return ViewState::OtherSettings(k.to_string()),
+        None => return ViewState::NoMarker,
+    }
+    let files = marker.get("files").and_then(|f| f.as_object());
+    for rel in needed {
+        let listed = files.and_then(|f| f.get(rel)).and_then(|l| l.as_u64());
+        let size = std::fs::metadata(dir.join(rel)).map(|m| m.len()).ok();
+        if listed.is_none() || size != listed {
+            return ViewState::Incomplete(rel.clone());
+        }
+    }
+    ViewState::Current
 }
 
 #[cfg(test)]

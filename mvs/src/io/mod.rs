@@ -9,6 +9,7 @@
 
 pub mod cam;
 pub mod image;
+pub mod lock;
 pub mod pair;
 pub mod pfm;
 pub mod ply;

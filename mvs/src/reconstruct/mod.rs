@@ -1139,6 +1139,9 @@ fn fuse(run: &mut Run) -> Result<(Vec<(String, u64)>, Value)> {
     let report = fuse_scene(&paths, config, &|| {
         progress.position(done.fetch_add(1, Ordering::Relaxed) + 1, 0)
     })?;
+    for line in report.skipped_lines() {
+        run.progress.note(&line);
+    }
     if report.cloud.points.is_empty() {
         run.progress.note(
             "fusion kept no point: no pixel passed the confidence and reprojection tests \
@@ -1172,8 +1175,9 @@ fn render(run: &mut Run, fuse: &FuseDetails) -> Result<(Vec<(String, u64)>, Valu
         .ok_or_else(|| MvsError::dataset(&run.layout.scene(), "no reference view was fused"))?;
     let cloud = crate::io::ply::read_ply(&dir.join(&fuse.ply))?;
     let view_dir = run.layout.infer().join(SCENE_NAME);
-    let (picture, landed) =
+    let (picture, drawn) =
         crate::render::render_from_view(&cloud, &view_dir, view, run.config.splat)?;
+    let landed = drawn.landed;
     let reference = crate::render::reference_picture(&view_dir, view)?;
     crate::viz::Picture::side_by_side(&[reference, picture], 4)?.write_png(&run.layout.render())?;
     run.progress.position(1, 1);
@@ -1238,6 +1242,13 @@ pub fn reconstruct(
     }
     crate::check::outputs_apart(&inputs, &outputs)?;
     std::fs::create_dir_all(&layout.dir).map_err(|e| MvsError::io(&layout.dir, "creating", e))?;
+    // One run at a time writes DIR (its steps' markers describe one run).
+    let _lock = crate::io::lock::lock_output(
+        "out",
+        &layout.dir,
+        "lamvs reconstruct",
+        crate::io::lock::LockMode::Exclusive,
+    )?;
 
     // 0. The photographs, and what can be refused before COLMAP runs.
     let scan = scan_photos(&config.photos)?;

@@ -359,9 +359,7 @@ impl TrainConfig {
         if self.epochs == 0 {
             return Err(MvsError::invalid("epochs", "need at least 1 epoch"));
         }
-        if self.threads == 0 {
-            return Err(MvsError::invalid("threads", "need at least 1 thread"));
-        }
+        crate::check::threads("threads", self.threads)?;
         if self.max_steps == Some(0)
             || self.save_every == Some(0)
             || self.val_every == Some(0)

@@ -1,6 +1,7 @@
 //! The training loop: preflight checks, validation, steps, logs, curves,
 //! checkpoints and resume.
 
+use crate::io::lock::{lock_output, LockMode};
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
@@ -424,6 +425,14 @@ fn train_in_pool(config: &TrainConfig) -> Result<TrainSummary> {
     // --- Preflight: every check that can fail does so before the first step,
     // and before the run folder is created or cleared.
     check_outputs_apart(config)?;
+    // One run at a time writes the run folder: locked now if it exists,
+    // else as soon as it is created (the folder check is then repeated
+    // under the lock, so two starts into one new folder cannot both pass).
+    let lock = |out: &Path| lock_output("out", out, "lamvs train", LockMode::Exclusive);
+    let mut held = match config.out.is_dir() {
+        true => Some(lock(&config.out)?),
+        false => None,
+    };
     refuse_previous_run(config)?;
     let train_set = open_dataset(config, true)?;
     let val_set = if super::data::has_validation(config) {
@@ -472,6 +481,11 @@ fn train_in_pool(config: &TrainConfig) -> Result<TrainSummary> {
         clear_previous_run(&config.out)?;
     }
     prepare_out(&config.out)?;
+    if held.is_none() {
+        held = Some(lock(&config.out)?);
+        refuse_previous_run(config)?;
+    }
+    let _held = held;
     let tag = config.model_tag();
     let mut fork_note = None;
     let (mut adam, mut state) = match (&config.resume, &config.fork) {
