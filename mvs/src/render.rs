@@ -273,7 +273,13 @@ mod tests {
     fn naive(cloud: &PointCloud, k: &Matrix3<f64>, e: &Matrix4<f64>, c: RenderConfig) -> Vec<u8> {
         let (h, w, r) = (c.height, c.width, c.splat as i64);
         let mut z_buf = vec![f64::INFINITY; h * w];
-        let mut rgb: Vec<u8> = c.background.iter().copied().cycle().take(h * w * 3).collect();
+        let mut rgb: Vec<u8> = c
+            .background
+            .iter()
+            .copied()
+            .cycle()
+            .take(h * w * 3)
+            .collect();
         for (i, &p) in cloud.points.iter().enumerate() {
             let Some((x, y, z)) = project_pixel(k, e, h, w, p) else {
                 continue;
@@ -303,10 +309,16 @@ mod tests {
             points: (0..n)
                 .map(|_| {
                     let z = [1.0f32, 2.0, 3.0][rng.gen_range(0..3)];
-                    [rng.gen_range(-0.4..0.4) * z, rng.gen_range(-0.3..0.3) * z, z]
+                    [
+                        rng.gen_range(-0.4..0.4) * z,
+                        rng.gen_range(-0.3..0.3) * z,
+                        z,
+                    ]
                 })
                 .collect(),
-            colors: (0..n).map(|i| [i as u8, 3 * i as u8, 255 - i as u8]).collect(),
+            colors: (0..n)
+                .map(|i| [i as u8, 3 * i as u8, 255 - i as u8])
+                .collect(),
         };
         for splat in [0, 1, 2, 3, 7, 30] {
             let c = RenderConfig {

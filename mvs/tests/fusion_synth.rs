@@ -114,6 +114,25 @@ fn fuse_error(out: &Path, scene_dir: &Path) -> String {
     }
 }
 
+/// Rewrites view `id`'s completion marker with its files' current sizes
+/// and the run's key, as if the run had written them.
+pub fn remark(view_dir: &Path, id: usize) {
+    use mvs::infer::outputs::{current_key, marker_file, write_marker};
+    let key = current_key(view_dir).unwrap();
+    let text = std::fs::read_to_string(view_dir.join(marker_file(id))).unwrap();
+    let marker: serde_json::Value = serde_json::from_str(&text).unwrap();
+    let files: Vec<(String, u64)> = marker["files"]
+        .as_object()
+        .unwrap()
+        .keys()
+        .map(|rel| {
+            let len = std::fs::metadata(view_dir.join(rel)).unwrap().len();
+            (rel.clone(), len)
+        })
+        .collect();
+    write_marker(view_dir, id, &key, &files, 0.0).unwrap();
+}
+
 fn copy_tree(from: &Path, to: &Path) {
     std::fs::create_dir_all(to).unwrap();
     for e in std::fs::read_dir(from).unwrap() {
@@ -161,14 +180,22 @@ fn bad_inputs_are_errors_naming_the_file() {
         out
     };
 
-    // A pair entry naming a view without files.
+    // A view whose file went missing after its marker: not of the current
+    // run any more, so skipped as a reference and left out as a source.
     let out = fresh("missing");
     std::fs::remove_file(ViewFiles::new(&out.join("scan1"), 2).depth).unwrap();
-    let e = fuse_error(&out, &scene_dir);
-    assert!(
-        e.contains("pair.txt") && e.contains("view 2") && e.contains("00000002.pfm"),
-        "{e}"
-    );
+    let report = fuse_scene(
+        &FusionPaths::new(&out, &scene_dir),
+        &FusionConfig::new(Method::DypcdDtu),
+        &|| {},
+    )
+    .unwrap();
+    assert_eq!(report.skipped.len(), 1, "{:?}", report.skipped);
+    assert_eq!(report.skipped[0].id, 2);
+    assert!(report.skipped[0].reason.contains("depth_est/00000002.pfm"));
+    assert!(!report.refs.contains(&2));
+    assert!(report.dropped_sources.iter().all(|d| d.source == 2));
+    assert!(!report.dropped_sources.is_empty());
 
     // A scene camera without a depth line (dypcd_dtu needs the interval).
     let bad_scene = tmp.path().join("scene_nodepth/scan1");
@@ -191,6 +218,8 @@ fn bad_inputs_are_errors_naming_the_file() {
         &tensor::Tensor::from_vec(&[16, 20], vec![1.0f32; 320]).unwrap(),
     )
     .unwrap();
+    // Marked as of the run again (else the view is skipped, not read).
+    remark(&out.join("scan1"), 1);
     let e = fuse_error(&out, &scene_dir);
     assert!(
         e.contains("00000001.pfm") && e.contains("expected a 32 x 40"),

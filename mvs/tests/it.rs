@@ -28,6 +28,7 @@ mod middlebury;
 mod model_golden;
 mod model_gradcheck;
 mod model_units;
+mod one_run;
 mod reconstruct;
 mod reliability;
 mod synth_corpus;

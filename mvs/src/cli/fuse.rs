@@ -202,7 +202,12 @@ pub fn run(args: &FuseArgs) -> Result<()> {
     // One run at a time writes OUT (infer, fuse, eval depth, ...); a missing
     // OUT is fusion's error below, not created here.
     let _lock = match args.out.is_dir() {
-        true => Some(lock_output("OUT", &args.out, "lamvs fuse", LockMode::Exclusive)?),
+        true => Some(lock_output(
+            "OUT",
+            &args.out,
+            "lamvs fuse",
+            LockMode::Exclusive,
+        )?),
         false => None,
     };
     let pair = crate::io::pair::read_pair(&paths.pair)?;

@@ -17,13 +17,13 @@ use crate::check::{outputs_apart, places_in, Place, SCENE_READS};
 use crate::cli::parse_size;
 use crate::error::{MvsError, Result};
 use crate::infer::outputs::WRITTEN;
-use crate::io::lock::{lock_output, LockMode};
 use crate::infer::plan::scene_name;
 use crate::infer::settings::{validate_max_size, validate_views};
 use crate::infer::{
     load_model, plan_scene, read_scene_settings, resolve_scene, run_scene, write_manifest,
     InferSettings, Preset, SceneOverrides, Shard,
 };
+use crate::io::lock::{lock_output, LockMode};
 
 /// The network and scene defaults (SPEC §8.3).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]

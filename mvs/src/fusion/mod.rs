@@ -484,7 +484,11 @@ fn current_plan(
     key: &str,
     plan: Vec<(usize, Vec<usize>)>,
     method: Method,
-) -> (Vec<(usize, Vec<usize>)>, Vec<SkippedView>, Vec<DroppedSource>) {
+) -> (
+    Vec<(usize, Vec<usize>)>,
+    Vec<SkippedView>,
+    Vec<DroppedSource>,
+) {
     let min = if method == Method::DypcdDtu { 2 } else { 1 };
     let mut states: BTreeMap<(usize, bool), ViewState> = BTreeMap::new();
     let mut state = |id: usize, reference: bool| {
