@@ -23,6 +23,7 @@ use crate::infer::{
     load_model, plan_scene, read_scene_settings, resolve_scene, run_scene, write_manifest,
     InferSettings, Preset, SceneOverrides, Shard,
 };
+use crate::io::lock::{lock_output, LockMode};
 
 /// The network and scene defaults (SPEC §8.3).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
@@ -276,6 +277,14 @@ pub fn run(args: &InferArgs) -> Result<()> {
             )?;
         }
     }
+    // One run at a time writes --out; shards of one job array share it
+    // (disjoint view files, identical manifests).
+    let mode = if settings.shard.count > 1 {
+        LockMode::Shared
+    } else {
+        LockMode::Exclusive
+    };
+    let _lock = lock_output("out", &settings.out, "lamvs infer", mode)?;
     for plan in &plans {
         write_manifest(plan, &settings, &model)?;
     }
