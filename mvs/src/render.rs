@@ -252,8 +252,9 @@ mod tests {
             splat: 0,
             background: [9, 9, 9],
         };
-        let (pic, landed) = render_cloud(&cloud, &k, &e, config).unwrap();
-        assert_eq!(landed, 2);
+        let (pic, stats) = render_cloud(&cloud, &k, &e, config).unwrap();
+        // Both in-picture points land on pixel (15, 6): one pixel painted.
+        assert_eq!((stats.landed, stats.painted, stats.splat), (2, 1, 0));
         let px = |x: usize, y: usize| &pic.rgb[3 * (y * 20 + x)..3 * (y * 20 + x) + 3];
         assert_eq!(px(15, 6), &[0, 255, 0]);
         assert_eq!(px(14, 6), &[9, 9, 9]);

@@ -117,8 +117,10 @@ fn fuse_error(out: &Path, scene_dir: &Path) -> String {
 /// Rewrites view `id`'s completion marker with its files' current sizes
 /// and the run's key, as if the run had written them.
 pub fn remark(view_dir: &Path, id: usize) {
-    use mvs::infer::outputs::{current_key, marker_file, write_marker};
-    let key = current_key(view_dir).unwrap();
+    use mvs::infer::outputs::{marker_file, output_run, write_marker, OutputRun};
+    let OutputRun::Infer(key) = output_run(view_dir).unwrap() else {
+        panic!("{} is not an infer output", view_dir.display())
+    };
     let text = std::fs::read_to_string(view_dir.join(marker_file(id))).unwrap();
     let marker: serde_json::Value = serde_json::from_str(&text).unwrap();
     let files: Vec<(String, u64)> = marker["files"]

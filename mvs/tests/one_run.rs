@@ -132,6 +132,7 @@ fn fuse_and_eval_depth_read_only_the_views_of_the_current_run() {
         .map(|v| v["id"].as_u64().unwrap())
         .collect();
     assert_eq!(fused, [0, 1]);
+    assert_eq!(report["settings_key"], "other-settings");
     assert_eq!(report["skipped"].as_array().unwrap().len(), 2);
     // Every fused view kept only current sources.
     assert!(report["views"]
@@ -175,13 +176,23 @@ fn fuse_and_eval_depth_read_only_the_views_of_the_current_run() {
         &lamvs(&["eval", "depth", o, "--scene", s]),
         &["no view is usable", "no completion marker"],
     );
-    // No manifest: not an output of lamvs infer.
+    // Markers without their manifest: a damaged lamvs output, refused.
+    std::fs::create_dir(view_dir.join("done")).unwrap();
     std::fs::remove_file(view_dir.join("infer.json")).unwrap();
     refused(
-        "fuse without infer.json",
+        "fuse with done/ but no infer.json",
         &fuse("dypcd"),
-        &["scan1", "has no infer.json"],
+        &["scan1", "no infer.json"],
     );
+    // Neither manifest nor markers: depth maps of another tool, read as they are.
+    std::fs::remove_dir(view_dir.join("done")).unwrap();
+    let foreign = succeeds("fuse of another tool's depth maps", &fuse("dypcd"));
+    assert!(!foreign.contains("skipped"), "{foreign}");
+    let report: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(view_dir.join("fuse.json")).unwrap())
+            .unwrap();
+    assert_eq!(report["views"].as_array().unwrap().len(), 4);
+    assert!(report["settings_key"].is_null(), "{report}");
 }
 
 #[test]

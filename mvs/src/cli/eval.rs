@@ -9,7 +9,9 @@ use crate::eval::cloud::{evaluate_cloud, CloudEvalConfig};
 use crate::eval::depth::{gt_files, mean_scores, read_gt, score_depth, DepthScores};
 use crate::eval::silhouette::{silhouette_scores, silhouette_views};
 use crate::eval::tracks::{evaluate_tracks, reprojection_summary, ErrorStats, TracksConfig};
-use crate::infer::outputs::{current_key, official_files, view_state, ViewState};
+use crate::infer::outputs::{
+    official_files, output_run, settings_key, view_state, OutputRun, ViewState,
+};
 use crate::io::cam::{read_cam, DepthStepRule};
 use crate::io::lock::{lock_output, LockMode};
 use crate::io::pair::read_pair;
@@ -33,7 +35,7 @@ pub struct EvalArgs {
 pub enum EvalCommand {
     /// Depth maps OUT/<scene>/depth_est/{id}.pfm of the current infer run (views whose
     /// marker done/{id}.json carries infer.json's settings key; others are skipped and
-    /// listed) against GT: mean abs error and the
+    /// listed; a folder with neither, from another tool, is read as it is) against GT: mean abs error and the
     /// share of pixels with error > 2, 4, 8, in scene units and in hypothesis
     /// intervals, per view and per scene (mean over views). Writes
     /// OUT/<scene>/eval/depth.json and OUT/<scene>/eval/{id}_error.png (|error| from
@@ -289,6 +291,8 @@ pub struct DepthSceneEval {
     /// Views of pair.txt not scored because their estimate is not of the
     /// scene's current infer run: id and why.
     pub skipped: Vec<(usize, String)>,
+    /// Whose views were scored.
+    pub run: OutputRun,
 }
 
 /// [`depth_view`] over every view of `scene`'s `pair.txt` whose estimate
@@ -304,12 +308,12 @@ pub fn depth_scene(
     interval_scale: f64,
 ) -> Result<DepthSceneEval> {
     let view_dir = out.join(scene_name(scene));
-    let key = current_key(&view_dir)?;
+    let run = output_run(&view_dir)?;
     let mut views = Vec::new();
     let mut skipped = Vec::new();
     for id in scene_views(scene)? {
         let needed = [official_files(id)[0].clone()];
-        let state = view_state(&view_dir, id, &key, &needed);
+        let state = view_state(&view_dir, id, &run, &needed);
         if state != ViewState::Current {
             skipped.push((id, state.reason()));
             continue;
@@ -329,7 +333,8 @@ pub fn depth_scene(
         return Err(MvsError::dataset(
             &view_dir,
             format!(
-                "no view is usable (settings key {key} of infer.json): {}",
+                "no view is usable ({}): {}",
+                run.describe(),
                 list.join("; ")
             ),
         ));
@@ -345,6 +350,7 @@ pub fn depth_scene(
         views,
         mean,
         skipped,
+        run,
     })
 }
 
@@ -383,6 +389,7 @@ fn run_depth(args: &EvalDepthArgs) -> Result<()> {
         views,
         mean,
         skipped,
+        run,
     } = depth_scene(
         &args.out,
         &args.scene,
@@ -407,7 +414,8 @@ fn run_depth(args: &EvalDepthArgs) -> Result<()> {
     write_json(
         &path,
         &json!({
-            "scene": scene, "gt": path_text(&gt_dir), "views": json_views, "scene_mean": mean.json(),
+            "scene": scene, "gt": path_text(&gt_dir), "settings_key": settings_key(&run),
+            "views": json_views, "scene_mean": mean.json(),
             "skipped": skipped.iter().map(|(id, why)| json!({"id": id, "reason": why})).collect::<Vec<_>>(),
         }),
     )

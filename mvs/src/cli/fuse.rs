@@ -9,6 +9,7 @@ use crate::fusion::{
     abs_scales, describe_thresholds, fuse_scene, ply_name, AbsScale, FusionConfig, FusionPaths,
     Method,
 };
+use crate::infer::outputs::settings_key;
 use crate::io::lock::{lock_output, LockMode};
 use crate::io::{path_text, path_text_opt};
 use crate::render::render_from_view;
@@ -118,7 +119,9 @@ impl FilterOptions {
 pub struct FuseArgs {
     /// Output root of `lamvs infer`: reads OUT/<scene>/{depth_est,confidence,cams,images}/
     /// of the views whose completion marker OUT/<scene>/done/{id}.json carries the
-    /// settings key of OUT/<scene>/infer.json (others are skipped and listed), and
+    /// settings key of OUT/<scene>/infer.json (others are skipped and listed; depth maps
+    /// of another tool in this layout, with neither infer.json nor done/, are read as
+    /// they are), and
     /// writes OUT/<scene>/mask/{id}_{photo,geo,final}.png, OUT/<scene>/render/{id}.png,
     /// OUT/<scene>/fuse.json and the cloud OUT/mvsnet{NNN}_l3.ply (dypcd_dtu on a
     /// scene folder scanNNN) or OUT/<scene>.ply.
@@ -295,6 +298,7 @@ pub fn run(args: &FuseArgs) -> Result<()> {
         "render": path_text_opt(render_path.as_deref()),
         "points": report.cloud.points.len(),
         "seconds": seconds,
+        "settings_key": settings_key(&report.run),
         "skipped": report.skipped.iter().map(|v| json!({"id": v.id, "reason": v.reason}))
             .collect::<Vec<_>>(),
         "dropped_sources": report.dropped_sources.iter().map(|d| json!({

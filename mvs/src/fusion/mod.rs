@@ -15,7 +15,9 @@
 //! `done/{id:08}.json` ([`crate::infer::outputs::view_state`]). A reference
 //! without a current marker is skipped, a source without one is left out of
 //! its references' tests; both are reported ([`FusionReport::skipped`],
-//! [`FusionReport::dropped_sources`]).
+//! [`FusionReport::dropped_sources`]). A folder with neither `infer.json`
+//! nor markers holds depth maps of another tool in the same layout
+//! ([`OutputRun::Foreign`]): its views are read as they are.
 //!
 //! Outputs: `OUT/<scene>/mask/{id:08}_{photo,geo,final}.png` (0 / 255),
 //! the cloud `OUT/mvsnet{NNN}_l3.ply` (dypcd_dtu on a folder `scanNNN`) or
@@ -31,7 +33,7 @@ pub mod gt_layout;
 pub mod reproject;
 
 use crate::error::{MvsError, Result};
-use crate::infer::outputs::{current_key, official_files, view_state, ViewState};
+use crate::infer::outputs::{official_files, output_run, view_state, OutputRun, ViewState};
 use crate::io::cam::{read_cam, DepthStepRule};
 use crate::io::image::{read_rgb8, write_gray, GrayImage};
 use crate::io::pair::{read_pair, PairFile};
@@ -426,6 +428,9 @@ pub struct FusionReport {
     pub skipped: Vec<SkippedView>,
     /// Sources left out of a fused reference's tests, and why.
     pub dropped_sources: Vec<DroppedSource>,
+    /// Whose views were read: the infer run's settings key, or another
+    /// tool's files.
+    pub run: OutputRun,
 }
 
 impl FusionReport {
@@ -474,14 +479,14 @@ fn needed_files(id: usize, reference: bool) -> Vec<String> {
     picks.iter().map(|&i| f[i].clone()).collect()
 }
 
-/// The plan restricted to the views of the run with settings `key`
+/// The plan restricted to the views of `run`
 /// ([`view_state`]): a reference that is not current is skipped; a source
 /// that is not current is dropped from its reference's tests, and a
 /// reference left with fewer sources than `method` needs is skipped.
 #[allow(clippy::type_complexity)]
 fn current_plan(
     view_dir: &Path,
-    key: &str,
+    run: &OutputRun,
     plan: Vec<(usize, Vec<usize>)>,
     method: Method,
 ) -> (
@@ -494,7 +499,7 @@ fn current_plan(
     let mut state = |id: usize, reference: bool| {
         states
             .entry((id, reference))
-            .or_insert_with(|| view_state(view_dir, id, key, &needed_files(id, reference)))
+            .or_insert_with(|| view_state(view_dir, id, run, &needed_files(id, reference)))
             .clone()
     };
     let (mut kept, mut skipped, mut dropped) = (Vec::new(), Vec::new(), Vec::new());
@@ -645,8 +650,8 @@ pub fn fuse_scene(
     // Only the views of the scene's current infer run are read: a view
     // whose marker is missing or carries other settings (a killed rerun
     // with other settings) is skipped as a reference and as a source.
-    let key = current_key(&view_dir)?;
-    let (plan, skipped, dropped_sources) = current_plan(&view_dir, &key, plan, config.method);
+    let run = output_run(&view_dir)?;
+    let (plan, skipped, dropped_sources) = current_plan(&view_dir, &run, plan, config.method);
     if plan.is_empty() {
         let list: Vec<String> = skipped
             .iter()
@@ -655,7 +660,8 @@ pub fn fuse_scene(
         return Err(MvsError::dataset(
             &view_dir,
             format!(
-                "no reference view is usable (settings key {key} of infer.json): {}",
+                "no reference view is usable ({}): {}",
+                run.describe(),
                 list.join("; ")
             ),
         ));
@@ -803,6 +809,7 @@ pub fn fuse_scene(
         refs,
         skipped,
         dropped_sources,
+        run,
     })
 }
 

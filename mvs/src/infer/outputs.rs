@@ -292,17 +292,52 @@ impl ViewState {
     }
 }
 
-/// The settings key of the infer run that last wrote `dir` (its
-/// `infer.json`): the run whose views readers take. An error names the
-/// file when it is missing or has no key (not an output of `lamvs infer`).
-pub fn current_key(dir: &Path) -> Result<String> {
+/// Whose files a reader of an output folder takes (`fuse`, `eval depth`).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum OutputRun {
+    /// The infer run that last wrote the folder: the settings key of its
+    /// `infer.json`, which every view's marker must carry.
+    Infer(String),
+    /// Depth maps in the same layout written by another tool: no
+    /// `infer.json` and no `done/` markers, so every view's files are read
+    /// as they are (a view with a missing file is skipped).
+    Foreign,
+}
+
+impl OutputRun {
+    /// The run, for messages.
+    pub fn describe(&self) -> String {
+        match self {
+            OutputRun::Infer(key) => format!("settings key {key} of infer.json"),
+            OutputRun::Foreign => "no infer.json: files read as they are".into(),
+        }
+    }
+}
+
+/// The run's settings key for JSON reports: the key, or `null` for
+/// another tool's files.
+pub fn settings_key(run: &OutputRun) -> serde_json::Value {
+    match run {
+        OutputRun::Infer(key) => json!(key),
+        OutputRun::Foreign => serde_json::Value::Null,
+    }
+}
+
+/// The run whose views readers of `dir` take: the settings key of its
+/// `infer.json`, or [`OutputRun::Foreign`] for a folder with neither a
+/// manifest nor markers. Markers without a manifest (a damaged lamvs
+/// output) or a manifest without a key are errors naming the file.
+pub fn output_run(dir: &Path) -> Result<OutputRun> {
     let path = dir.join("infer.json");
     if !path.is_file() {
-        return Err(MvsError::dataset(
-            dir,
-            "has no infer.json: expected the output folder of lamvs infer (its manifest \
-             names the settings whose views are read; rerun lamvs infer into this --out)",
-        ));
+        if dir.join(MARKER_DIR).exists() {
+            return Err(MvsError::dataset(
+                dir,
+                "has completion markers (done/) but no infer.json: the manifest names the \
+                 settings whose views are read; rerun lamvs infer into this --out",
+            ));
+        }
+        return Ok(OutputRun::Foreign);
     }
     let text = read_text(&path)?;
     let value: serde_json::Value = serde_json::from_str(&text).map_err(|e| {
@@ -315,7 +350,7 @@ pub fn current_key(dir: &Path) -> Result<String> {
     value
         .get("settings_key")
         .and_then(|k| k.as_str())
-        .map(str::to_string)
+        .map(|k| OutputRun::Infer(k.to_string()))
         .ok_or_else(|| {
             MvsError::parse(
                 &path,
@@ -326,8 +361,17 @@ pub fn current_key(dir: &Path) -> Result<String> {
 }
 
 /// The state of view `id` under `dir` for a reader of files `needed`
-/// (relative to `dir`) and the run's settings `key`.
-pub fn view_state(dir: &Path, id: usize, key: &str, needed: &[String]) -> ViewState {
+/// (relative to `dir`) and the folder's `run`.
+pub fn view_state(dir: &Path, id: usize, run: &OutputRun, needed: &[String]) -> ViewState {
+    let key = match run {
+        OutputRun::Infer(key) => key,
+        OutputRun::Foreign => {
+            return match needed.iter().find(|rel| !dir.join(rel).is_file()) {
+                Some(rel) => ViewState::Incomplete(rel.clone()),
+                None => ViewState::Current,
+            }
+        }
+    };
     let Ok(text) = read_text(&dir.join(marker_file(id))) else {
         return ViewState::NoMarker;
     };
