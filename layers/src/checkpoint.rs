@@ -8,9 +8,12 @@
 //! shape, data in the model's precision) in state_dict order, and the Adam
 //! hyper-parameters and per-parameter moments, and (format 2) an optional
 //! opaque trainer-state text (the trainer's data order, RNG counters and
-//! settings, as JSON written by `mvs::train`). The learning-rate schedule is
-//! a pure function of the step ([`crate::schedule`]), so the step restores it.
-//! Format 1 files (no trainer state) still load.
+//! settings, as JSON written by `mvs::train`), and (format 3) a trailer: the
+//! 8-byte little-endian FNV-1a-64 of every byte before it, so a flipped or
+//! lost byte anywhere is refused on load ([`stored_checksum`]) instead of
+//! decoding into different weights. The learning-rate schedule is a pure
+//! function of the step ([`crate::schedule`]), so the step restores it.
+//! Format 1 and 2 files (no trainer state / no checksum) still load.
 //!
 //! Saving and loading round-trip bit-exactly. Loading checks the magic, the
 //! version and the tag, and then loads strictly: missing, unexpected or
@@ -34,7 +37,52 @@ use crate::error::{LayersError, Result, MEMORY};
 use crate::params::{checked_numel, Array, Kind, Params};
 
 /// Written into every checkpoint; a file with another version is refused.
-pub const CHECKPOINT_FORMAT_VERSION: u32 = 2;
+pub const CHECKPOINT_FORMAT_VERSION: u32 = 3;
+
+/// FNV-1a, 64 bit: a stable fingerprint of bytes (not a cryptographic
+/// hash; a corruption check and a cache key). The checkpoint trailer and
+/// `mvs`'s settings keys and model digests.
+pub fn fnv1a64(bytes: &[u8]) -> u64 {
+    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+    for &b in bytes {
+        h ^= b as u64;
+        h = h.wrapping_mul(0x0000_0100_0000_01b3);
+    }
+    h
+}
+
+/// Length of the format-3 checksum trailer.
+const CHECKSUM_BYTES: usize = 8;
+
+/// The checksum a checkpoint file carries, verified against its bytes:
+/// `Some(sum)` for a format-3 file whose trailer matches, `None` for a
+/// format 1 or 2 file (written before checksums), an error naming both
+/// values when they differ (the file is corrupt or was edited).
+pub fn stored_checksum(bytes: &[u8]) -> Result<Option<u64>> {
+    if bytes.len() < MAGIC.len() + 4 || &bytes[..MAGIC.len()] != MAGIC {
+        return Ok(None);
+    }
+    // invariant: a slice of fixed length.
+    let version = u32::from_le_bytes(bytes[MAGIC.len()..MAGIC.len() + 4].try_into().expect("4"));
+    if version < 3 {
+        return Ok(None);
+    }
+    if bytes.len() < MAGIC.len() + 4 + CHECKSUM_BYTES {
+        return Err(err("truncated: the checksum trailer is cut off"));
+    }
+    let (content, trailer) = bytes.split_at(bytes.len() - CHECKSUM_BYTES);
+    // invariant: split_at leaves exactly CHECKSUM_BYTES.
+    let stored = u64::from_le_bytes(trailer.try_into().expect("8 bytes"));
+    let actual = fnv1a64(content);
+    if stored != actual {
+        return Err(err(format!(
+            "checksum mismatch: the trailer says FNV-1a-64 {stored:016x}, the {} bytes before \
+             it give {actual:016x} (the file is corrupt, truncated or was edited)",
+            content.len()
+        )));
+    }
+    Ok(Some(stored))
+}
 
 const MAGIC: &[u8; 8] = b"LAMVSCKP";
 
@@ -172,6 +220,8 @@ impl<T: Element> Checkpoint<T> {
         codec()
             .serialize_into(&mut out, &record)
             .map_err(|e| err(format!("cannot encode: {e}")))?;
+        let sum = fnv1a64(&out);
+        out.extend_from_slice(&sum.to_le_bytes());
         Ok(out)
     }
 
@@ -183,7 +233,7 @@ impl<T: Element> Checkpoint<T> {
                 "expected the magic bytes LAMVSCKP (not a lamvs checkpoint)",
             ));
         }
-        let body = &bytes[MAGIC.len()..];
+        let mut body = &bytes[MAGIC.len()..];
         // The version is the first field: check it before decoding the rest,
         // so an older layout gets a version error, not a decoding error.
         if body.len() < 4 {
@@ -191,13 +241,16 @@ impl<T: Element> Checkpoint<T> {
         }
         // invariant: a slice of fixed length.
         let version = u32::from_le_bytes(body[..4].try_into().expect("4 bytes"));
-        if version != CHECKPOINT_FORMAT_VERSION && version != 1 {
+        if !(1..=CHECKPOINT_FORMAT_VERSION).contains(&version) {
             return Err(LayersError::Incompatible {
                 path: MEMORY.into(),
                 what: "the checkpoint format version",
                 expected: CHECKPOINT_FORMAT_VERSION.to_string(),
                 found: version.to_string(),
             });
+        }
+        if stored_checksum(bytes)?.is_some() {
+            body = &body[..body.len() - CHECKSUM_BYTES];
         }
         let decode_error =
             |e: bincode::Error| err(format!("cannot decode (truncated or corrupt?): {e}"));
@@ -454,15 +507,44 @@ mod tests {
     }
 
     #[test]
-    fn format_1_files_still_load() {
-        // A format-1 record is the format-2 record without its last field
-        // (an `Option`, encoded as one tag byte 0 when `None`).
+    fn format_1_and_2_files_still_load() {
+        // A format-2 file is the format-3 file without its checksum
+        // trailer; a format-1 record is the format-2 record without its last
+        // field (an `Option`, encoded as one tag byte 0 when `None`).
         let mut ckpt = trained();
+        let mut v2 = ckpt.to_bytes().unwrap();
+        v2.truncate(v2.len() - CHECKSUM_BYTES);
+        v2[8..12].copy_from_slice(&2u32.to_le_bytes());
+        assert_eq!(stored_checksum(&v2).unwrap(), None);
+        assert_eq!(Checkpoint::<f32>::from_bytes(&v2).unwrap(), ckpt);
         ckpt.trainer_state = None;
         let mut bytes = ckpt.to_bytes().unwrap();
+        bytes.truncate(bytes.len() - CHECKSUM_BYTES);
         assert_eq!(bytes.pop(), Some(0));
         bytes[8..12].copy_from_slice(&1u32.to_le_bytes());
         assert_eq!(Checkpoint::<f32>::from_bytes(&bytes).unwrap(), ckpt);
+    }
+
+    #[test]
+    fn the_checksum_refuses_any_changed_byte() {
+        let bytes = trained().to_bytes().unwrap();
+        let sum = stored_checksum(&bytes).unwrap().unwrap();
+        assert_eq!(sum, fnv1a64(&bytes[..bytes.len() - CHECKSUM_BYTES]));
+        // A flipped bit in a weight decodes fine without the trailer: the
+        // checksum is what catches it.
+        for at in [
+            12,
+            bytes.len() / 2,
+            bytes.len() - CHECKSUM_BYTES - 1,
+            bytes.len() - 1,
+        ] {
+            let mut bad = bytes.clone();
+            bad[at] ^= 0x10;
+            let e = Checkpoint::<f32>::from_bytes(&bad).unwrap_err().to_string();
+            assert!(e.contains("checksum mismatch"), "byte {at}: {e}");
+        }
+        assert_eq!(fnv1a64(b""), 0xcbf2_9ce4_8422_2325);
+        assert_eq!(fnv1a64(b"a"), 0xaf63_dc4c_8601_ec8c);
     }
 
     #[test]

@@ -13,7 +13,9 @@ pub mod safetensors;
 pub mod schedule;
 
 pub use adam::{Adam, AdamConfig, AdamSlot};
-pub use checkpoint::{write_atomic, Checkpoint, Resume, CHECKPOINT_FORMAT_VERSION};
+pub use checkpoint::{
+    fnv1a64, stored_checksum, write_atomic, Checkpoint, Resume, CHECKPOINT_FORMAT_VERSION,
+};
 pub use error::{LayersError, Result, StateMismatch, TensorMismatch};
 pub use init::Init;
 pub use params::{Array, ArrayData, Entry, Grads, IntTensor, Kind, ParamId, Params, Value};

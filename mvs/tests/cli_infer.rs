@@ -447,7 +447,54 @@ fn bad_inputs_are_errors_naming_the_file_before_any_work() {
         &infer_temple(&m, &out, &scene, &[]),
         &["00000003_cam.txt line 12", "depth line"],
     );
+    // A K for another resolution (its principal point outside the picture)
+    // and a mirrored R.
+    std::fs::write(&cam, text.replacen("1520.4 0 302.32", "1520.4 0 3023.2", 1)).unwrap();
+    fails_with(
+        &infer_temple(&m, &out, &scene, &[]),
+        &[
+            "00000003_cam.txt lines 8-9",
+            "principal point (cx, cy) = (3023.2, 246.87) lies outside the 480 x 640 image",
+        ],
+    );
+    let mirrored = text.replacen(
+        "-0.130296052741 0.991198039748 -0.0234389555995",
+        "0.130296052741 -0.991198039748 0.0234389555995",
+        1,
+    );
+    std::fs::write(&cam, mirrored).unwrap();
+    fails_with(
+        &infer_temple(&m, &out, &scene, &[]),
+        &["00000003_cam.txt lines 2-4", "not a rotation", "det R = -1"],
+    );
     std::fs::write(&cam, &text).unwrap();
+
+    // A JPEG cut short (the decoder would fill its missing rows with grey).
+    let png = scene.join("images/00000009.png");
+    let jpg = scene.join("images/00000009.jpg");
+    let (h, w, rgb) = mvs::io::image::read_rgb8(&png).unwrap();
+    mvs::io::image::write_rgb8(&jpg, h, w, &rgb).unwrap();
+    let bytes = std::fs::read(&jpg).unwrap();
+    std::fs::write(&jpg, &bytes[..bytes.len() * 2 / 3]).unwrap();
+    std::fs::remove_file(&png).unwrap();
+    fails_with(
+        &infer_temple(&m, &out, &scene, &[]),
+        &["00000009.jpg", "truncated JPEG"],
+    );
+    std::fs::remove_file(&jpg).unwrap();
+    std::fs::copy(temple().join("images/00000009.png"), &png).unwrap();
+
+    // A view paired with itself.
+    std::fs::write(
+        scene.join("pair.txt"),
+        pair.replacen("\n10 9 ", "\n10 0 ", 1),
+    )
+    .unwrap();
+    fails_with(
+        &infer_temple(&m, &out, &scene, &[]),
+        &["pair.txt line 3", "source 1 is the reference view 0 itself"],
+    );
+    std::fs::write(scene.join("pair.txt"), &pair).unwrap();
 
     // A model of another N_t.
     let m9 = model(tmp.path(), 9);

@@ -241,8 +241,12 @@ fn cam_depth_line_1e308_1e308_is_an_error() {
 
 #[test]
 fn cam_depth_line_with_huge_num_is_an_error() {
+    // A count of 1e300 intervals is no count: refused by the depth-range check.
     let e = err_text(hypotheses("425 2.5 1e300", DepthStepRule::Rescaled));
-    assert!(e.contains("need every value finite"), "{e}");
+    assert!(
+        e.contains("the depth line `425.0 2.5 1e300` is not a depth range: need num"),
+        "{e}"
+    );
 }
 
 #[test]

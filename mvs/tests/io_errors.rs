@@ -88,6 +88,61 @@ fn cam_errors_name_line_and_expectation() {
         cam_err(&replace_line(&good, 11, "1 2 3 4 5")),
         "cams/00000003_cam.txt line 12: expected 2 to 4 numbers `depth_min interval [num [depth_max]]`, got 5"
     );
+    // Not a rigid motion: a bottom row other than 0 0 0 1, a scaled or a
+    // mirrored R.
+    assert_eq!(
+        cam_err(&replace_line(&good, 4, "0 0 1 1")),
+        "cams/00000003_cam.txt line 5: extrinsic bottom row is `0 0 1 1`; expected `0 0 0 1` ([R t; 0 0 0 1])"
+    );
+    for (row, needle) in [
+        ("2 0 0 0", "det R = 2.000000"),
+        ("-1 0 0 0", "det R = -1.000000"),
+    ] {
+        let e = cam_err(&replace_line(&good, 1, row));
+        assert!(
+            e.starts_with("cams/00000003_cam.txt lines 2-4: extrinsic R is not a rotation (R = [")
+                && e.contains(needle),
+            "{e}"
+        );
+    }
+    // K is printed by rows as the file writes it.
+    assert!(
+        cam_err(&replace_line(&good, 9, "0 0 0")).ends_with("(K = [100 0 50; 0 100 40; 0 0 0])")
+    );
+}
+
+#[test]
+fn depth_lines_must_be_depth_ranges() {
+    let good = good_cam_text();
+    let path = Path::new("cams/00000003_cam.txt");
+    let line = |text: &str| {
+        let cam = parse_cam(path, &replace_line(&good, 11, text)).unwrap();
+        cam.depth_line(path).map_err(|e| e.to_string())
+    };
+    assert!(line("425 2.5").is_ok());
+    assert!(line("425 2.5 192 905").is_ok());
+    for (text, needle) in [
+        ("-425 2.5", "need depth_min > 0"),
+        ("0 0 0 0", "need depth_min > 0"),
+        ("425 -2.5", "need interval > 0"),
+        (
+            "425 2.5 0.5",
+            "need num (the third value, a count of intervals) in 1..=1000000",
+        ),
+        ("425 2.5 1e12", "in 1..=1000000"),
+        (
+            "425 2.5 192 400",
+            "need depth_max (the fourth value) > depth_min",
+        ),
+    ] {
+        let e = line(text).unwrap_err();
+        assert!(
+            e.starts_with("cams/00000003_cam.txt line 12: the depth line `")
+                && e.contains("is not a depth range")
+                && e.contains(needle),
+            "{text}: {e}"
+        );
+    }
 }
 
 #[test]
@@ -128,6 +183,14 @@ fn pair_errors_name_line_and_expectation() {
     assert_eq!(
         e(""),
         "pair.txt line 1: file ends after 0 lines; expected the number of views"
+    );
+    assert_eq!(
+        e("1\n4\n2 1 5.0 4 3.0\n"),
+        "pair.txt line 3: source 2 is the reference view 4 itself; expected distinct views other than the reference"
+    );
+    assert_eq!(
+        e("1\n0\n3 1 5.0 2 4.0 1 3.0\n"),
+        "pair.txt line 3: source 3 repeats view 1; expected distinct views other than the reference"
     );
 }
 

@@ -196,6 +196,50 @@ fn fuse_and_eval_depth_read_only_the_views_of_the_current_run() {
 }
 
 #[test]
+fn eval_depth_refuses_estimates_it_cannot_score() {
+    let tmp = TempDir::new("one-run-estimates");
+    let (scene, out) = scene(tmp.path());
+    let (o, s) = (out.to_str().unwrap(), scene.to_str().unwrap());
+    let view_dir = out.join("scan1");
+    // Another tool's depth maps (no manifest, no markers): read as they are.
+    std::fs::remove_file(view_dir.join("infer.json")).unwrap();
+    std::fs::remove_dir_all(view_dir.join("done")).unwrap();
+    succeeds("eval depth", &lamvs(&["eval", "depth", o, "--scene", s]));
+    let est = view_dir.join("depth_est/00000001.pfm");
+    let good = mvs::io::pfm::read_pfm(&est).unwrap();
+    let write = |h: usize, w: usize, at: usize, v: f32| {
+        let mut data = vec![3.0f32; h * w];
+        data[at] = v;
+        mvs::io::pfm::write_pfm(&est, &tensor::Tensor::from_vec(&[h, w], data).unwrap()).unwrap();
+    };
+    for (v, shown) in [(f32::NAN, "NaN"), (f32::INFINITY, "inf"), (-2.0, "-2")] {
+        write(32, 40, 2 * 40 + 5, v);
+        refused(
+            shown,
+            &lamvs(&["eval", "depth", o, "--scene", s]),
+            &[
+                "00000001.pfm",
+                &format!("pixel (row 2, column 5) holds {shown}; expected finite depths >= 0"),
+            ],
+        );
+    }
+    write(32, 80, 0, 3.0);
+    refused(
+        "another aspect ratio",
+        &lamvs(&["eval", "depth", o, "--scene", s]),
+        &[
+            "00000001.pfm",
+            "a 32 x 80 estimate cannot be scored against the 32 x 40 GT",
+        ],
+    );
+    mvs::io::pfm::write_pfm(&est, &good).unwrap();
+    succeeds(
+        "eval depth again",
+        &lamvs(&["eval", "depth", o, "--scene", s]),
+    );
+}
+
+#[test]
 fn one_run_at_a_time_writes_an_output_folder() {
     let tmp = TempDir::new("one-run-lock");
     let (scene, out) = scene(tmp.path());

@@ -265,6 +265,7 @@ pub fn depth_view(
             "expected a 1-channel depth map",
         ));
     };
+    check_estimate(&est_path, est.data(), h, w, &gt)?;
     let cam_path = scene.join("cams").join(format!("{id:08}_cam.txt"));
     let line = read_cam(&cam_path)?.depth_line(&cam_path)?;
     let interval = line.step(DepthStepRule::Rescaled, num_depth, interval_scale);
@@ -274,6 +275,49 @@ pub fn depth_view(
         scores,
         error: Tensor::from_vec(&[h, w], error)?, // [h, w]
     }))
+}
+
+/// How far an estimate's aspect ratio may be from its GT's: the network
+/// size rounds each side down to a multiple of 32 (SPEC §8.1), which moves
+/// the ratio by a few percent, never by more.
+const MAX_ASPECT_MISMATCH: f64 = 0.1;
+
+/// An estimate `eval depth` can score against `gt`: finite and non-negative
+/// everywhere (lamvs infer writes neither NaN nor negative depths: one
+/// means broken weights or a foreign file) and of the GT's aspect ratio
+/// (it is resampled to the GT's grid by nearest neighbour).
+fn check_estimate(
+    path: &Path,
+    data: &[f32],
+    h: usize,
+    w: usize,
+    gt: &crate::eval::depth::GroundTruthMap,
+) -> Result<()> {
+    if let Some(i) = data.iter().position(|d| !(d.is_finite() && *d >= 0.0)) {
+        return Err(MvsError::dataset(
+            path,
+            format!(
+                "pixel (row {}, column {}) holds {}; expected finite depths >= 0",
+                i / w,
+                i % w,
+                data[i]
+            ),
+        ));
+    }
+    let (ratio, gt_ratio) = (h as f64 / w as f64, gt.height as f64 / gt.width as f64);
+    if ((ratio - gt_ratio) / gt_ratio).abs() > MAX_ASPECT_MISMATCH {
+        return Err(MvsError::dataset(
+            path,
+            format!(
+                "a {h} x {w} estimate cannot be scored against the {} x {} GT: their aspect \
+                 ratios differ by more than {:.0} %",
+                gt.height,
+                gt.width,
+                100.0 * MAX_ASPECT_MISMATCH
+            ),
+        ));
+    }
+    Ok(())
 }
 
 /// The colour picture of an `|error|` map: 0 to 8 hypothesis intervals

@@ -27,10 +27,16 @@ pub fn run(args: &ExportArgs) -> Result<()> {
         &[Place::new("CHECKPOINT", &args.checkpoint)],
         &[Place::new("--out", &args.out)],
     )?;
-    let ckpt = Checkpoint::<f32>::load(&args.checkpoint)?;
+    let bytes = crate::io::read_bytes(&args.checkpoint)?;
+    // The load verifies the trailer too; this names what was verified.
+    let checksum = match layers::stored_checksum(&bytes).map_err(|e| e.at_path(&args.checkpoint))? {
+        Some(sum) => format!("checksum FNV-1a-64 {sum:016x} verified"),
+        None => "a format 1/2 file: no checksum to verify".to_string(),
+    };
+    let ckpt = Checkpoint::<f32>::from_bytes(&bytes).map_err(|e| e.at_path(&args.checkpoint))?;
     save_weights(&ckpt.params, &args.out)?;
     println!(
-        "wrote {} tensors of {} ({}, step {}) to {}",
+        "wrote {} tensors of {} ({}, step {}; {checksum}) to {}",
         ckpt.params.len(),
         args.checkpoint.display(),
         ckpt.model_config,

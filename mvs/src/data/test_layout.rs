@@ -176,8 +176,10 @@ impl TestDataset {
             .join("cams")
             .join(format!("{id:08}_cam.txt"));
         let cam = read_cam(&cam_path)?;
-        let image = read_rgb(&find_image(&self.config.scene_dir, id)?)?;
+        let image_path = find_image(&self.config.scene_dir, id)?;
+        let image = read_rgb(&image_path)?;
         let (h, w) = (image.shape()[1], image.shape()[2]);
+        crate::io::cam::check_image_size(&cam_path, &cam.intrinsic, &image_path, h, w)?;
         let (new_h, new_w) = network_size(h, w, self.config.max_h, self.config.max_w);
         if new_h == 0 || new_w == 0 {
             return Err(MvsError::dataset(

@@ -96,7 +96,7 @@ pub fn read_gt(depth: &Path, mask: Option<&Path>) -> Result<GroundTruthMap> {
             g.data
                 .iter()
                 .zip(&data)
-                .map(|(&v, &d)| v > 10 && d.is_finite())
+                .map(|(&v, &d)| v > 10 && d > 0.0 && d.is_finite())
                 .collect()
         }
         None => data.iter().map(|&d| d > 0.0 && d.is_finite()).collect(),

@@ -162,6 +162,8 @@ pub fn plan_scene(
                 message: format!("cannot read the image size: {e}"),
             })?;
             let (h, w) = (h as usize, w as usize);
+            crate::io::cam::check_image_size(&cam_path, &cam.intrinsic, &image_path, h, w)?;
+            crate::io::image::check_complete(&image_path)?;
             let (nh, nw) = network_size(h, w, scene.max_h, scene.max_w);
             if nh == 0 || nw == 0 {
                 return Err(MvsError::dataset(
@@ -245,15 +247,8 @@ pub fn plan_scene(
     })
 }
 
-/// FNV-1a, 64 bit: a stable fingerprint (not a cryptographic hash).
-pub fn fnv1a64(bytes: &[u8]) -> u64 {
-    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
-    for &b in bytes {
-        h ^= b as u64;
-        h = h.wrapping_mul(0x0000_0100_0000_01b3);
-    }
-    h
-}
+/// FNV-1a, 64 bit (one copy, in `layers`: it also checks checkpoints).
+pub use layers::fnv1a64;
 
 /// The settings the outputs depend on, as one fingerprint.
 fn settings_key(scene: &SceneSettings, settings: &InferSettings, model_digest: &str) -> String {

@@ -38,7 +38,53 @@ pub enum DepthStepRule {
     Rescaled,
 }
 
+/// The largest `num` (third value) of a depth line: the count of intervals
+/// the stored range was built with; real cameras carry 128 to 1024.
+pub const MAX_DEPTH_LINE_NUM: f64 = 1_000_000.0;
+
 impl DepthLine {
+    /// A depth range a loader can use: `depth_min > 0` and `interval > 0`
+    /// (depths lie in front of the camera and increase), `num` if present a
+    /// count in `1 ..= MAX_DEPTH_LINE_NUM`, `depth_max` if present beyond
+    /// `depth_min`. The all-zero line cameras written by `lamvs infer` carry
+    /// is refused here: those are outputs, not a scene's cameras.
+    pub fn check(&self, path: &Path) -> Result<()> {
+        let bad = |why: String| {
+            Err(MvsError::parse(
+                path,
+                "line 12",
+                format!(
+                    "the depth line `{:?} {:?}{}{}` is not a depth range: {why}",
+                    self.depth_min,
+                    self.interval,
+                    self.num.map(|n| format!(" {n:?}")).unwrap_or_default(),
+                    self.depth_max
+                        .map(|m| format!(" {m:?}"))
+                        .unwrap_or_default()
+                ),
+            ))
+        };
+        if self.depth_min <= 0.0 {
+            return bad("need depth_min > 0 (depths in front of the camera)".into());
+        }
+        if self.interval <= 0.0 {
+            return bad("need interval > 0 (increasing hypotheses)".into());
+        }
+        if let Some(num) = self.num {
+            if !(1.0..=MAX_DEPTH_LINE_NUM).contains(&num.floor()) {
+                return bad(format!(
+                    "need num (the third value, a count of intervals) in 1..={MAX_DEPTH_LINE_NUM}"
+                ));
+            }
+        }
+        if let Some(max) = self.depth_max {
+            if max <= self.depth_min {
+                return bad("need depth_max (the fourth value) > depth_min".into());
+            }
+        }
+        Ok(())
+    }
+
     /// The hypothesis step (interval) of the list [`DepthLine::hypotheses`]
     /// builds: `(⌊num⌋ · interval / L) · scale` for [`DepthStepRule::Rescaled`]
     /// with a third value, else `interval · scale` (SPEC §8.2). Not validated.
@@ -129,15 +175,18 @@ impl CamFile {
         -(r.transpose() * t)
     }
 
-    /// The depth line, or an error naming `path` if the file has none.
+    /// The depth line, checked as a depth range ([`DepthLine::check`]), or
+    /// an error naming `path` if the file has none or it is not a range.
     pub fn depth_line(&self, path: &Path) -> Result<DepthLine> {
-        self.depth.ok_or_else(|| {
+        let line = self.depth.ok_or_else(|| {
             MvsError::parse(
                 path,
                 "line 12",
                 "expected a depth line `depth_min interval [num [depth_max]]`",
             )
-        })
+        })?;
+        line.check(path)?;
+        Ok(line)
     }
 }
 
@@ -209,6 +258,7 @@ pub fn parse_cam(path: &Path, text: &str) -> Result<CamFile> {
             extrinsic[(r, c)] = v[c];
         }
     }
+    check_extrinsic(path, &extrinsic)?;
     blank(5, "extrinsic")?;
     keyword(6, "intrinsic")?;
     let mut intrinsic = Matrix3::zeros();
@@ -250,6 +300,79 @@ pub fn parse_cam(path: &Path, text: &str) -> Result<CamFile> {
     })
 }
 
+/// A camera file's `K` must be at its image's resolution: a principal
+/// point outside the `h × w` picture means a `K` for another size (or
+/// another image). Checked by every loader that pairs cameras with images
+/// of the MVSNet test layout, and by `lamvs infer`'s plan before any work.
+pub fn check_image_size(
+    cam_path: &Path,
+    k: &Matrix3<f64>,
+    image_path: &Path,
+    h: usize,
+    w: usize,
+) -> Result<()> {
+    let (cx, cy) = (k[(0, 2)], k[(1, 2)]);
+    if (0.0..=w as f64).contains(&cx) && (0.0..=h as f64).contains(&cy) {
+        return Ok(());
+    }
+    Err(MvsError::parse(
+        cam_path,
+        "lines 8-9",
+        format!(
+            "the principal point (cx, cy) = ({cx}, {cy}) lies outside the {h} x {w} image {}; \
+             expected K at that image's resolution",
+            crate::io::path_text(image_path)
+        ),
+    ))
+}
+
+/// How far `RᵀR` may be from `I` (largest entry) and `det R` from 1: files
+/// print 6 to 17 significant digits, so a real rotation is within ~1e-6.
+pub const ROTATION_TOLERANCE: f64 = 1e-3;
+
+/// `[R t; 0 0 0 1]` must be a rigid motion: the bottom row exactly
+/// `0 0 0 1` and `R` a proper rotation within [`ROTATION_TOLERANCE`]
+/// (a scaled, sheared or mirrored `R` would place every point wrongly).
+fn check_extrinsic(path: &Path, e: &Matrix4<f64>) -> Result<()> {
+    let rows = |m: &[f64], n: usize| -> String {
+        let r: Vec<String> = m
+            .chunks(n)
+            .map(|row| {
+                let v: Vec<String> = row.iter().map(|x| format!("{x}")).collect();
+                v.join(" ")
+            })
+            .collect();
+        r.join("; ")
+    };
+    let bottom = [e[(3, 0)], e[(3, 1)], e[(3, 2)], e[(3, 3)]];
+    if bottom != [0.0, 0.0, 0.0, 1.0] {
+        return Err(MvsError::parse(
+            path,
+            "line 5",
+            format!(
+                "extrinsic bottom row is `{}`; expected `0 0 0 1` ([R t; 0 0 0 1])",
+                rows(&bottom, 4)
+            ),
+        ));
+    }
+    let r = e.fixed_view::<3, 3>(0, 0).into_owned();
+    let off = (r.transpose() * r - Matrix3::identity()).abs().max();
+    let det = r.determinant();
+    if off > ROTATION_TOLERANCE || (det - 1.0).abs() > ROTATION_TOLERANCE {
+        let flat: Vec<f64> = (0..9).map(|i| r[(i / 3, i % 3)]).collect();
+        return Err(MvsError::parse(
+            path,
+            "lines 2-4",
+            format!(
+                "extrinsic R is not a rotation (R = [{}]: |RᵀR − I| up to {off:.3e}, det R = \
+                 {det:.6}); expected an orthonormal R with det +1 within {ROTATION_TOLERANCE}",
+                rows(&flat, 3)
+            ),
+        ));
+    }
+    Ok(())
+}
+
 /// `K = [fx s cx; 0 fy cy; 0 0 1]` must be a camera: `fx, fy > 0`, the last
 /// row `0 0 1` up to scale (`k22 > 0`), and invertible with a finite
 /// inverse (an all-zero or singular `K` would make every ray NaN).
@@ -259,8 +382,11 @@ fn check_intrinsic(path: &Path, k: &Matrix3<f64>) -> Result<()> {
             path,
             "lines 8-10",
             format!(
-                "intrinsic K is not a pinhole camera: {why} (K = {:?})",
-                k.as_slice()
+                "intrinsic K is not a pinhole camera: {why} (K = [{}])",
+                (0..3)
+                    .map(|r| format!("{} {} {}", k[(r, 0)], k[(r, 1)], k[(r, 2)]))
+                    .collect::<Vec<_>>()
+                    .join("; ")
             ),
         ))
     };

@@ -50,6 +50,12 @@ pub fn decode_with_budget(path: &Path, bytes: &[u8], budget: u64) -> Result<imag
             .with_guessed_format()
             .map_err(|e| MvsError::io(path, "reading the image header", e))
     };
+    if bytes.starts_with(&[0xFF, 0xD8]) {
+        jpeg_complete(bytes).map_err(|message| MvsError::Image {
+            path: path.to_path_buf(),
+            message,
+        })?;
+    }
     let (w, h) = reader()?.into_dimensions().map_err(image_err)?;
     let pixels = u64::from(w) * u64::from(h);
     if pixels > budget {
@@ -100,6 +106,90 @@ pub struct GrayImage {
     pub width: usize,
     /// Row-major, `height · width` values.
     pub data: Vec<u8>,
+}
+
+/// Refuses an image file that is cut short where that can be told without
+/// decoding it: a JPEG whose marker stream ends before its end-of-image
+/// marker ([`jpeg_complete`]). For checks before any work starts.
+pub fn check_complete(path: &Path) -> Result<()> {
+    let bytes = read_bytes(path)?;
+    if bytes.starts_with(&[0xFF, 0xD8]) {
+        jpeg_complete(&bytes).map_err(|message| MvsError::Image {
+            path: path.to_path_buf(),
+            message,
+        })?;
+    }
+    Ok(())
+}
+
+/// Whether a JPEG's marker stream reaches its end-of-image marker: the
+/// decoder fills a truncated file's missing rows with grey and returns Ok,
+/// so a cut-off photograph would otherwise reach the network silently.
+/// Walks the segments by their lengths (so an EXIF thumbnail inside APP1 is
+/// skipped) and each scan's entropy-coded data up to the next marker (`FF`
+/// followed by anything but a stuffed `00` or a restart `D0`–`D7`); bytes
+/// after EOI are ignored. The error says where the stream ends.
+pub fn jpeg_complete(bytes: &[u8]) -> std::result::Result<(), String> {
+    let truncated = |at: usize, inside: &str| {
+        Err(format!(
+            "truncated JPEG: the file ends at byte {} inside {inside}, before the \
+             end-of-image marker (FF D9)",
+            at
+        ))
+    };
+    let mut i = 2; // after SOI
+    loop {
+        // Fill bytes (FF FF ...) may precede a marker.
+        while i < bytes.len() && bytes[i] == 0xFF && bytes.get(i + 1) == Some(&0xFF) {
+            i += 1;
+        }
+        let (Some(&0xFF), Some(&marker)) = (bytes.get(i), bytes.get(i + 1)) else {
+            return match bytes.get(i) {
+                None => truncated(bytes.len(), "the marker stream"),
+                Some(b) => Err(format!(
+                    "corrupt JPEG: expected a marker (FF xx) at byte {i}, got {b:02X}"
+                )),
+            };
+        };
+        i += 2;
+        match marker {
+            0xD9 => return Ok(()),
+            // Standalone markers: no length.
+            0x01 | 0xD0..=0xD7 => continue,
+            _ => {}
+        }
+        let (Some(&hi), Some(&lo)) = (bytes.get(i), bytes.get(i + 1)) else {
+            return truncated(
+                bytes.len(),
+                &format!("the header of segment FF {marker:02X}"),
+            );
+        };
+        let length = usize::from(hi) << 8 | usize::from(lo);
+        if length < 2 {
+            return Err(format!(
+                "corrupt JPEG: segment FF {marker:02X} at byte {} has length {length}",
+                i - 2
+            ));
+        }
+        if i + length > bytes.len() {
+            return truncated(bytes.len(), &format!("segment FF {marker:02X}"));
+        }
+        i += length;
+        if marker == 0xDA {
+            // Entropy-coded data of the scan, up to the next real marker.
+            loop {
+                match (bytes.get(i), bytes.get(i + 1)) {
+                    (Some(&0xFF), Some(&next))
+                        if next != 0x00 && !(0xD0..=0xD7).contains(&next) =>
+                    {
+                        break
+                    }
+                    (Some(_), Some(_)) => i += 1,
+                    _ => return truncated(bytes.len(), "the compressed image data"),
+                }
+            }
+        }
+    }
 }
 
 /// Reads an image as 8-bit grey (e.g. DTU `depth_visual` masks).
@@ -213,4 +303,48 @@ pub fn write_gray(path: &Path, image: &GrayImage) -> Result<()> {
         ExtendedColorType::L8,
     )?;
     write_atomic(path, &bytes)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A 48 × 40 JPEG of a gradient, with an EXIF-like APP1 segment that
+    /// holds a stray EOI (a thumbnail's) before the image.
+    fn jpeg() -> Vec<u8> {
+        let (w, h) = (40u32, 48u32);
+        let rgb: Vec<u8> = (0..w * h * 3).map(|i| (i % 251) as u8).collect();
+        let mut out = Vec::new();
+        image::codecs::jpeg::JpegEncoder::new_with_quality(&mut out, 90)
+            .write_image(&rgb, w, h, ExtendedColorType::Rgb8)
+            .unwrap();
+        let app1 = [0xFF, 0xE1, 0x00, 0x08, 0xFF, 0xD8, 0xFF, 0xD9, 0x00, 0x00];
+        [&out[..2], &app1[..], &out[2..]].concat()
+    }
+
+    #[test]
+    fn a_complete_jpeg_passes_and_every_truncation_is_refused() {
+        let full = jpeg();
+        assert_eq!(jpeg_complete(&full), Ok(()));
+        let mut trailing = full.clone();
+        trailing.extend_from_slice(b"appended after EOI");
+        assert_eq!(jpeg_complete(&trailing), Ok(()));
+        for cut in 2..full.len() - 1 {
+            let e = jpeg_complete(&full[..cut]).unwrap_err();
+            assert!(
+                e.starts_with("truncated JPEG") || e.starts_with("corrupt JPEG"),
+                "{cut}: {e}"
+            );
+        }
+        let cut = &full[..full.len() * 2 / 3];
+        let e = decode_with_budget(Path::new("images/00000001.jpg"), cut, 1 << 20)
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.starts_with("images/00000001.jpg") && e.contains("truncated JPEG"),
+            "{e}"
+        );
+        let image = decode_with_budget(Path::new("x.jpg"), &full, 1 << 20).unwrap();
+        assert_eq!((image.width(), image.height()), (40, 48));
+    }
 }

@@ -45,7 +45,8 @@ impl PairFile {
 
 /// Reads a pair file. The count line, every id and every `M` must be
 /// non-negative integers, each source line must hold exactly `1 + 2M` tokens
-/// and scores must be finite numbers. Lines after the `V` blocks must be blank.
+/// and scores must be finite numbers; a source list names distinct views other
+/// than its reference. Lines after the `V` blocks must be blank.
 pub fn read_pair(path: &Path) -> Result<PairFile> {
     parse_pair(path, &read_text(path)?)
 }
@@ -145,6 +146,23 @@ pub fn parse_pair(path: &Path, text: &str) -> Result<PairFile> {
                 )
             })?;
             sources.push((id, score));
+        }
+        // A view is not its own source, and a source listed twice would be
+        // tested twice (fusion) or fed twice (the network).
+        let mut seen = std::collections::HashSet::with_capacity(m);
+        for (k, &(id, _)) in sources.iter().enumerate() {
+            let why = if id == ref_id {
+                format!("source {} is the reference view {ref_id} itself", k + 1)
+            } else if !seen.insert(id) {
+                format!("source {} repeats view {id}", k + 1)
+            } else {
+                continue;
+            };
+            return Err(MvsError::parse(
+                path,
+                format!("line {}", src_line + 1),
+                format!("{why}; expected distinct views other than the reference"),
+            ));
         }
         entries.push(PairEntry { ref_id, sources });
     }
