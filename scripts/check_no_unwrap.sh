@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# The input rule (README, contributing): in the reader modules no `unwrap()` /
+# The input rule (docs/reliability.md, "the input rule"): in the reader modules no `unwrap()` /
 # `expect(` outside `#[cfg(test)]`, except on a value the code built itself,
 # marked `// invariant: why` on that line or the line before. Exit 1 lists offenders.
 set -euo pipefail

@@ -20,7 +20,7 @@
 #   PICTURES=1               also OUT/temple_panel.png (reference | depth | confidence | kept
 #                            pixels of view 8) and OUT/temple_render.png (the fused cloud from
 #                            that camera): `lamvs demo --model MODEL`'s pictures (temple input
-#                            288x384, the demo's own setting), so they match the README's demo
+#                            288x384, the demo's own setting), so they match the demo of docs/inference.md
 set -euo pipefail
 model=${1:?model safetensors}
 out=${2:?output folder}

@@ -5,8 +5,9 @@
 //!   output per `exp`, nothing for `neg`);
 //! - after `backward`, everything but the leaves' gradients is released.
 //!
-//! Its own test binary, because the allocator is global. The tests take a
-//! lock so that they do not measure each other, and turn the tensor buffer
+//! The allocator is global: it counts every test of the `it` binary, so each
+//! test here runs alone in a child process of the binary
+//! (`lamvs_tests::alone`); they also take a lock, and turn the tensor buffer
 //! pool off (`tensor::pool::set_enabled(false)`): it keeps released buffers
 //! for reuse, which the allocator would count as live; these promises are
 //! about what the tape itself holds.
@@ -90,6 +91,9 @@ fn warm_up(x: &Var<f32>) {
 
 #[test]
 fn no_grad_chain_keeps_two_buffers_alive() {
+    if !lamvs_tests::alone("memory::no_grad_chain_keeps_two_buffers_alive") {
+        return;
+    }
     let _serial = SERIAL.lock().unwrap();
     tensor::pool::set_enabled(false);
     let x = Var::leaf(Tensor::from_fn(&[N], |i| 0.25 + (i % 97) as f32 / 97.0));
@@ -132,6 +136,9 @@ fn no_grad_chain_keeps_two_buffers_alive() {
 
 #[test]
 fn into_reshape_moves_an_unshared_buffer() {
+    if !lamvs_tests::alone("memory::into_reshape_moves_an_unshared_buffer") {
+        return;
+    }
     let _serial = SERIAL.lock().unwrap();
     tensor::pool::set_enabled(false);
     let x = Var::constant(Tensor::<f32>::zeros(&[N]));
@@ -152,6 +159,9 @@ fn into_reshape_moves_an_unshared_buffer() {
 
 #[test]
 fn recording_saves_exactly_what_backward_needs_and_releases_it() {
+    if !lamvs_tests::alone("memory::recording_saves_exactly_what_backward_needs_and_releases_it") {
+        return;
+    }
     let _serial = SERIAL.lock().unwrap();
     tensor::pool::set_enabled(false);
     const PAIRS: usize = 25;

@@ -203,8 +203,8 @@ pub const MEMORY_LIMIT_ENV: &str = "LAMVS_MEMORY_LIMIT_MIB";
 /// `N C_s h_s w_s` (features) `+ V_s (N_t − 1)` (the view-preserved volume)
 /// `+ k V_s` (the 3-D U-Net's activations and the probability volume),
 ///
-/// plus the `N × 3 × H × W` images, with `k` fitted to the peak RSS the
-/// README's performance table measured (5 views, D = 48/32/8): `k = 24` in
+/// plus the `N × 3 × H × W` images, with `k` fitted to peak RSS measured
+/// by `lamvs bench` when the factor was set (5 views, D = 48/32/8): `k = 24` in
 /// eval mode (512×640: 771 MiB estimated, 700 MiB measured; 864×1152:
 /// 2343 MiB against 1955 MiB) and `k = 200` in train mode, where every
 /// activation and its gradient stay alive for backward (128×160: 309 MiB

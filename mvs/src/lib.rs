@@ -14,7 +14,7 @@
 //! structs and runners (`mvs::cli`, clap), progress bars (indicatif) and the
 //! `lamvs` binary; `golden` — the golden-case harness (`mvs::golden`) that
 //! `lamvs forward` and the golden tests use. An embedder that only calls the
-//! library builds with `default-features = false` (README, "Embedding").
+//! library builds with `default-features = false` (docs/embedding.md).
 
 #![forbid(unsafe_code)]
 

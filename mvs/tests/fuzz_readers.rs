@@ -6,8 +6,8 @@
 //! beyond [`HARD_LIMIT`] is refused, which aborts the test loudly).
 //!
 //! `LAMVS_FUZZ_CASES=N` sets the number of mutations per reader (default 150,
-//! about a second in total); the long run of the README used 100000 inputs
-//! in total under `prlimit --as=2147483648`.
+//! about a second in total); the long run in docs/reliability.md used 100,841
+//! inputs in total under `prlimit --as=2147483648`.
 
 mod common;
 use common::XorShift;

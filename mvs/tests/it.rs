@@ -1,7 +1,8 @@
 //! The mvs crate's integration tests, gathered into one binary (one link
-//! instead of one per file). `fuzz_readers.rs` and `pool_reuse.rs` stay
-//! alone: a counting allocator and the tensor pool's counters are
-//! process-wide. Run one file's tests with
+//! instead of one per file). `fuzz_readers.rs` stays alone: its counting
+//! allocator is process-wide (and sized for it); `pool_reuse.rs` reads the
+//! pool's process-wide counters, so its test runs alone in a child process.
+//! Run one file's tests with
 //! `cargo test --release -p mvs --test it reconstruct::`.
 
 mod common;
@@ -29,6 +30,7 @@ mod model_golden;
 mod model_gradcheck;
 mod model_units;
 mod one_run;
+mod pool_reuse;
 mod reconstruct;
 mod reliability;
 mod synth_corpus;

@@ -1,16 +1,19 @@
 //! Inference without waste: in eval mode the second forward pass of one size
 //! takes its large buffers from the tensor pool (few fresh allocations, so
 //! few page faults per layer) and gives the same bits as the first, whose
-//! buffers it recycles. One test in its own binary: the pool's counters are
-//! process-wide.
+//! buffers it recycles. The pool's counters are process-wide: the test runs
+//! alone in a child process of the `it` binary (`lamvs_tests::alone`).
 
-mod model_support;
-
-use model_support::Case;
+use crate::model_support::Case;
 use mvs::model::{LamvsConfig, LamvsNet, Mode};
 
 #[test]
 fn second_eval_forward_allocates_no_large_buffer_and_repeats_the_first_bitwise() {
+    if !lamvs_tests::alone(
+        "pool_reuse::second_eval_forward_allocates_no_large_buffer_and_repeats_the_first_bitwise",
+    ) {
+        return;
+    }
     let case = Case::open("s0_64x96_v5");
     let mut net =
         LamvsNet::<f32>::from_safetensors(case.path("weights.safetensors"), LamvsConfig::default())

@@ -172,7 +172,7 @@ pub struct TrainArgs {
     pub stop_after: Option<u64>,
     /// Initial weights: a safetensors file with the official names (e.g. the DTU
     /// model for the BlendedMVS fine-tune; conv0 of another view count is tiled,
-    /// see README) [default: PyTorch default init from --seed].
+    /// see docs/training.md) [default: PyTorch default init from --seed].
     #[arg(long, conflicts_with = "resume")]
     pub init: Option<PathBuf>,
     /// Continue a run from one of its checkpoints (e.g. RUN_DIR/checkpoints/last.ckpt);

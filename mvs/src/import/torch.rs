@@ -147,6 +147,11 @@ pub fn read_checkpoint(path: &Path) -> Result<TorchCheckpoint> {
         )
     })?;
     let file_len = zip_len(&zip);
+    // The elements all views gather, together: honest files view each
+    // stored element about once (tied weights: a few times), while views
+    // with stride 0 or shared storages could otherwise make a 44 KB file
+    // gather 1.5 GB. 4 elements per byte of the archive, plus 2^20.
+    let mut element_budget = file_len.saturating_mul(VIEW_ELEMENTS_PER_BYTE) + (1 << 20);
     let mut tensors: Vec<(String, Array)> = Vec::with_capacity(items.len());
     let mut prefix_stripped = 0;
     for (k, v) in items {
@@ -188,7 +193,15 @@ pub fn read_checkpoint(path: &Path) -> Result<TorchCheckpoint> {
                 format!("two state_dict entries map to `{stripped}` once `module.` is stripped"),
             ));
         }
-        let array = tensor_data(path, &zip, prefix, stripped, t, file_len)?;
+        let array = tensor_data(
+            path,
+            &zip,
+            prefix,
+            stripped,
+            t,
+            file_len,
+            &mut element_budget,
+        )?;
         tensors.push((stripped.to_string(), array));
     }
     Ok(TorchCheckpoint {
@@ -199,6 +212,10 @@ pub fn read_checkpoint(path: &Path) -> Result<TorchCheckpoint> {
         top_level_keys,
     })
 }
+
+/// The budget of view elements per byte of the archive (see [`read_checkpoint`]'s
+/// loop): every stored element takes at least one byte.
+const VIEW_ELEMENTS_PER_BYTE: u64 = 4;
 
 fn zip_len(zip: &ZipArchive) -> u64 {
     zip.entries()
@@ -216,6 +233,7 @@ fn tensor_data(
     name: &str,
     t: &TensorRef,
     file_len: u64,
+    element_budget: &mut u64,
 ) -> Result<Array> {
     let bad = |msg: String| MvsError::parse(path, format!("tensor `{name}`"), msg);
     let key = &t.storage.key;
@@ -243,6 +261,15 @@ fn tensor_data(
             t.shape
         )));
     }
+    if count > *element_budget {
+        return Err(bad(format!(
+            "shape {:?} brings the elements the state_dict's views gather to more than \
+             {VIEW_ELEMENTS_PER_BYTE} per byte of the {file_len}-byte archive (views with \
+             stride 0 or one storage shared by many tensors)",
+            t.shape
+        )));
+    }
+    *element_budget -= count;
     if count > 0 {
         let mut last = t.offset;
         for (&d, &s) in t.shape.iter().zip(&t.stride) {
@@ -338,4 +365,92 @@ pub fn load_into<T: tensor::Element>(
     params
         .load_arrays(&ckpt.tensors)
         .map_err(|e| MvsError::from(e.at_path(path)))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::import::pickle::StorageRef;
+    use crate::import::zip::crc32;
+
+    /// A stored zip holding `archive/data/0` = `data`.
+    fn zip_with(data: &[u8]) -> Vec<u8> {
+        let name = b"archive/data/0";
+        let crc = crc32(data);
+        let u16le = |v: usize| (v as u16).to_le_bytes();
+        let u32le = |v: u32| v.to_le_bytes();
+        let mut z = Vec::new();
+        z.extend(u32le(0x0403_4b50));
+        z.extend([20, 0, 0, 0, 0, 0, 0, 0, 0, 0]); // version, flags, method, time, date
+        z.extend(u32le(crc));
+        z.extend(u32le(data.len() as u32));
+        z.extend(u32le(data.len() as u32));
+        z.extend(u16le(name.len()));
+        z.extend(u16le(0));
+        z.extend(name);
+        z.extend(data);
+        let cd = z.len();
+        z.extend(u32le(0x0201_4b50));
+        z.extend([20, 0, 20, 0, 0, 0, 0, 0, 0, 0, 0, 0]); // made, needed, flags, method, time, date
+        z.extend(u32le(crc));
+        z.extend(u32le(data.len() as u32));
+        z.extend(u32le(data.len() as u32));
+        z.extend(u16le(name.len()));
+        z.extend([0; 12]); // extra, comment, disk, internal, external attributes
+        z.extend(u32le(0)); // local header offset
+        z.extend(name);
+        let cd_len = z.len() - cd;
+        z.extend(u32le(0x0605_4b50));
+        z.extend([0, 0, 0, 0]);
+        z.extend(u16le(1));
+        z.extend(u16le(1));
+        z.extend(u32le(cd_len as u32));
+        z.extend(u32le(cd as u32));
+        z.extend(u16le(0));
+        z
+    }
+
+    #[test]
+    fn views_of_one_element_repeated_by_many_tensors_are_refused_by_the_element_budget() {
+        let zip =
+            ZipArchive::from_bytes(Path::new("x.ckpt"), zip_with(&1.5f32.to_le_bytes())).unwrap();
+        let file_len = zip_len(&zip);
+        // One stored element, broadcast (stride 0) to as many elements as the
+        // file has bytes: each view alone passes the per-tensor bound.
+        let view = TensorRef {
+            storage: StorageRef {
+                dtype: StorageDtype::F32,
+                key: "0".into(),
+                numel: 1,
+            },
+            offset: 0,
+            shape: vec![file_len],
+            stride: vec![0],
+        };
+        let start = file_len * VIEW_ELEMENTS_PER_BYTE + (1 << 20);
+        let mut budget = start;
+        let mut gathered = 0u64;
+        let error = loop {
+            match tensor_data(
+                Path::new("x.ckpt"),
+                &zip,
+                "archive/",
+                "w",
+                &view,
+                file_len,
+                &mut budget,
+            ) {
+                Ok(array) => {
+                    assert_eq!(array.len() as u64, file_len);
+                    gathered += file_len;
+                }
+                Err(e) => break e.to_string(),
+            }
+        };
+        assert!(
+            gathered <= start && start - gathered < file_len,
+            "{gathered} of {start}"
+        );
+        assert!(error.contains("more than 4 per byte"), "{error}");
+    }
 }

@@ -612,7 +612,7 @@ fn too_few(dir: &Path, what: String, n_views: usize) -> MvsError {
         format!(
             "{what}; inference needs at least N' = {n_views} views (--views) that COLMAP \
              registers: take more photographs with more overlap, 20-60 all around the object \
-             (README, \"Your own photos\")"
+             (docs/data.md, \"Your own photos\")"
         ),
     )
 }

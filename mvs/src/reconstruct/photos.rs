@@ -169,7 +169,7 @@ pub fn scan_photos(dir: &Path) -> Result<PhotoScan> {
                 message: format!(
                     "{w} x {h} = {pixels} pixels is larger than lamvs reads (at most {max_pixels} \
                      pixels and {} a side; {} raises the pixel budget); resize the photographs, e.g. \
-                     `mogrify -resize '4000x4000>' *.jpg` (README, \"Your own photos\")",
+                     `mogrify -resize '4000x4000>' *.jpg` (docs/data.md, \"Your own photos\")",
                     crate::check::MAX_SIDE,
                     crate::io::image::MAX_PIXELS_ENV
                 ),

@@ -76,7 +76,7 @@ pub(super) fn applies(g: &Geometry) -> bool {
 }
 
 /// The measured rule of [`ConvImpl::Auto`]: which variant (if any) beats the
-/// direct AVX-512 kernel on this shape (`examples/winograd_bench.rs`, README).
+/// direct AVX-512 kernel on this shape (`examples/winograd_bench.rs`, docs/PERFORMANCE.md).
 ///
 /// F(2,3) on every shape with at least 16 input and 8 output channels (one
 /// full register block of output channels, and enough input channels that the
