@@ -9,7 +9,7 @@ use crate::error::Result;
 use crate::op::{Backward, Grads, Input, Saved, State};
 use crate::var::{OpCtx, Var};
 use std::rc::Rc;
-use tensor::ops::elementwise::{self as kernel, BinaryOp, ScalarOp, UnaryOp};
+use tensor::ops::elementwise::{self as kernel, BinaryOp, ScalarOp, UnaryOp, UnarySaved};
 use tensor::{Element, Tensor};
 
 /// `g` summed down to `shape` (a no-op when it already has that shape).
@@ -210,51 +210,26 @@ impl<T: Element> Var<T> {
     fn unary(&self, name: &'static str, op: UnaryOp) -> Result<Var<T>> {
         let ctx = OpCtx::new(name, &[self])?;
         let out = Rc::new(kernel::unary(op, self.value()));
-        let (input, output) = (self.shared_value().clone(), out.clone());
-        Ok(ctx.finish(out, || match op {
-            UnaryOp::Neg => Unary::Neg,
-            UnaryOp::Exp => Unary::Exp { out: output },
-            UnaryOp::Log => Unary::Log { input },
-            UnaryOp::Sqrt => Unary::Sqrt { out: output },
-            UnaryOp::Relu => Unary::Relu { out: output },
-            UnaryOp::Abs => Unary::Abs { input },
-        }))
+        let saved = match op.saves() {
+            UnarySaved::Nothing => None,
+            UnarySaved::Input => Some(self.shared_value().clone()),
+            UnarySaved::Output => Some(out.clone()),
+        };
+        Ok(ctx.finish(out, || Unary { op, saved }))
     }
 }
 
-/// A unary map, saving the one tensor its derivative needs (none for `neg`).
-pub(crate) enum Unary<T: Element> {
-    /// `d_x = -d_out`.
-    Neg,
-    /// `d_x = d_out · out` (`out = e^x`).
-    Exp { out: Saved<T> },
-    /// `d_x = d_out / x`.
-    Log { input: Saved<T> },
-    /// `d_x = d_out / (2 · out)` (`out = √x`).
-    Sqrt { out: Saved<T> },
-    /// `d_x = d_out` where `out > 0`, else 0 (`out = relu(x)` is positive
-    /// exactly where `x` is, so the output serves as the mask).
-    Relu { out: Saved<T> },
-    /// `d_x = d_out · sign(x)` (0 at 0, as PyTorch).
-    Abs { input: Saved<T> },
+/// A unary map, saving the one tensor its derivative needs
+/// ([`UnaryOp::saves`]: none for `neg`); the backward is
+/// [`kernel::unary_backward`].
+pub(crate) struct Unary<T: Element> {
+    op: UnaryOp,
+    saved: Option<Saved<T>>,
 }
 
 impl<T: Element> Backward<T> for Unary<T> {
     fn vjp(self, _: &[Input], d_out: Tensor<T>) -> tensor::Result<Grads<T>> {
-        let d_x = match self {
-            Unary::Neg => kernel::unary(UnaryOp::Neg, &d_out),
-            Unary::Exp { out } => kernel::mul(&d_out, &out)?,
-            Unary::Log { input } => kernel::div(&d_out, &input)?,
-            Unary::Sqrt { out } => {
-                let twice_out = kernel::scalar(ScalarOp::Mul, &out, T::of(2.0));
-                kernel::div(&d_out, &twice_out)?
-            }
-            Unary::Relu { out } => kernel::where_(&out, &d_out, &Tensor::scalar(T::zero()))?,
-            Unary::Abs { input } => {
-                let out = kernel::unary(UnaryOp::Abs, &input);
-                kernel::unary_backward(UnaryOp::Abs, &input, &out, &d_out)?
-            }
-        };
+        let d_x = kernel::unary_backward(self.op, self.saved.as_deref().unwrap_or(&d_out), &d_out)?;
         Ok(vec![Some(d_x)])
     }
 

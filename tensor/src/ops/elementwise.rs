@@ -101,18 +101,6 @@ fn check_grad_shape(op: &'static str, d_out: &[usize], out: &[usize]) -> Result<
     Ok(())
 }
 
-/// Errors unless `a` and `b` have equal shapes.
-fn check_same_shape(op: &'static str, a: &[usize], b: &[usize]) -> Result<()> {
-    if a != b {
-        return Err(TensorError::ShapeMismatch {
-            op,
-            lhs: a.to_vec(),
-            rhs: b.to_vec(),
-            expected: "equal shapes".into(),
-        });
-    }
-    Ok(())
-}
 
 /// The four broadcasting arithmetic operators.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -325,30 +313,54 @@ pub fn unary<T: Element>(op: UnaryOp, x: &Tensor<T>) -> Tensor<T> {
     Tensor::from_vec(x.shape(), out).expect("same length as the input")
 }
 
-/// Backward of [`unary`], from the input `x` and the output `out = op(x)`:
-/// `neg: −g`, `exp: g·out`, `log: g/x`, `sqrt: g/(2·out)`, `relu: g·[x > 0]`,
-/// `abs: g·sign(x)` (0 at 0, as PyTorch). Returns `d_x`.
+/// The one tensor [`unary_backward`] needs besides the gradient.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum UnarySaved {
+    /// Nothing (`neg`).
+    Nothing,
+    /// The input `x` (`log`, `abs`).
+    Input,
+    /// The output `op(x)` (`exp`, `sqrt`, `relu`: cheaper to keep than to
+    /// recompute, and for `relu` positive exactly where `x` is).
+    Output,
+}
+
+impl UnaryOp {
+    /// What the backward of this op reads ([`unary_backward`]'s `saved`).
+    pub fn saves(self) -> UnarySaved {
+        match self {
+            UnaryOp::Neg => UnarySaved::Nothing,
+            UnaryOp::Log | UnaryOp::Abs => UnarySaved::Input,
+            UnaryOp::Exp | UnaryOp::Sqrt | UnaryOp::Relu => UnarySaved::Output,
+        }
+    }
+}
+
+/// Backward of [`unary`], from the tensor [`UnaryOp::saves`] names (`x` or
+/// `out = op(x)`; ignored for `neg`): `neg: −g`, `exp: g·out`, `log: g/x`,
+/// `sqrt: g/(2·out)`, `relu: g·[out > 0]` (0 where the output is NaN, as
+/// PyTorch's `threshold_backward`), `abs: g·sign(x)` (0 at 0, as PyTorch).
+/// Returns `d_x`. The autograd tape calls this for every unary op.
 pub fn unary_backward<T: Element>(
     op: UnaryOp,
-    x: &Tensor<T>,
-    out: &Tensor<T>,
+    saved: &Tensor<T>,
     d_out: &Tensor<T>,
 ) -> Result<Tensor<T>> {
-    check_same_shape("unary_backward", x.shape(), out.shape())?;
-    check_grad_shape("unary_backward", d_out.shape(), out.shape())?;
+    check_grad_shape("unary_backward", d_out.shape(), saved.shape())?;
     let zero = T::zero();
-    let two = T::of(2.0);
     Ok(match op {
         UnaryOp::Neg => unary(UnaryOp::Neg, d_out),
-        UnaryOp::Exp => broadcast_map([d_out, out], out.shape(), |[g, y]| g * y),
-        UnaryOp::Log => broadcast_map([d_out, x], out.shape(), |[g, v]| g / v),
-        UnaryOp::Sqrt => broadcast_map([d_out, out], out.shape(), |[g, y]| g / (two * y)),
-        UnaryOp::Relu => broadcast_map(
-            [d_out, x],
-            out.shape(),
-            |[g, v]| if v > zero { g } else { zero },
-        ),
-        UnaryOp::Abs => broadcast_map([d_out, x], out.shape(), |[g, v]| {
+        UnaryOp::Exp => mul(d_out, saved)?,
+        UnaryOp::Log => div(d_out, saved)?,
+        UnaryOp::Sqrt => div(d_out, &scalar(ScalarOp::Mul, saved, T::of(2.0)))?,
+        UnaryOp::Relu => broadcast_map([d_out, saved], saved.shape(), |[g, y]| {
+            if y > zero {
+                g
+            } else {
+                zero
+            }
+        }),
+        UnaryOp::Abs => broadcast_map([d_out, saved], saved.shape(), |[g, v]| {
             if v > zero {
                 g
             } else if v < zero {
@@ -702,11 +714,15 @@ mod tests {
                 &signed
             };
             let out = unary(op, x);
+            let saved = match op.saves() {
+                UnarySaved::Output => &out,
+                UnarySaved::Input | UnarySaved::Nothing => x,
+            };
             check_gradient(
                 "unary",
                 x,
                 |x| unary(op, x),
-                |d| unary_backward(op, x, &out, d).unwrap(),
+                |d| unary_backward(op, saved, d).unwrap(),
             );
         }
     }
@@ -812,7 +828,7 @@ mod tests {
         assert!(broadcast_to(&a, &[2, 1]).is_err());
         assert!(sum_to_shape(&a, &[4]).is_err());
         assert!(sum_to_shape(&a, &[1, 2, 3]).is_err());
-        assert!(unary_backward(UnaryOp::Exp, &a, &a, &d_wrong).is_err());
+        assert!(unary_backward(UnaryOp::Exp, &a, &d_wrong).is_err());
         assert!(where_(&b, &a, &a).is_err());
         let message = binary(BinaryOp::Add, &a, &b).unwrap_err().to_string();
         assert!(message.contains("add") && message.contains("[2, 3]") && message.contains("[4]"));
