@@ -101,7 +101,6 @@ fn check_grad_shape(op: &'static str, d_out: &[usize], out: &[usize]) -> Result<
     Ok(())
 }
 
-
 /// The four broadcasting arithmetic operators.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum BinaryOp {
