@@ -167,7 +167,7 @@ row() { # label, folder, cloud tag, paper acc, comp, overall
   echo "| $1 | $(f3 "$(depth_mean "$dir" intervals.abs_error)") | $(f1p "$(depth_mean "$dir" intervals.thres2)") | $(f1p "$(depth_mean "$dir" intervals.thres8)") | $(points "$dir" "$tag") | $(f3 "$(cloud_mean "$dir" "$tag" accuracy.mean)") | $(f3 "$(cloud_mean "$dir" "$tag" completeness.mean)") | $(f3 "$(cloud_mean "$dir" "$tag" overall)") | $(points "$dir" "${tag}0") | $(f3 "$(cloud_mean "$dir" "${tag}0" overall)") | $4 / $5 / $6 |"
 }
 val_last() { # model: the last validation row's loss and stage-3 abs error in intervals
-  tail -1 "$out/train/$1/val.csv" | awk -F, '{ printf "step %s: loss %.3f, abs %.2f iv", $2, $5, $14 }'
+  tail -1 "$out/train/$1/val.jsonl" | jq -r '"step \(.step): loss \(.loss * 1000 | round / 1000), abs \(.abs_iv3 * 100 | round / 100) iv"'
 }
 sum_cpu() { awk -F'\t' '{ u += $1; s += $2 } END { printf "%.2f", (u + s) / 3600 }' "$cpu"; }
 {

@@ -1,4 +1,6 @@
-//! `layers`: convolutions, batch norm, sampling, parameters, Adam, checkpoints.
+//! `layers`: modules (convolutions, batch norm and their blocks), named
+//! parameters and their initialisation, Adam, learning-rate schedules, and
+//! the weight formats (native checkpoints, safetensors, npy).
 
 #![forbid(unsafe_code)]
 

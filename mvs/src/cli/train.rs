@@ -186,13 +186,13 @@ pub struct TrainArgs {
     /// step are copied. For pilots that compare data from one checkpoint.
     #[arg(long, conflicts_with_all = ["resume", "init"])]
     pub fork: Option<PathBuf>,
-    /// Run folder: log.txt, settings.json, train/val .jsonl + .csv, curves.png, checkpoints/.
+    /// Run folder: log.txt, settings.json, train.jsonl, val.jsonl, curves.png, checkpoints/.
     /// A folder that already holds a run is refused unless --resume, --fork or --force
     /// is given.
     #[arg(long)]
     pub out: PathBuf,
     /// --out holds an earlier run: remove that run's files first (checkpoints/,
-    /// log.txt, settings.json, train/val .jsonl + .csv, curves.png; nothing else in
+    /// log.txt, settings.json, train/val .jsonl, curves.png; nothing else in
     /// the folder is touched). Done only after every setting and input has been
     /// checked, so a refused run deletes nothing.
     #[arg(long, conflicts_with = "resume")]

@@ -1,6 +1,5 @@
 //! The run folder's logs: one JSON object per line (`train.jsonl`,
-//! `val.jsonl`) and the same rows as CSV (`train.csv`, `val.csv`), plus the
-//! human-readable `log.txt`. Lines are appended and flushed as they happen;
+//! `val.jsonl`), plus the human-readable `log.txt`. Lines are appended and flushed as they happen;
 //! on resume each file is cut back to the rows up to the resumed step, so a
 //! resumed run's logs read like an uninterrupted one's.
 
@@ -11,13 +10,6 @@ use std::path::{Path, PathBuf};
 use serde_json::{Map, Value};
 
 use crate::error::{MvsError, Result};
-
-/// One JSONL + CSV pair with a fixed column list.
-pub struct Table {
-    jsonl: (PathBuf, File),
-    csv: (PathBuf, File),
-    columns: Vec<String>,
-}
 
 fn append(path: &Path) -> Result<File> {
     OpenOptions::new()
@@ -51,77 +43,51 @@ fn step_of(json_line: &str) -> Option<u64> {
         .as_u64()
 }
 
+/// One JSONL log with a fixed column list: every row carries every column.
+/// One format per run — JSON lines keep types and nulls, and a spreadsheet
+/// takes them through e.g. `jq -r '[.step, .loss] | @csv' train.jsonl`.
+pub struct Table {
+    path: PathBuf,
+    file: File,
+    columns: Vec<String>,
+}
+
 impl Table {
-    /// Opens `{dir}/{name}.jsonl` and `{dir}/{name}.csv`. With `resume_step`
-    /// rows after that step are dropped first; otherwise both files start empty.
+    /// Opens `{dir}/{name}.jsonl`. With `resume_step` rows after that step
+    /// are dropped first; otherwise the file starts empty.
     pub fn open(
         dir: &Path,
         name: &str,
         columns: &[&str],
         resume_step: Option<u64>,
     ) -> Result<Table> {
-        let jsonl = dir.join(format!("{name}.jsonl"));
-        let csv = dir.join(format!("{name}.csv"));
-        let header = columns.join(",");
+        let path = dir.join(format!("{name}.jsonl"));
         match resume_step {
-            Some(step) => {
-                cut(&jsonl, &|l| step_of(l).is_some_and(|s| s <= step))?;
-                let col = columns.iter().position(|c| *c == "step");
-                cut(&csv, &|l| {
-                    l == header
-                        || col.is_some_and(|c| {
-                            l.split(',')
-                                .nth(c)
-                                .and_then(|v| v.parse::<u64>().ok())
-                                .is_some_and(|s| s <= step)
-                        })
-                })?;
-            }
-            None => {
-                crate::io::write_atomic(&jsonl, b"")?;
-                crate::io::write_atomic(&csv, format!("{header}\n").as_bytes())?;
-            }
-        }
-        if !csv.exists()
-            || std::fs::metadata(&csv)
-                .map(|m| m.len() == 0)
-                .unwrap_or(true)
-        {
-            crate::io::write_atomic(&csv, format!("{header}\n").as_bytes())?;
+            Some(step) => cut(&path, &|l| step_of(l).is_some_and(|s| s <= step))?,
+            None => crate::io::write_atomic(&path, b"")?,
         }
         Ok(Table {
-            jsonl: (jsonl.clone(), append(&jsonl)?),
-            csv: (csv.clone(), append(&csv)?),
+            file: append(&path)?,
+            path,
             columns: columns.iter().map(|c| c.to_string()).collect(),
         })
     }
 
     /// Appends one row; every column must be in `row`.
     pub fn write(&mut self, row: &Map<String, Value>) -> Result<()> {
+        if let Some(missing) = self.columns.iter().find(|c| !row.contains_key(*c)) {
+            return Err(MvsError::invalid(
+                "log",
+                format!("a row of {} lacks column `{missing}`", self.path.display()),
+            ));
+        }
         let mut line = serde_json::to_string(row)
             .map_err(|e| MvsError::invalid("log", format!("cannot encode a row: {e}")))?;
         line.push('\n');
-        self.jsonl
-            .1
+        self.file
             .write_all(line.as_bytes())
-            .and_then(|()| self.jsonl.1.flush())
-            .map_err(|e| MvsError::io(&self.jsonl.0, "appending to the log", e))?;
-        let cells: Vec<String> = self
-            .columns
-            .iter()
-            .map(|c| match row.get(c) {
-                Some(Value::String(s)) => s.clone(),
-                Some(Value::Null) | None => String::new(),
-                Some(v) => v.to_string(),
-            })
-            .collect();
-        let mut line = cells.join(",");
-        line.push('\n');
-        self.csv
-            .1
-            .write_all(line.as_bytes())
-            .and_then(|()| self.csv.1.flush())
-            .map_err(|e| MvsError::io(&self.csv.0, "appending to the log", e))
+            .and_then(|()| self.file.flush())
+            .map_err(|e| MvsError::io(&self.path, "appending to the log", e))
     }
 }
 

@@ -10,8 +10,8 @@
 //! * [`run`]: the loop ([`train`]).
 //!
 //! A run folder holds `log.txt` (settings, validation summaries, events),
-//! `settings.json`, `train.jsonl` / `train.csv` (one row per step),
-//! `val.jsonl` / `val.csv` (one row per validation), `curves.png`, and
+//! `settings.json`, `train.jsonl` (one row per step), `val.jsonl` (one
+//! row per validation), `curves.png`, and
 //! `checkpoints/step-{N:06}.ckpt` plus `checkpoints/last.ckpt`.
 
 pub mod config;

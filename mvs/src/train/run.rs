@@ -19,7 +19,7 @@ use super::step::{eval_figures, train_step, Figures, StepOutcome};
 use crate::error::{MvsError, Result};
 use crate::model::{Inputs, LamvsNet, Targets};
 
-/// Columns of `train.csv` (and keys of `train.jsonl`).
+/// Keys of every `train.jsonl` row.
 pub const TRAIN_COLUMNS: &[&str] = &[
     "epoch",
     "step",
@@ -45,7 +45,7 @@ pub const TRAIN_COLUMNS: &[&str] = &[
     "update_s",
 ];
 
-/// Columns of `val.csv` (and keys of `val.jsonl`).
+/// Keys of every `val.jsonl` row.
 pub const VAL_COLUMNS: &[&str] = &[
     "epoch",
     "step",
@@ -184,15 +184,17 @@ fn keep_if_best(
 
 /// Everything a run writes into its folder (`--force` removes exactly these;
 /// the STOP file is the user's and handled at the start of the loop).
+/// `train.csv` / `val.csv` are what runs wrote before the logs became JSON
+/// lines only.
 pub const RUN_FILES: &[&str] = &[
     "checkpoints",
     "log.txt",
     "settings.json",
-    "train.csv",
     "train.jsonl",
-    "val.csv",
     "val.jsonl",
     "curves.png",
+    "train.csv",
+    "val.csv",
 ];
 
 /// The files of an earlier run in `out` (an empty `checkpoints/`, left by a
@@ -278,7 +280,7 @@ fn check_outputs_apart(config: &TrainConfig) -> Result<()> {
 }
 
 /// The log files a fork takes from its parent run (cut back to the fork's step).
-const LOG_FILES: &[&str] = &["train.csv", "train.jsonl", "val.csv", "val.jsonl"];
+const LOG_FILES: &[&str] = &["train.jsonl", "val.jsonl"];
 
 /// Prepares the run folder of a fork of `parent_ckpt`: refuses a folder that
 /// already holds a run, and copies the parent run's step and validation

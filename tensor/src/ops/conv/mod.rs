@@ -61,9 +61,11 @@
 //!
 //! 3×3 stride-1 2-D f32 convolutions with at least 16 input and 8 output
 //! channels (forward and, through the same entry, stride-1 input gradients)
-//! run on Winograd F(4×4, 3×3) instead (`winograd.rs`: AVX-512 with a
-//! portable twin, also F(2×2, 3×3); [`ConvImpl::Direct`] keeps the direct
-//! kernel, [`ConvImpl::WinogradF2`] / [`ConvImpl::WinogradF4`] force a variant).
+//! run on Winograd F(2×2, 3×3) instead (`winograd.rs`: AVX-512 with a
+//! portable twin; the measured rule `ConvImpl::Auto` picks F(2,3) over
+//! F(4×4, 3×3), which is as fast and less exact; [`ConvImpl::Direct`] keeps
+//! the direct kernel, [`ConvImpl::WinogradF2`] / [`ConvImpl::WinogradF4`]
+//! force a variant).
 //!
 //! Every forward stores through an [`Epilogue`] (per-channel bias, optional
 //! ReLU), applied in registers by the AVX-512 kernel and on each finished
