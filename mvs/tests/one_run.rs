@@ -105,6 +105,28 @@ fn fuse_and_eval_depth_read_only_the_views_of_the_current_run() {
     let view_dir = out.join("scan1");
     let fuse = |method: &str| lamvs(&["fuse", o, "--scene", s, "--method", method, "--quiet"]);
 
+    // A picture of a view that is not a reference: refused before any output.
+    refused(
+        "--render-view 999",
+        &lamvs(&[
+            "fuse",
+            o,
+            "--scene",
+            s,
+            "--method",
+            "dypcd",
+            "--quiet",
+            "--render-view",
+            "999",
+        ]),
+        &[
+            "--render-view",
+            "view 999 is not a reference view",
+            "pair.txt",
+        ],
+    );
+    assert!(!out.join("scan1.ply").exists() && !view_dir.join("mask").exists());
+
     // One complete run: every view fused and scored, nothing skipped.
     let all = succeeds("fuse", &fuse("dypcd"));
     assert!(!all.contains("skipped"), "{all}");

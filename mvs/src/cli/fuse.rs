@@ -220,6 +220,22 @@ pub fn run(args: &FuseArgs) -> Result<()> {
         .filter(|e| !e.sources.is_empty())
         .map(|e| e.ref_id)
         .collect();
+    // The picture's view is checked before anything is written (it used to
+    // fail after the PLY).
+    if let (Some(id), false) = (args.render_view, args.no_render) {
+        if !refs.contains(&id) {
+            let shown: Vec<String> = refs.iter().take(20).map(|r| r.to_string()).collect();
+            return Err(MvsError::invalid(
+                "--render-view",
+                format!(
+                    "view {id} is not a reference view of {} (reference views: {}{})",
+                    paths.pair.display(),
+                    shown.join(", "),
+                    if refs.len() > 20 { ", …" } else { "" }
+                ),
+            ));
+        }
+    }
     let scales = match config.method {
         Method::DypcdDtu => abs_scales(&config, &paths.scene_dir, &refs)?,
         Method::Dypcd => AbsScale {
