@@ -30,7 +30,7 @@ pub use trace::{
     TraceRecorder, TRACE_FORMAT,
 };
 
-use crate::train::curves::{plot, Series};
+use crate::viz::plot::{plot, Series};
 use crate::viz::Picture;
 
 /// The float32-vs-float64 error along the network: per forward record with

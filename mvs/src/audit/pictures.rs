@@ -28,7 +28,7 @@ use tensor::Tensor;
 use crate::data::Sample;
 use crate::error::{MvsError, Result};
 use crate::model::{Inputs, LamvsNet, Mode, STAGE_SCALE};
-use crate::train::curves::{plot, Series};
+use crate::viz::plot::{plot, Series};
 use crate::viz::{colour_map, Picture};
 
 const SOURCE_COLOURS: [[u8; 3]; 6] = [

@@ -7,6 +7,7 @@
 //! * [`lists`]: split lists (one scan / scene name per line).
 
 pub mod augment;
+pub mod batch;
 pub mod blended;
 pub mod dtu;
 pub mod lists;

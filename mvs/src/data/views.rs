@@ -1,5 +1,7 @@
-//! Source-view selection (SPEC §5.3 training rule, §5.4 / §8.3 test rule)
-//! and the seeded per-sample shuffle.
+//! Source-view selection (SPEC §5.3 training rule, §5.4 / §8.3 test rule),
+//! the seeded per-sample shuffle, and the triangulation-angle score that
+//! ranks sources for `pair.txt` (MVSNet's `colmap2mvsnet.py`; used by
+//! `synth` and `import`).
 
 use crate::error::{MvsError, Result};
 use rand::seq::SliceRandom;
@@ -51,8 +53,28 @@ pub fn shuffle_sources(sources: &mut [usize], seed: u64, index: usize) {
     sources.shuffle(&mut rng);
 }
 
+/// θ₀ in degrees.
+pub const THETA0: f64 = 5.0;
+/// σ below θ₀.
+pub const SIGMA1: f64 = 1.0;
+/// σ above θ₀.
+pub const SIGMA2: f64 = 10.0;
+
+/// The piecewise Gaussian of the triangulation angle `theta` (degrees).
+pub fn angle_score(theta: f64) -> f64 {
+    let sigma = if theta <= THETA0 { SIGMA1 } else { SIGMA2 };
+    (-(theta - THETA0) * (theta - THETA0) / (2.0 * sigma * sigma)).exp()
+}
+
 #[cfg(test)]
 mod tests {
+    #[test]
+    fn angle_score_peaks_at_theta0() {
+        assert_eq!(super::angle_score(5.0), 1.0);
+        assert!((super::angle_score(4.0) - (-0.5f64).exp()).abs() < 1e-15);
+        assert!((super::angle_score(15.0) - (-0.5f64).exp()).abs() < 1e-15);
+    }
+
     use super::*;
 
     #[test]

@@ -29,14 +29,14 @@
 //!
 //! **pair.txt** ([`rank_views`]): `score(i, j) = Σ_p G(θ_ij(p))` over the
 //! points seen by both views, with `G` the piecewise Gaussian of the
-//! triangulation angle (θ₀ = 5°, σ₁ = 1, σ₂ = 10; [`crate::synth::score::angle_score`],
+//! triangulation angle (θ₀ = 5°, σ₁ = 1, σ₂ = 10; [`crate::data::views::angle_score`],
 //! as MVSNet's `colmap2mvsnet.py`); per view the others by descending score,
 //! ties by lower id, only positive scores, at most `max_sources` (10).
 
+use crate::data::views::angle_score;
 use crate::error::{MvsError, Result};
 use crate::io::cam::{write_cam, CamFile, DepthLine};
 use crate::io::pair::{write_pair, PairEntry, PairFile};
-use crate::synth::score::angle_score;
 use nalgebra::{Matrix3, Matrix4, Vector3};
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};

@@ -20,7 +20,6 @@ use super::feature::FeatureNet;
 use super::parts::{self, Part};
 use super::regnet::CostRegNet;
 use super::weights;
-use crate::data::Sample;
 use crate::error::{MvsError, Result};
 
 /// Network inputs for a batch of `B` samples with `N` views each (SPEC §1.1).
@@ -32,49 +31,6 @@ pub struct Inputs<T: Element = f32> {
     pub proj: [Tensor<T>; 3],
     /// `[B, L]` hypothesis list; only its endpoints (and `L`) are used.
     pub depth_values: Tensor<T>,
-}
-
-impl Inputs<f32> {
-    /// One sample as a batch of one.
-    pub fn from_sample(sample: &Sample) -> Result<Self> {
-        Self::from_samples(std::slice::from_ref(sample))
-    }
-
-    /// Stacks samples of equal view count, size and list length into a batch.
-    pub fn from_samples(samples: &[Sample]) -> Result<Self> {
-        let Some(first) = samples.first() else {
-            return Err(MvsError::invalid("samples", "an empty batch"));
-        };
-        let stack = |get: &dyn Fn(&Sample) -> &Tensor, field: &'static str| -> Result<Tensor> {
-            let shape = get(first).shape().to_vec();
-            let mut data = Vec::with_capacity(shape.iter().product::<usize>() * samples.len());
-            for s in samples {
-                if get(s).shape() != shape.as_slice() {
-                    return Err(MvsError::invalid(
-                        field,
-                        format!(
-                            "samples differ in shape: {:?} vs {:?}",
-                            get(s).shape(),
-                            shape
-                        ),
-                    ));
-                }
-                data.extend_from_slice(get(s).data());
-            }
-            let mut batched = vec![samples.len()];
-            batched.extend_from_slice(&shape);
-            Ok(Tensor::from_vec(&batched, data)?)
-        };
-        Ok(Inputs {
-            images: stack(&|s| &s.images, "images")?,
-            proj: [
-                stack(&|s| &s.proj[0], "proj")?,
-                stack(&|s| &s.proj[1], "proj")?,
-                stack(&|s| &s.proj[2], "proj")?,
-            ],
-            depth_values: stack(&|s| &s.depth_values, "depth_values")?,
-        })
-    }
 }
 
 impl<T: Element> Inputs<T> {

@@ -4,7 +4,6 @@ use autograd::Var;
 use tensor::{Element, Tensor};
 
 use super::lamvsnet::Outputs;
-use crate::data::Sample;
 use crate::error::{MvsError, Result};
 
 /// Probabilities `≤ 0` are replaced by this before the logarithm ("NEAR_0"):
@@ -18,55 +17,6 @@ pub struct Targets<T: Element = f32> {
     pub depth: [Tensor<T>; 3],
     /// `[B, h_s, w_s]`; pixels with `mask > 0.5` are supervised.
     pub mask: [Tensor<T>; 3],
-}
-
-impl Targets<f32> {
-    /// The ground truth of one sample as a batch of one.
-    pub fn from_sample(sample: &Sample) -> Result<Self> {
-        Self::from_samples(std::slice::from_ref(sample))
-    }
-
-    /// Stacks the ground truth of equally sized samples.
-    pub fn from_samples(samples: &[Sample]) -> Result<Self> {
-        if samples.is_empty() {
-            return Err(MvsError::invalid("samples", "an empty batch"));
-        }
-        let stack = |s: usize, depth: bool| -> Result<Tensor> {
-            let mut data = Vec::new();
-            let mut shape: Option<Vec<usize>> = None;
-            for sample in samples {
-                let gt = sample.gt.as_ref().ok_or_else(|| {
-                    MvsError::invalid(
-                        "gt",
-                        format!(
-                            "sample {} of {} has no ground truth",
-                            sample.scene,
-                            sample.view_ids.first().copied().unwrap_or(0)
-                        ),
-                    )
-                })?;
-                let t = if depth { &gt.depth[s] } else { &gt.mask[s] };
-                match &shape {
-                    None => shape = Some(t.shape().to_vec()),
-                    Some(sh) if sh.as_slice() != t.shape() => {
-                        return Err(MvsError::invalid(
-                            "gt",
-                            format!("samples differ in GT shape: {:?} vs {sh:?}", t.shape()),
-                        ))
-                    }
-                    _ => {}
-                }
-                data.extend_from_slice(t.data());
-            }
-            let mut batched = vec![samples.len()];
-            batched.extend(shape.unwrap_or_default());
-            Ok(Tensor::from_vec(&batched, data)?)
-        };
-        Ok(Targets {
-            depth: [stack(0, true)?, stack(1, true)?, stack(2, true)?],
-            mask: [stack(0, false)?, stack(1, false)?, stack(2, false)?],
-        })
-    }
 }
 
 impl<T: Element> Targets<T> {

@@ -14,22 +14,10 @@
 //! list the reference itself when there are ≤ 10 views; here it never does.
 
 use super::SynthScene;
+use crate::data::views::angle_score;
 use crate::io::pair::{PairEntry, PairFile};
 use nalgebra::Vector3;
 use rayon::prelude::*;
-
-/// θ₀ in degrees.
-pub const THETA0: f64 = 5.0;
-/// σ below θ₀.
-pub const SIGMA1: f64 = 1.0;
-/// σ above θ₀.
-pub const SIGMA2: f64 = 10.0;
-
-/// The piecewise Gaussian of the triangulation angle `theta` (degrees).
-pub fn angle_score(theta: f64) -> f64 {
-    let sigma = if theta <= THETA0 { SIGMA1 } else { SIGMA2 };
-    (-(theta - THETA0) * (theta - THETA0) / (2.0 * sigma * sigma)).exp()
-}
 
 /// Surface points sampled from every view's pixel grid (valid depth only).
 pub fn sample_points(scene: &SynthScene, points_per_view: usize) -> Vec<Vector3<f64>> {
@@ -106,14 +94,4 @@ pub fn view_selection(scene: &SynthScene, points_per_view: usize) -> PairFile {
         })
         .collect();
     PairFile { entries }
-}
-
-#[cfg(test)]
-mod tests {
-    #[test]
-    fn angle_score_peaks_at_theta0() {
-        assert_eq!(super::angle_score(5.0), 1.0);
-        assert!((super::angle_score(4.0) - (-0.5f64).exp()).abs() < 1e-15);
-        assert!((super::angle_score(15.0) - (-0.5f64).exp()).abs() < 1e-15);
-    }
 }

@@ -1,5 +1,7 @@
 //! Pictures of maps people would rather look at than read: depth, confidence
-//! and error maps as colour PNGs.
+//! and error maps as colour PNGs, and line plots ([`plot`]).
+
+pub mod plot;
 
 use crate::error::{MvsError, Result};
 use crate::io::image::write_rgb8;
