@@ -118,6 +118,10 @@ fn depth_range_option_and_bad_files() {
     assert!(e.contains("line 2") && e.contains("got 21 values"), "{e}");
     std::fs::write(&bad, text.replacen("1520.400000", "nan", 1)).unwrap();
     assert!(read_par(&bad).unwrap_err().to_string().contains("finite"));
+    // A file of 0 cameras (it imported an empty scene, exit 0).
+    std::fs::write(&bad, "0\n").unwrap();
+    let e = read_par(&bad).unwrap_err().to_string();
+    assert!(e.contains("says 0 cameras; expected at least 2"), "{e}");
     std::fs::remove_file(imgs.join("templeSR0004.png")).unwrap();
     let e = middlebury_scene(&par, &imgs, &config(MiddleburyDepth::Range(0.45, 0.7)))
         .unwrap_err()

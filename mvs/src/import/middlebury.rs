@@ -76,6 +76,17 @@ pub fn read_par(path: &Path) -> Result<Vec<ParCamera>> {
             ),
         )
     })?;
+    // Multi-view stereo needs a reference and a source: a file of 0 or 1
+    // cameras would import a scene that nothing can run on.
+    if count < 2 {
+        return Err(MvsError::parse(
+            path,
+            format!("line {n0}"),
+            format!(
+                "the file says {count} cameras; expected at least 2 (a reference and a source)"
+            ),
+        ));
+    }
     // The count is bounded by the lines present before anything is allocated.
     if count != lines.len() - 1 {
         return Err(MvsError::parse(
