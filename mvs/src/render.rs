@@ -40,6 +40,9 @@ pub struct RenderStats {
     pub splat: usize,
 }
 
+/// What [`render_cloud`] holds per pixel at its peak, in bytes.
+pub const RENDER_BYTES_PER_PIXEL: u64 = 16 + 3 + 3;
+
 /// The largest useful splat radius of an `h × w` picture: its diagonal
 /// (rounded up); a larger square covers nothing more.
 pub fn max_splat(h: usize, w: usize) -> usize {
@@ -107,6 +110,14 @@ pub fn render_cloud(
             format!("cannot render {h} x {w}"),
         ));
     }
+    // The winner per pixel (16 bytes), the RGB picture and its PNG encoding
+    // (3 each): planned before anything is allocated.
+    let pixels = (h as u64).saturating_mul(w as u64);
+    crate::check::fits_in_memory(
+        "--size",
+        &format!("rendering {h} x {w}"),
+        pixels.checked_mul(RENDER_BYTES_PER_PIXEL),
+    )?;
     if !cloud.colors.is_empty() && cloud.colors.len() != cloud.points.len() {
         return Err(MvsError::invalid(
             "cloud",

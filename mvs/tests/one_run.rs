@@ -374,6 +374,17 @@ fn huge_splats_paint_the_picture_fast_and_grids_and_threads_are_bounded() {
     assert_eq!((h, w), (120, 160));
     assert!(rgb.chunks(3).all(|px| px[2] == 200), "every pixel painted");
 
+    // A picture larger than the memory this process may use is planned and
+    // refused before it is allocated (16000^2 pixels: about 5.4 GB).
+    refused(
+        "render --size 16000x16000",
+        &lamvs_env(
+            &["render", p, "--cam", c, "--size", "16000x16000"],
+            &[("LAMVS_MEMORY_LIMIT_MIB", "1024")],
+        ),
+        &["--size: rendering 16000 x 16000 needs about 5371 MiB, more than the 1024 MiB"],
+    );
+
     // Grid cells that cannot resolve the cloud are refused, naming the flag.
     for (flag, value) in [("--downsample", "1e-300"), ("--threshold", "1e-300")] {
         refused(
