@@ -6,8 +6,6 @@
 use crate::common;
 
 use common::TempDir;
-use mvs::fusion::gt_layout::{write_gt_as_inference, GtLayoutConfig};
-use mvs::synth::{generate, Layouts, SynthConfig};
 use serde_json::Value;
 use std::path::Path;
 use std::process::Command;
@@ -31,27 +29,9 @@ fn json(path: &Path) -> Value {
 #[test]
 fn fuse_eval_and_render_on_an_exact_scene() {
     let tmp = TempDir::new("cli-fuse");
-    let mut config = SynthConfig::new(1, 6, 32, 48);
-    config.layouts = Layouts {
-        dtu: false,
-        test: true,
-        blended: false,
-    };
-    config.supersample = 1;
-    config.score_points = 100;
-    config.arc_degrees = 15.0;
-    generate(&config, tmp.path(), &|| {}).unwrap();
-    let scene = tmp.path().join("test/scan1");
+    let scene = common::test_layout_scene(tmp.path(), 1, 6, (32, 48), 100, Some(15.0));
     let out = tmp.path().join("out");
-    write_gt_as_inference(
-        &scene,
-        &out.join("scan1"),
-        GtLayoutConfig {
-            noise_sigma: 0.0,
-            seed: 0,
-        },
-    )
-    .unwrap();
+    common::gt_as_inference(&scene, &out.join("scan1"));
     let (s, o) = (scene.to_str().unwrap(), out.to_str().unwrap());
 
     let (ok, stdout, stderr) = lamvs(&["fuse", o, "--scene", s, "--quiet"]);

@@ -8,10 +8,8 @@
 use crate::common;
 
 use common::TempDir;
-use mvs::fusion::gt_layout::{write_gt_as_inference, GtLayoutConfig};
 use mvs::infer::outputs::{marker_file, write_marker};
 use mvs::io::lock::{lock_output, LockMode, LOCK_FILE};
-use mvs::synth::{generate, Layouts, SynthConfig};
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 use std::time::Instant;
@@ -55,22 +53,9 @@ fn succeeds(what: &str, run: &Output) -> String {
 /// A 4-view 32x40 test-layout scene `root/test/scan1` and its GT written as
 /// one complete inference run under `root/out/scan1`.
 fn scene(root: &Path) -> (PathBuf, PathBuf) {
-    let mut config = SynthConfig::new(5, 4, 32, 40);
-    config.layouts = Layouts {
-        dtu: false,
-        test: true,
-        blended: false,
-    };
-    config.supersample = 1;
-    config.score_points = 100;
-    generate(&config, root, &|| {}).unwrap();
-    let scene = root.join("test/scan1");
+    let scene = common::test_layout_scene(root, 5, 4, (32, 40), 100, None);
     let out = root.join("out");
-    let gt = GtLayoutConfig {
-        noise_sigma: 0.0,
-        seed: 0,
-    };
-    write_gt_as_inference(&scene, &out.join("scan1"), gt).unwrap();
+    common::gt_as_inference(&scene, &out.join("scan1"));
     (scene, out)
 }
 

@@ -7,8 +7,6 @@
 use crate::common;
 
 use common::TempDir;
-use mvs::fusion::gt_layout::{write_gt_as_inference, GtLayoutConfig};
-use mvs::synth::{generate, Layouts, SynthConfig};
 use std::ffi::OsStr;
 use std::os::unix::ffi::OsStrExt;
 use std::path::{Path, PathBuf};
@@ -60,23 +58,9 @@ fn valid_json(path: &Path) -> serde_json::Value {
 /// inference output under `root/out/scan1`, and silhouettes (the GT masks)
 /// in `root/masks`. Returns (scene, out, masks).
 fn tiny_scene(root: &Path) -> (PathBuf, PathBuf, PathBuf) {
-    let mut config = SynthConfig::new(1, 6, 32, 48);
-    config.layouts = Layouts {
-        dtu: false,
-        test: true,
-        blended: false,
-    };
-    config.supersample = 1;
-    config.score_points = 100;
-    config.arc_degrees = 15.0;
-    generate(&config, root, &|| {}).unwrap();
-    let scene = root.join("test/scan1");
+    let scene = common::test_layout_scene(root, 1, 6, (32, 48), 100, Some(15.0));
     let out = root.join("out");
-    let gt = GtLayoutConfig {
-        noise_sigma: 0.0,
-        seed: 0,
-    };
-    write_gt_as_inference(&scene, &out.join("scan1"), gt).unwrap();
+    common::gt_as_inference(&scene, &out.join("scan1"));
     let masks = root.join("masks");
     std::fs::create_dir_all(&masks).unwrap();
     for v in 0..6 {

@@ -85,3 +85,41 @@ pub fn png_claiming(w: u32, h: u32) -> Vec<u8> {
     chunk(&mut png, b"IEND", &[]);
     png
 }
+
+/// A synthetic scene in the MVSNet test layout only, under `root/test/scan1`
+/// (seed, `views` cameras of `h × w`, no supersampling, `score_points` for
+/// pair.txt, the rig's arc if given). Returns the scene folder.
+pub fn test_layout_scene(
+    root: &Path,
+    seed: u64,
+    views: usize,
+    (h, w): (usize, usize),
+    score_points: usize,
+    arc_degrees: Option<f64>,
+) -> PathBuf {
+    use mvs::synth::{generate, Layouts, SynthConfig};
+    let mut config = SynthConfig::new(seed, views, h, w);
+    config.layouts = Layouts {
+        dtu: false,
+        test: true,
+        blended: false,
+    };
+    config.supersample = 1;
+    config.score_points = score_points;
+    if let Some(arc) = arc_degrees {
+        config.arc_degrees = arc;
+    }
+    generate(&config, root, &|| {}).unwrap();
+    root.join("test/scan1")
+}
+
+/// The scene's exact GT written as one complete inference run under
+/// `out_view_dir` (no noise).
+pub fn gt_as_inference(scene: &Path, out_view_dir: &Path) {
+    use mvs::fusion::gt_layout::{write_gt_as_inference, GtLayoutConfig};
+    let gt = GtLayoutConfig {
+        noise_sigma: 0.0,
+        seed: 0,
+    };
+    write_gt_as_inference(scene, out_view_dir, gt).unwrap();
+}
