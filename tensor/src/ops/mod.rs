@@ -22,3 +22,4 @@ pub mod softmax;
 pub(crate) mod strided;
 #[cfg(test)]
 pub(crate) mod testing;
+pub(crate) mod transpose;

@@ -1,12 +1,16 @@
 //! The backward kernel of the fused cost (see the parent module's docs).
 
 use super::coords::{channels_last, gather_channels, scatter_channels, Projector};
-use super::{check_d_out, check_inputs, padded_stride, rows_per_tile, Dims, Homography, BLOCK};
+use super::{
+    check_d_out, check_inputs, padded_stride, register_block, rows_per_tile, Dims, Homography,
+    BLOCK,
+};
 use crate::element::Element;
 use crate::error::Result;
 use crate::ops::bilinear::Corners;
 use crate::ops::parallel::SharedMut;
 use crate::ops::simd::simd_dispatch;
+use crate::ops::transpose::transpose;
 use crate::Tensor;
 use rayon::prelude::*;
 
@@ -52,6 +56,7 @@ pub fn cost_volume_backward<T: Element>(
             hypotheses.data(),
             d_out.data(),
         );
+        let block = register_block();
         for b in 0..d.batch {
             let proj = Projector::new(&homographies[b], d.height, d.width);
             // Per group: d_src channels-last [H·W, C] and d_w [C, 27].
@@ -71,6 +76,7 @@ pub fn cost_volume_backward<T: Element>(
                             b,
                             (y0, y1),
                             rows,
+                            block,
                             d_ref_ptr,
                             &mut d_src_acc,
                             &mut d_w_acc,
@@ -116,6 +122,7 @@ simd_dispatch!(fma: backward_tile => backward_tile_body(
     b: usize,
     y_range: (usize, usize),
     rows: usize,
+    block: usize,
     d_ref: SharedMut<'_, T>,
     d_src_acc: &mut [T],
     d_w_acc: &mut [f64],
@@ -123,7 +130,8 @@ simd_dispatch!(fma: backward_tile => backward_tile_body(
 
 /// One task of the backward: the gradient contributions of the product
 /// volume's rows `y0..y1` (every plane) of image `b`. `src_last` and
-/// `d_src_acc` are channels-last (`[H·W, C]` per image).
+/// `d_src_acc` are channels-last (`[H·W, C]` per image). The convolution
+/// loops run in register blocks of `block` columns ([`register_block`]).
 #[inline(always)]
 #[allow(clippy::too_many_arguments)]
 fn backward_tile_body<T: Element>(
@@ -134,6 +142,7 @@ fn backward_tile_body<T: Element>(
     b: usize,
     (y0, y1): (usize, usize),
     rows: usize,
+    block: usize,
     d_ref: SharedMut<'_, T>,
     d_src_acc: &mut [T],
     d_w_acc: &mut [f64],
@@ -169,9 +178,12 @@ fn backward_tile_body<T: Element>(
     // dV and V of one row, per channel, padded to whole blocks with zeros.
     let mut d_v = vec![T::zero(); channels * row_len];
     let mut v = vec![T::zero(); channels * row_len];
-    // S and ref·dV of one row, channels last [W, C].
+    // S and ref·dV of one row, channels last [W, C] (for the gathers and
+    // scatters) and channels first [C, row_len] (for the per-channel loop).
     let mut samples = vec![T::zero(); w * channels];
     let mut d_samples = vec![T::zero(); w * channels];
+    let mut s_rows = vec![T::zero(); channels * row_len];
+    let mut g_rows = vec![T::zero(); channels * row_len];
     // d_w lane partial sums [C · 27][BLOCK], flushed to `d_w_acc` per plane.
     let mut d_w_lanes = vec![[T::zero(); BLOCK]; channels * 27];
     let ref_b = &ref_feat[b * channels * plane..][..channels * plane];
@@ -197,11 +209,22 @@ fn backward_tile_body<T: Element>(
             while c < channels {
                 if c + CHANNEL_BLOCK <= channels {
                     let d_v_block = &mut d_v[c * row_len..][..CHANNEL_BLOCK * row_len];
-                    adjoint_rows4(&ring, r * stride, &taps, weight, c, d_v_block);
+                    if block == BLOCK {
+                        adjoint_rows4::<T, BLOCK>(&ring, r * stride, &taps, weight, c, d_v_block);
+                    } else {
+                        adjoint_rows4::<T, { BLOCK / 2 }>(
+                            &ring,
+                            r * stride,
+                            &taps,
+                            weight,
+                            c,
+                            d_v_block,
+                        );
+                    }
                     c += CHANNEL_BLOCK;
                 } else {
                     let d_v_row = &mut d_v[c * row_len..][..row_len];
-                    adjoint_rows1(&ring, r * stride, &taps, weight, c, d_v_row);
+                    adjoint_rows1::<T, { BLOCK / 2 }>(&ring, r * stride, &taps, weight, c, d_v_row);
                     c += 1;
                 }
             }
@@ -211,19 +234,24 @@ fn backward_tile_body<T: Element>(
             for (s_x, corner) in samples.chunks_exact_mut(channels).zip(&corners) {
                 gather_channels(src_b, corner, s_x);
             }
+            // Per channel (channels first, so the loop vectorises along x).
+            transpose(&samples, channels, w, channels, &mut s_rows, row_len);
             for c in 0..channels {
                 let ref_row = &ref_b[c * plane + y * w..][..w];
                 // Row y of channel c of image b: owned by this tile's task.
                 let d_ref_row = d_ref.slice((b * channels + c) * plane + y * w, w);
                 let d_v_row = &d_v[c * row_len..][..w];
+                let s_row = &s_rows[c * row_len..][..w];
                 let v_row = &mut v[c * row_len..][..w];
+                let g_row = &mut g_rows[c * row_len..][..w];
                 for x in 0..w {
-                    let s = samples[x * channels + c];
+                    let s = s_row[x];
                     v_row[x] = ref_row[x] * s;
                     d_ref_row[x] += d_v_row[x] * s;
-                    d_samples[x * channels + c] = d_v_row[x] * ref_row[x];
+                    g_row[x] = d_v_row[x] * ref_row[x];
                 }
             }
+            transpose(&g_rows, row_len, channels, w, &mut d_samples, channels);
             for (g_x, corner) in d_samples.chunks_exact(channels).zip(&corners) {
                 scatter_channels(d_src_acc, corner, g_x);
             }
@@ -233,7 +261,17 @@ fn backward_tile_body<T: Element>(
                 if c + CHANNEL_BLOCK <= channels {
                     let v_block = &v[c * row_len..][..CHANNEL_BLOCK * row_len];
                     let d_w_block = &mut d_w_lanes[c * 27..][..CHANNEL_BLOCK * 27];
-                    weight_rows4(&ring, r * stride, &taps, v_block, d_w_block);
+                    if block == BLOCK {
+                        weight_rows4::<T, BLOCK>(&ring, r * stride, &taps, v_block, d_w_block);
+                    } else {
+                        weight_rows4::<T, { BLOCK / 2 }>(
+                            &ring,
+                            r * stride,
+                            &taps,
+                            v_block,
+                            d_w_block,
+                        );
+                    }
                     c += CHANNEL_BLOCK;
                 } else {
                     let v_row = &v[c * row_len..][..row_len];
@@ -252,24 +290,25 @@ fn backward_tile_body<T: Element>(
     }
 }
 
-/// The shifted, zero-padded `d_out` row segment of one tap at block `x0`.
+/// The shifted, zero-padded `d_out` row segment of one tap at column `x0`,
+/// `B` long.
 #[inline(always)]
-fn tap_segment<T: Element>(
+fn tap_segment<T: Element, const B: usize>(
     ring: &[T],
     row_offset: usize,
     tap_offset: usize,
     x0: usize,
-) -> &[T; BLOCK] {
-    ring[row_offset + tap_offset + x0..][..BLOCK]
+) -> &[T; B] {
+    ring[row_offset + tap_offset + x0..][..B]
         .try_into()
-        .expect("BLOCK long")
+        .expect("B long")
 }
 
 /// `d_v[n][x] = Σ_taps w[c0 + n, tap] · G_tap[x]` for 4 channels of one row
-/// (`d_v` is 4 rows of whole blocks). Four named accumulators, so they stay
-/// in registers.
+/// (`d_v` is 4 rows of whole blocks), `B` columns at a time. Four named
+/// accumulators, so they stay in registers.
 #[inline(always)]
-fn adjoint_rows4<T: Element>(
+fn adjoint_rows4<T: Element, const B: usize>(
     ring: &[T],
     row_offset: usize,
     taps: &[(usize, usize)],
@@ -281,14 +320,14 @@ fn adjoint_rows4<T: Element>(
     let w_c = |n: usize, tap: usize| weight[(c0 + n) * 27 + tap];
     let mut x0 = 0;
     while x0 < row_len {
-        let mut acc0 = [T::zero(); BLOCK];
-        let mut acc1 = [T::zero(); BLOCK];
-        let mut acc2 = [T::zero(); BLOCK];
-        let mut acc3 = [T::zero(); BLOCK];
+        let mut acc0 = [T::zero(); B];
+        let mut acc1 = [T::zero(); B];
+        let mut acc2 = [T::zero(); B];
+        let mut acc3 = [T::zero(); B];
         for &(tap, offset) in taps {
-            let seg = tap_segment(ring, row_offset, offset, x0);
+            let seg = tap_segment::<T, B>(ring, row_offset, offset, x0);
             let (w0, w1, w2, w3) = (w_c(0, tap), w_c(1, tap), w_c(2, tap), w_c(3, tap));
-            for i in 0..BLOCK {
+            for i in 0..B {
                 acc0[i] = seg[i].mul_add(w0, acc0[i]);
                 acc1[i] = seg[i].mul_add(w1, acc1[i]);
                 acc2[i] = seg[i].mul_add(w2, acc2[i]);
@@ -296,15 +335,15 @@ fn adjoint_rows4<T: Element>(
             }
         }
         for (n, acc) in [&acc0, &acc1, &acc2, &acc3].into_iter().enumerate() {
-            d_v[n * row_len + x0..][..BLOCK].copy_from_slice(acc);
+            d_v[n * row_len + x0..][..B].copy_from_slice(acc);
         }
-        x0 += BLOCK;
+        x0 += B;
     }
 }
 
 /// [`adjoint_rows4`] for one channel.
 #[inline(always)]
-fn adjoint_rows1<T: Element>(
+fn adjoint_rows1<T: Element, const B: usize>(
     ring: &[T],
     row_offset: usize,
     taps: &[(usize, usize)],
@@ -314,24 +353,26 @@ fn adjoint_rows1<T: Element>(
 ) {
     let mut x0 = 0;
     while x0 < d_v.len() {
-        let mut acc = [T::zero(); BLOCK];
+        let mut acc = [T::zero(); B];
         for &(tap, offset) in taps {
-            let seg = tap_segment(ring, row_offset, offset, x0);
+            let seg = tap_segment::<T, B>(ring, row_offset, offset, x0);
             let wt = weight[c * 27 + tap];
-            for i in 0..BLOCK {
+            for i in 0..B {
                 acc[i] = seg[i].mul_add(wt, acc[i]);
             }
         }
-        d_v[x0..][..BLOCK].copy_from_slice(&acc);
-        x0 += BLOCK;
+        d_v[x0..][..B].copy_from_slice(&acc);
+        x0 += B;
     }
 }
 
 /// `d_w[n · 27 + tap][i] += Σ_{x ≡ i} v[n][x] · G_tap[x]` for 4 channels of
 /// one row, kept as `BLOCK` lane partial sums (`v` is 4 rows of whole blocks,
-/// zero past `W`); [`flush_weight_lanes`] reduces them.
+/// zero past `W`); [`flush_weight_lanes`] reduces them. The lanes are swept
+/// `B` at a time (`B` divides `BLOCK`), each over the whole row, so every
+/// lane adds its columns in the same order whatever `B` is.
 #[inline(always)]
-fn weight_rows4<T: Element>(
+fn weight_rows4<T: Element, const B: usize>(
     ring: &[T],
     row_offset: usize,
     taps: &[(usize, usize)],
@@ -339,32 +380,35 @@ fn weight_rows4<T: Element>(
     d_w: &mut [[T; BLOCK]],
 ) {
     let row_len = v.len() / 4;
-    let v_seg = |n: usize, x0: usize| -> &[T; BLOCK] {
-        v[n * row_len + x0..][..BLOCK]
-            .try_into()
-            .expect("BLOCK long")
+    let v_seg =
+        |n: usize, x: usize| -> &[T; B] { v[n * row_len + x..][..B].try_into().expect("B long") };
+    let lanes = |d_w: &[[T; BLOCK]], k: usize, l0: usize| -> [T; B] {
+        d_w[k][l0..l0 + B].try_into().expect("B long")
     };
     for &(tap, offset) in taps {
-        let [mut acc0, mut acc1, mut acc2, mut acc3] = [
-            d_w[tap],
-            d_w[27 + tap],
-            d_w[2 * 27 + tap],
-            d_w[3 * 27 + tap],
-        ];
-        let mut x0 = 0;
-        while x0 < row_len {
-            let seg = tap_segment(ring, row_offset, offset, x0);
-            let (v0, v1, v2, v3) = (v_seg(0, x0), v_seg(1, x0), v_seg(2, x0), v_seg(3, x0));
-            for i in 0..BLOCK {
-                acc0[i] = v0[i].mul_add(seg[i], acc0[i]);
-                acc1[i] = v1[i].mul_add(seg[i], acc1[i]);
-                acc2[i] = v2[i].mul_add(seg[i], acc2[i]);
-                acc3[i] = v3[i].mul_add(seg[i], acc3[i]);
+        for l0 in (0..BLOCK).step_by(B) {
+            let [mut acc0, mut acc1, mut acc2, mut acc3] = [
+                lanes(d_w, tap, l0),
+                lanes(d_w, 27 + tap, l0),
+                lanes(d_w, 2 * 27 + tap, l0),
+                lanes(d_w, 3 * 27 + tap, l0),
+            ];
+            let mut x0 = 0;
+            while x0 < row_len {
+                let x = x0 + l0;
+                let seg = tap_segment::<T, B>(ring, row_offset, offset, x);
+                let (v0, v1, v2, v3) = (v_seg(0, x), v_seg(1, x), v_seg(2, x), v_seg(3, x));
+                for i in 0..B {
+                    acc0[i] = v0[i].mul_add(seg[i], acc0[i]);
+                    acc1[i] = v1[i].mul_add(seg[i], acc1[i]);
+                    acc2[i] = v2[i].mul_add(seg[i], acc2[i]);
+                    acc3[i] = v3[i].mul_add(seg[i], acc3[i]);
+                }
+                x0 += BLOCK;
             }
-            x0 += BLOCK;
-        }
-        for (n, acc) in [acc0, acc1, acc2, acc3].into_iter().enumerate() {
-            d_w[n * 27 + tap] = acc;
+            for (n, acc) in [acc0, acc1, acc2, acc3].into_iter().enumerate() {
+                d_w[n * 27 + tap][l0..l0 + B].copy_from_slice(&acc);
+            }
         }
     }
 }
@@ -382,7 +426,7 @@ fn weight_rows1<T: Element>(
         let mut acc = d_w[tap];
         let mut x0 = 0;
         while x0 < v.len() {
-            let seg = tap_segment(ring, row_offset, offset, x0);
+            let seg = tap_segment::<T, BLOCK>(ring, row_offset, offset, x0);
             let v_x: &[T; BLOCK] = v[x0..][..BLOCK].try_into().expect("BLOCK long");
             for i in 0..BLOCK {
                 acc[i] = v_x[i].mul_add(seg[i], acc[i]);

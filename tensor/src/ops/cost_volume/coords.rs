@@ -6,6 +6,7 @@ use super::{check_hypotheses, Dims, Homography};
 use crate::element::Element;
 use crate::error::Result;
 use crate::ops::bilinear::{pixel_corners, Axis, Corners, ALL_CORNERS};
+use crate::ops::transpose::transpose;
 use crate::Tensor;
 use rayon::prelude::*;
 
@@ -191,12 +192,8 @@ pub(super) fn channels_last<T: Element>(x: &[T], d: &Dims) -> Vec<T> {
         .enumerate()
         .for_each(|(row, dst)| {
             let (b, y) = (row / d.height, row % d.height);
-            for ch in 0..c {
-                let src = &x[(b * c + ch) * plane + y * d.width..][..d.width];
-                for (xx, &v) in src.iter().enumerate() {
-                    dst[xx * c + ch] = v;
-                }
-            }
+            let src = &x[b * c * plane + y * d.width..];
+            transpose(src, plane, c, d.width, dst, c);
         });
     out
 }

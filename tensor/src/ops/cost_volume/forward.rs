@@ -1,12 +1,13 @@
 //! The forward kernel of the fused cost (see the parent module's docs).
 
 use super::coords::{channels_last, gather_channels, Projector};
-use super::{check_inputs, padded_stride, rows_per_tile, Dims, Homography, BLOCK};
+use super::{check_inputs, padded_stride, register_block, rows_per_tile, Dims, Homography, BLOCK};
 use crate::element::Element;
 use crate::error::Result;
 use crate::ops::bilinear::Corners;
 use crate::ops::parallel::SharedMut;
 use crate::ops::simd::simd_dispatch;
+use crate::ops::transpose::transpose;
 use crate::Tensor;
 use rayon::prelude::*;
 
@@ -45,12 +46,13 @@ pub fn cost_volume<T: Element>(
         let src_last = channels_last(src_feat.data(), &d);
         let ref_last = channels_last(ref_feat.data(), &d);
         let inputs = (&ref_last[..], &src_last[..], hypotheses.data());
+        let block = register_block();
         (0..d.batch * tiles).into_par_iter().for_each(|task| {
             let (b, tile) = (task / tiles, task % tiles);
             let y0 = tile * rows;
             let y1 = (y0 + rows).min(d.height);
             let proj = Projector::new(&homographies[b], d.height, d.width);
-            forward_tile(&d, &proj, inputs, &taps, b, (y0, y1), rows, out_ptr);
+            forward_tile(&d, &proj, inputs, &taps, b, (y0, y1), rows, block, out_ptr);
         });
     }
     Tensor::from_vec(&[d.batch, 1, d.depth, d.height, d.width], out)
@@ -64,11 +66,13 @@ simd_dispatch!(fma: forward_tile => forward_tile_body(
     b: usize,
     y_range: (usize, usize),
     rows: usize,
+    block: usize,
     out: SharedMut<'_, T>,
 ));
 
 /// One task of the forward: output rows `y0..y1` of every plane of image `b`
-/// (both features channels-last, `[B, H·W, C]`).
+/// (both features channels-last, `[B, H·W, C]`), in register blocks of
+/// `block` columns ([`register_block`]).
 #[inline(always)]
 #[allow(clippy::too_many_arguments)]
 fn forward_tile_body<T: Element>(
@@ -79,6 +83,7 @@ fn forward_tile_body<T: Element>(
     b: usize,
     (y0, y1): (usize, usize),
     rows: usize,
+    block: usize,
     out: SharedMut<'_, T>,
 ) {
     let (w, plane) = (d.width, d.plane());
@@ -105,23 +110,22 @@ fn forward_tile_body<T: Element>(
             proj.row_corners(&rays, y, depth_row, (&mut ix, &mut iy), &mut corners);
             // V = ref · S, channels last, then transposed into the scratch.
             let ref_row = &ref_b[y * w * d.channels..][..w * d.channels];
-            for ((v_x, corner), f_x) in samples
-                .chunks_exact_mut(d.channels)
-                .zip(&corners)
-                .zip(ref_row.chunks_exact(d.channels))
-            {
+            for (v_x, corner) in samples.chunks_exact_mut(d.channels).zip(&corners) {
                 gather_channels(src_b, corner, v_x);
-                for (v, &f) in v_x.iter_mut().zip(f_x) {
-                    *v = f * *v;
-                }
+            }
+            for (v, &f) in samples.iter_mut().zip(ref_row) {
+                *v = f * *v;
             }
             let r = y + 1 - y0;
-            for c in 0..d.channels {
-                let dst = &mut products[(c * p_rows + r) * stride + 1..][..w];
-                for (v, v_x) in dst.iter_mut().zip(samples.chunks_exact(d.channels)) {
-                    *v = v_x[c];
-                }
-            }
+            let channel_len = p_rows * stride;
+            transpose(
+                &samples,
+                d.channels,
+                w,
+                d.channels,
+                &mut products[r * stride + 1..],
+                channel_len,
+            );
         }
         // 2. Its contribution to output planes j + 1 − dk, dk = 0, 1, 2.
         for y in y0..y1 {
@@ -133,22 +137,43 @@ fn forward_tile_body<T: Element>(
                 Some(out.slice(out_b + k * plane + y * w, w))
             };
             let mut dst = [row_of(0), row_of(1), row_of(2)];
+            let channel_len = p_rows * stride;
             let mut x0 = 0;
             while x0 < w {
-                forward_block(&products, p_rows * stride, stride, taps, r, x0, &mut dst);
-                x0 += BLOCK;
+                if block == BLOCK {
+                    forward_block::<T, BLOCK>(
+                        &products,
+                        channel_len,
+                        stride,
+                        taps,
+                        r,
+                        x0,
+                        &mut dst,
+                    );
+                } else {
+                    forward_block::<T, { BLOCK / 2 }>(
+                        &products,
+                        channel_len,
+                        stride,
+                        taps,
+                        r,
+                        x0,
+                        &mut dst,
+                    );
+                }
+                x0 += block;
             }
         }
     }
 }
 
 /// `out[dk][x0 + i] += Σ_{c, dy, dx} w[c, dk, dy, dx] · P[c, r + dy, x0 + i + dx]`
-/// for `BLOCK` consecutive outputs (clipped to the row) of the three output
+/// for `B` consecutive outputs (clipped to the row) of the three output
 /// rows that exist (scratch coordinates: output row `y` reads scratch rows
 /// `r..r + 3` and columns `x0 + i .. x0 + i + 3`). The accumulators are
 /// locals so they stay in registers.
 #[inline(always)]
-fn forward_block<T: Element>(
+fn forward_block<T: Element, const B: usize>(
     products: &[T],
     channel_len: usize,
     stride: usize,
@@ -157,16 +182,16 @@ fn forward_block<T: Element>(
     x0: usize,
     out: &mut [Option<&mut [T]>; 3],
 ) {
-    let mut acc0 = [T::zero(); BLOCK];
-    let mut acc1 = [T::zero(); BLOCK];
-    let mut acc2 = [T::zero(); BLOCK];
+    let mut acc0 = [T::zero(); B];
+    let mut acc1 = [T::zero(); B];
+    let mut acc2 = [T::zero(); B];
     for (c, taps_c) in taps.chunks_exact(9).enumerate() {
         for dy in 0..3 {
-            let row = &products[c * channel_len + (r + dy) * stride + x0..][..BLOCK + 2];
+            let row = &products[c * channel_len + (r + dy) * stride + x0..][..B + 2];
             for dx in 0..3 {
-                let seg: &[T; BLOCK] = row[dx..dx + BLOCK].try_into().expect("BLOCK long");
+                let seg: &[T; B] = row[dx..dx + B].try_into().expect("B long");
                 let [w0, w1, w2] = taps_c[dy * 3 + dx];
-                for i in 0..BLOCK {
+                for i in 0..B {
                     acc0[i] = seg[i].mul_add(w0, acc0[i]);
                     acc1[i] = seg[i].mul_add(w1, acc1[i]);
                     acc2[i] = seg[i].mul_add(w2, acc2[i]);

@@ -219,8 +219,22 @@ fn check_d_out(op: &'static str, d: &Dims, d_out: &[usize]) -> Result<()> {
 // Tiling and scratch layout
 // ---------------------------------------------------------------------------
 
-/// Output positions per register block along `x`.
+/// Output positions per register block along `x` (and the lane count of the
+/// backward's `d_w` partial sums, so the scratch layout never changes).
 const BLOCK: usize = 32;
+
+/// The register block along `x` the convolution loops use on this CPU: all of
+/// [`BLOCK`] with 32 vector registers (AVX-512), half of it with 16 (AVX2 and
+/// the baseline), where `3 × 32` or `4 × 32` accumulator lanes would spill to
+/// the stack. Every output sums its products in the same order either way, so
+/// the choice never changes a bit.
+fn register_block() -> usize {
+    #[cfg(target_arch = "x86_64")]
+    if std::is_x86_feature_detected!("avx512f") && std::is_x86_feature_detected!("avx512vl") {
+        return BLOCK;
+    }
+    BLOCK / 2
+}
 
 /// Rows per task: enough tasks to balance two threads (≥ 8 per image) while
 /// keeping the one-row halo that the forward samples twice small.
