@@ -376,6 +376,29 @@ pub(super) fn as_f32_mut<T: Element>(y: &mut [T]) -> Option<&mut [f32]> {
         .then(|| unsafe { std::slice::from_raw_parts_mut(y.as_mut_ptr() as *mut f32, y.len()) })
 }
 
+/// Whether the direct kernel runs an adjoint (an input gradient or a
+/// transposed conv) faster than im2col + GEMM + col2im on this CPU.
+///
+/// With AVX-512 always. With AVX2 the register block spans 3 × 8 columns of
+/// one output row (of one phase, for a strided adjoint, whose phase rows are
+/// half as wide), so narrow rows leave most lanes masked: measured on the
+/// network's convs at 128 × 160 (`examples/conv_backward_bench.rs --net`,
+/// 2 threads, docs/PERFORMANCE.md), the strided adjoint ran at 0.34–0.77× of
+/// the GEMM path's speed on rows of 80 columns or fewer and 1.1–2.0× on rows
+/// of 128 and more; the stride-1 one at 0.6–0.7× on rows of 10 or fewer and
+/// 1.0–9× from 20 on.
+#[cfg(target_arch = "x86_64")]
+pub(super) fn direct_adjoint_pays(g: &Geometry) -> bool {
+    use super::simd::Isa;
+    let width = g.input[2];
+    match Isa::best() {
+        Some(Isa::Avx512) => true,
+        Some(Isa::Avx2) if g.stride == [1; 3] => width > 10,
+        Some(Isa::Avx2) => width >= 128,
+        None => false,
+    }
+}
+
 /// `dx [B, c_in, input] = ep(convᵀ(dy [B, c_out, output], w))`: the input
 /// gradient of [`conv_forward`] (with [`Epilogue::none`]), and the transposed
 /// convolution's forward (its bias and ReLU applied per finished plane, indexed
@@ -402,7 +425,7 @@ pub(super) fn conv_adjoint<T: Element>(
         && g.kernel_volume() > 1
         && (0..3).all(|a| g.padding[a] < g.kernel[a])
         && g.c_in >= super::simd::MIN_C_OUT
-        && super::simd::available()
+        && direct_adjoint_pays(g)
     {
         if let (Some(dy), Some(w), Some(dx), Some(ep)) =
             (as_f32(dy), as_f32(w), as_f32_mut(dx), ep_f32(ep))
@@ -438,7 +461,7 @@ pub(super) fn conv_adjoint<T: Element>(
     if simd
         && g.stride != [1; 3]
         && g.c_in >= super::simd::MIN_C_OUT
-        && super::simd::available()
+        && direct_adjoint_pays(g)
         && super::simd_backward::strided_adjoint_supported(g)
     {
         if let (Some(dy), Some(w), Some(dx)) = (as_f32(dy), as_f32(w), as_f32_mut(dx)) {

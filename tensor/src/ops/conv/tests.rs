@@ -540,7 +540,7 @@ fn on_threads<R: Send>(threads: usize, f: impl FnOnce() -> R + Send) -> R {
 /// on 1, 2 and 3 threads.
 #[test]
 fn simd_backward_matches_naive_and_portable() {
-    let mut differ = 0;
+    let (mut differ, mut compared) = (0, 0);
     let cases = backward_cases();
     for (i, &(shape, c_out, kernel, stride, padding, op)) in cases.iter().enumerate() {
         let p = Conv3dParams::new(stride, padding);
@@ -572,11 +572,19 @@ fn simd_backward_matches_naive_and_portable() {
         assert_close(&format!("d_b vs f64, {name}"), &db.cast::<f64>(), &eb, 1e-5);
         assert_close(&format!("d_x vs portable, {name}"), &dx, &tx, 1e-5);
         assert_close(&format!("d_w vs portable, {name}"), &dw, &tw, 1e-4);
-        differ += usize::from(dx.data() != tx.data()) + usize::from(dw.data() != tw.data());
+        // d_x leaves the GEMM path only where the direct kernel pays on this CPU
+        #[cfg(target_arch = "x86_64")]
+        let g = conv_geometry("simd", &shape, w32.shape(), &p).unwrap();
+        #[cfg(target_arch = "x86_64")]
+        if super::kernels::direct_adjoint_pays(&g) {
+            compared += 1;
+            differ += usize::from(dx.data() != tx.data());
+        }
+        compared += 1;
+        differ += usize::from(dw.data() != tw.data());
         // the kernels themselves, whatever the dispatch picks
         #[cfg(target_arch = "x86_64")]
         if super::simd::available() {
-            let g = conv_geometry("simd", &shape, w32.shape(), &p).unwrap();
             let dw_k = super::simd_backward::weight_grad_f32(&g, x32.data(), d32.data());
             let dw_k = Tensor::from_vec(w32.shape(), dw_k).unwrap();
             assert_close(
@@ -657,10 +665,9 @@ fn simd_backward_matches_naive_and_portable() {
     #[cfg(target_arch = "x86_64")]
     if super::simd::available() {
         assert!(
-            differ > cases.len(),
-            "Auto matched Portable bitwise in {} of {} results",
-            2 * cases.len() - differ,
-            2 * cases.len()
+            2 * differ > compared,
+            "Auto matched Portable bitwise in {} of {compared} results",
+            compared - differ,
         );
     }
 }
