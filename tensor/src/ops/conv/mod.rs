@@ -57,7 +57,10 @@
 //! at least 8 output channels run on a direct register-blocked kernel
 //! (`simd_backward.rs`: 8 output channels × 3 taps of accumulators over fixed
 //! chunks of output rows, summed in chunk order). Without AVX-512F, CPUs with
-//! AVX2 + FMA run the same schemes on 8-lane vectors (`avx2.rs`).
+//! AVX2 + FMA run the same schemes on 8-lane vectors (`avx2.rs`), except the
+//! adjoints of narrow rows (strided ones below 128 columns, stride-1 ones of
+//! 10 columns or fewer), where most of the AVX2 block's lanes would be masked
+//! and the GEMM path measured faster (`kernels::direct_adjoint_pays`).
 //!
 //! 3×3 stride-1 2-D f32 convolutions with at least 16 input and 8 output
 //! channels (forward and, through the same entry, stride-1 input gradients)

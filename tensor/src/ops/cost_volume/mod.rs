@@ -54,7 +54,11 @@
 //! private accumulators, reduced at the end in a fixed order, so results do not
 //! depend on the thread count. The multiply-adds of the convolution use fused
 //! multiply-add (exactly rounded, so every code path gives the same bits); the
-//! hot loops are compiled for AVX-512 or AVX2 when the CPU has them.
+//! hot loops are compiled for AVX-512 or AVX2 when the CPU has them, with
+//! register blocks of 32 columns on AVX-512 and 16 on AVX2 (whose 16 vector
+//! registers would spill the wider block's accumulators), and the
+//! channels-first ↔ channels-last reshuffles run on an 8 × 8 transpose
+//! (`ops::transpose`).
 //!
 //! [`naive_cost_volume`] and [`naive_cost_volume_backward`] compose the
 //! existing kernels (`grid_sample`, `mul`, `conv3d`) and are the test oracle.
