@@ -16,20 +16,21 @@
 #                             [-p BENCH_TORCH_PY] [-l LAMVS_BIN] [CASE...]
 #   CASE: micro | infer:HxW | train:HxW   (default: micro infer:512x640 train:128x160)
 #
-# bench_torch.py defaults to ../shared/ref/bench_torch.py relative to the repo;
-# torch_parts.py (train cases) imports it from the same folder.
+# bench_torch.py defaults to the repository's reference/bench_torch.py (needs
+# `pip install torch safetensors numpy`, reference/README.md); torch_parts.py
+# (train cases) imports it from the same folder.
 # Environment: BENCH_LOCK (lock file; default /tmp/lamvs_bench.lock),
 # WAIT_IDLE (seconds each runner may wait for a quiet machine; default 20),
 # VIEWS (default 5). This is a benchmark, not a test: it asserts nothing.
 set -euo pipefail
 REPO=$(cd "$(dirname "$0")/.." && pwd)
-THREADS=2 REPEATS=3 WARMUP=1 OUT="" TORCH_PY="$REPO/../shared/ref/bench_torch.py"
+THREADS=2 REPEATS=3 WARMUP=1 OUT="" TORCH_PY="$REPO/reference/bench_torch.py"
 LAMVS="$REPO/target/release/lamvs"
 while getopts "t:r:w:o:p:l:" opt; do
   case $opt in
     t) THREADS=$OPTARG ;; r) REPEATS=$OPTARG ;; w) WARMUP=$OPTARG ;;
     o) OUT=$OPTARG ;; p) TORCH_PY=$OPTARG ;; l) LAMVS=$OPTARG ;;
-    *) sed -n 2,24p "$0"; exit 2 ;;
+    *) sed -n 2,25p "$0"; exit 2 ;;
   esac
 done
 shift $((OPTIND - 1))

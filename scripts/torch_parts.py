@@ -2,7 +2,7 @@
 
     python3 scripts/torch_parts.py --size 128x160 [--views 5] [--threads 2] [--reps 3]
                                    [--warmup 1] [--wait-idle 20] [--json OUT.jsonl]
-                                   [--ref ../shared/ref]
+                                   [--ref reference]
 
 The model, the inputs, the loss and the timed train step are the reference's
 own, imported from `bench_torch.py` (`build`, `bench_network`), not copied:
@@ -170,8 +170,8 @@ def main():
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--wait-idle", type=float, default=20,
                     help="seconds to wait for a quiet machine before timing (0 = don't)")
-    ap.add_argument("--ref", default=os.path.join(REPO, "..", "shared", "ref"),
-                    help="folder of bench_torch.py and lamvs_ref.py")
+    ap.add_argument("--ref", default=os.path.join(REPO, "reference"),
+                    help="folder of bench_torch.py and lamvs_ref.py (default: reference/)")
     ap.add_argument("--json", help="append the record to this JSON-lines file")
     args = ap.parse_args()
     # What bench_torch.build / bench_network read beyond the flags above.

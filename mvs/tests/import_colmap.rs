@@ -1,6 +1,6 @@
 //! `lamvs import colmap` on the Middlebury temple's COLMAP model
 //! (`tests/fixtures/colmap_temple`, made by its `make_fixture.py` from
-//! `shared/data/middlebury_temple/colmap_sparse`; images and GT cams from
+//! COLMAP's full TEXT output, see its README; images and GT cams from
 //! `tests/fixtures/middlebury_temple`), its BIN twin, and broken models.
 
 use mvs::data::{MvsDataset, TestConfig, TestDataset};

@@ -1,8 +1,8 @@
 //! The real Middlebury temple scene (MVSNet test layout: 16 views of
 //! 640 × 480 PNG, metre units, 4-value depth lines) through the test-layout
 //! loader. The images, cameras and pair file are committed under
-//! `tests/fixtures/middlebury_temple` (a copy of `shared/data/middlebury_temple`;
-//! provenance and citation in its README).
+//! `tests/fixtures/middlebury_temple` (provenance, citation and how each
+//! file was made in its README).
 
 use mvs::data::{MvsDataset, TestConfig, TestDataset};
 use mvs::io::cam::read_cam;

@@ -1,6 +1,7 @@
-//! LamvsNet against the PyTorch reference (`../shared/ref/lamvs_ref.py`)
-//! on the golden cases written by `../shared/ref/export_case.py`
-//! (`s0_64x96_v5`: seed 0, 64×96, N' = N_t = 5, with intermediates;
+//! LamvsNet against the PyTorch reference (`reference/lamvs_ref.py`)
+//! on the golden cases written by `reference/export_case.py`
+//! (`s0_64x96_v5`: seed 0, 64×96, N' = N_t = 5, intermediates compared when
+//! the case holds them, i.e. was written with `--intermediates`;
 //! `s1_64x96_v3`: seed 1, N' = 3 < N_t = 5). Eval: BN running statistics, no
 //! graph. Train: BN batch statistics, loss, backward, running statistics.
 

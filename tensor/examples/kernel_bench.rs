@@ -1,5 +1,5 @@
 //! Micro-benchmarks of the network kernels, the Rust side of
-//! `ref/bench_torch.py --case micro` (same cases, same names, same JSON fields).
+//! `reference/bench_torch.py --case micro` (same cases, same names, same JSON fields).
 //!
 //! ```text
 //! cargo run --release -p tensor --example kernel_bench -- [--threads N] [--json FILE] [--filter TEXT] [--extra]

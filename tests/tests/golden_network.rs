@@ -1,6 +1,6 @@
 //! The whole LAMVSNet network against the PyTorch reference on every
 //! committed golden case (`tests/fixtures/golden/`, generator command lines
-//! in its README.md: `../shared/ref/export_case.py`, torch 2.15.0, seeds
+//! in its README.md: `reference/export_case.py`, torch 2.15.0, seeds
 //! 0–5, 64×96 … 128×160, N' = 3, 5, 7 with N_t = 5).
 //!
 //! Each case runs in eval mode and, where the reference has a train pass, in

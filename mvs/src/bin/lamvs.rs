@@ -79,7 +79,7 @@ enum Command {
     Demo(mvs::cli::demo::DemoArgs),
     /// Time the network (train step, inference) or its kernels (micro) on
     /// synthetic inputs; one JSON line per case, with the field names of the
-    /// PyTorch reference script ref/bench_torch.py.
+    /// PyTorch reference script reference/bench_torch.py.
     Bench(mvs::cli::bench::BenchArgs),
     /// Train LAMVSNet on a DTU or BlendedMVS layout (SPEC §7): per-step and
     /// validation logs, curves.png, checkpoints, bit-identical --resume.

@@ -1,6 +1,6 @@
 //! `lamvs bench CASE`: wall-clock benchmarks of the network and of its
 //! kernels, with the protocol and the JSON field names of the PyTorch
-//! reference script `ref/bench_torch.py`, so the two can be compared line by
+//! reference script `reference/bench_torch.py`, so the two can be compared line by
 //! line (`scripts/bench_vs_torch.sh`).
 //!
 //! Cases:

@@ -1,5 +1,5 @@
 //! Golden cases: running the network on a case written by the PyTorch
-//! reference (`../shared/ref/export_case.py`, committed copies in
+//! reference (`reference/export_case.py`, committed cases in
 //! `tests/fixtures/golden/`) and comparing every output with the reference's.
 //! Used by `lamvs forward` and by the golden tests, so both apply the same
 //! criteria.
@@ -39,7 +39,7 @@ use crate::model::{lamvs_loss, LamvsNet, Mode, Outputs};
 
 /// The case layout, as `lamvs forward --help` prints it.
 pub const CASE_FORMAT: &str = "\
-CASE FORMAT (lamvsnet-golden-v1, written by ../shared/ref/export_case.py)
+CASE FORMAT (lamvsnet-golden-v1, written by reference/export_case.py)
   All .npy files are NumPy arrays, little-endian float32, C order. N = views
   (reference first), H x W = input size, (h_k, w_k) = (H, W) / (4, 2, 1) for
   stage k = 1, 2, 3, D_k = hypotheses of stage k, L = list length (192),

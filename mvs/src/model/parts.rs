@@ -2,7 +2,7 @@
 //! times its own steps, so the benchmark needs no copy of the cascade.
 //!
 //! The parts are those of the reference benchmark's module hooks
-//! (`ref/bench_torch.py` `part_times`): FeatureNet (every view), the cost
+//! (`reference/bench_torch.py` `part_times`): FeatureNet (every view), the cost
 //! construction of each stage (warp + sample + product + `g_s`, and the
 //! view-preserved stacking) and each stage's CostRegNet; the rest of a pass
 //! (hypotheses, cameras, softmax, winner-take-all) is its total minus those.

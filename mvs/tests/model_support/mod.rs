@@ -1,9 +1,9 @@
 //! Helpers for the model tests: golden-case loading and comparison reports.
 //!
-//! Golden cases are written by `../shared/ref/export_case.py` (PyTorch
-//! reference `lamvs_ref.py`, torch version and flags in each case's
-//! `manifest.json`), e.g. `python3 ref/export_case.py --out golden/s0_64x96_v5
-//! --seed 0 --size 64x96 --views 5 --intermediates`.
+//! Golden cases are written by `reference/export_case.py` (PyTorch
+//! reference `reference/lamvs_ref.py`, torch version and flags in each case's
+//! `manifest.json`), e.g. `python3 reference/export_case.py --out DIR/s0_64x96_v5
+//! --seed 0 --size 64x96 --views 5 --intermediates` (then `LAMVS_GOLDEN=DIR`).
 #![allow(dead_code)]
 
 use std::path::{Path, PathBuf};
