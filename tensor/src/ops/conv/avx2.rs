@@ -4,9 +4,11 @@
 //! as with AVX-512 masks) for the padding.
 //!
 //! * [`tile_kernel`]: the forward register block of `simd.rs` on its tile
-//!   and tap tables (16-lane slots, `u16` lane masks), computed as two 8-lane
-//!   halves × two groups of 4 output channels, each `4 × 3` accumulators held
-//!   through the whole reduction. Every output still sums its products in
+//!   and tap tables (`u16` lane masks), computed as 8-lane halves × groups of
+//!   4 output channels, each `4 × 3` accumulators held through the whole
+//!   reduction. `simd.rs` cuts 8-column slots for it, so only the first half
+//!   runs (a 16-column slot's two halves wasted up to 14 of 16 lanes on the
+//!   narrow rows of the U-Nets' deep levels). Every output still sums its products in
 //!   (input channel, tap) order with one FMA each, so it equals the AVX-512
 //!   kernel bit for bit.
 //! * [`weight_block`]: the weight-gradient register block of

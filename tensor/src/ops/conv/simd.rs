@@ -3,9 +3,9 @@
 //!
 //! # Scheme
 //!
-//! The output is cut into *slots*: 16 consecutive columns (one `zmm` vector)
-//! of one output row `(b, od, oh)`, the last slot of a row masked to the row's
-//! end. `NV = 3` consecutive slots (usually 48 columns of one row; for narrow
+//! The output is cut into *slots*: 16 consecutive columns (one `zmm` vector;
+//! 8, one `ymm`, on the AVX2 twin) of one output row `(b, od, oh)`, the last
+//! slot of a row masked to the row's end. `NV = 3` consecutive slots (usually 48 columns of one row; for narrow
 //! rows, pieces of several rows) form a tile, and a tile is computed for
 //! `COB = 8` output channels at a time, its 8 × 3 = 24 accumulators held in
 //! registers through the whole reduction
@@ -165,7 +165,15 @@ pub(super) fn forward_f32_on(
         })
         .collect();
 
-    let per_row = w_out.div_ceil(LANES);
+    // Columns per slot: a whole vector of the ISA. An AVX2 slot is 8 columns
+    // (one `ymm`), so narrow rows waste fewer lanes than a 16-column slot
+    // computed as two halves would; every output still sums in the same
+    // (ci, tap) order, so the result is the same.
+    let slot_lanes = match isa {
+        Isa::Avx512 => LANES,
+        Isa::Avx2 => super::avx2::LANES2,
+    };
+    let per_row = w_out.div_ceil(slot_lanes);
     let slots = g.batch * g.output[0] * h_out * per_row;
     let tiles = slots.div_ceil(NV);
     let slot = |index: usize| -> Slot {
@@ -177,14 +185,14 @@ pub(super) fn forward_f32_on(
         let oh = row % h_out;
         let od = (row / h_out) % g.output[0];
         let b = row / (h_out * g.output[0]);
-        let ow0 = j * LANES;
+        let ow0 = j * slot_lanes;
         Slot {
             y_off: b * g.c_out * out_plane + (od * h_out + oh) * w_out + ow0,
             x_b: b * g.c_in * in_plane,
             od,
             oh,
             ow0,
-            lanes: (w_out - ow0).min(LANES),
+            lanes: (w_out - ow0).min(slot_lanes),
         }
     };
 
@@ -223,7 +231,7 @@ pub(super) fn forward_f32_on(
                             let Some(row) = rows[v] else { continue };
                             let ow0 = s[v].ow0;
                             // lanes l with lo <= ow0 + l < min(hi, ow0 + lanes)
-                            let first = lo.saturating_sub(ow0).min(LANES);
+                            let first = lo.saturating_sub(ow0).min(slot_lanes);
                             let end = hi.saturating_sub(ow0).min(s[v].lanes);
                             if first < end {
                                 let m = ((1u32 << end) - 1) & !((1u32 << first) - 1);
