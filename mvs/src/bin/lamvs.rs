@@ -21,7 +21,6 @@
 //!   timings with the reference script's protocol.
 
 use clap::{Args, Parser, Subcommand, ValueEnum};
-use indicatif::{ProgressBar, ProgressStyle};
 use mvs::cli::parse_size;
 use mvs::synth::{generate, total_steps, ImageFormat, Layouts, Rig, ShapeSet, SynthConfig};
 use std::path::PathBuf;
@@ -282,7 +281,16 @@ struct SynthArgs {
 
 fn synth(args: SynthArgs) -> mvs::Result<()> {
     let (height, width) = args.size;
-    let mut config = SynthConfig::new(args.seed, args.views, height, width);
+    // The preset's configuration (the one `lamvs train --layout synth` uses),
+    // then the flags given.
+    let mut config = match args.preset {
+        Preset::Basic => SynthConfig::new(args.seed, args.views, height, width),
+        Preset::Rich => SynthConfig::rich(args.seed, args.views, height, width),
+        Preset::Studio => SynthConfig {
+            studio: 1.0,
+            ..SynthConfig::rich(args.seed, args.views, height, width)
+        },
+    };
     config.scenes = args.scenes;
     config.distance = args.distance;
     config.arc_degrees = args.arc;
@@ -290,39 +298,37 @@ fn synth(args: SynthArgs) -> mvs::Result<()> {
     config.depth_interval = args.depth_interval.unwrap_or(2.5 * args.distance / 650.0);
     config.num_depth = args.num_depth;
     config.supersample = args.supersample;
-    let rich = matches!(args.preset, Preset::Rich | Preset::Studio);
-    let or = |v: Option<f64>, basic: f64, rich_value: f64| {
-        v.unwrap_or(if rich { rich_value } else { basic })
-    };
-    config.noise = or(args.noise, 0.0, 1.0);
-    config.rig = match args.rig {
-        Some(RigArg::Arc) => Rig::Arc,
-        Some(RigArg::Ring) => Rig::Ring,
-        Some(RigArg::Forward) => Rig::Forward,
-        Some(RigArg::Mixed) => Rig::Mixed,
-        None if rich => Rig::Mixed,
-        None => Rig::Arc,
-    };
-    config.shapes = match args.shapes {
-        Some(ShapesArg::Rich) => ShapeSet::Rich,
-        Some(ShapesArg::Basic) => ShapeSet::Basic,
-        None if rich => ShapeSet::Rich,
-        None => ShapeSet::Basic,
-    };
+    if let Some(noise) = args.noise {
+        config.noise = noise;
+    }
+    if let Some(rig) = args.rig {
+        config.rig = match rig {
+            RigArg::Arc => Rig::Arc,
+            RigArg::Ring => Rig::Ring,
+            RigArg::Forward => Rig::Forward,
+            RigArg::Mixed => Rig::Mixed,
+        };
+    }
+    if let Some(shapes) = args.shapes {
+        config.shapes = match shapes {
+            ShapesArg::Rich => ShapeSet::Rich,
+            ShapesArg::Basic => ShapeSet::Basic,
+        };
+    }
     config.max_objects = args.objects;
-    config.photo_textures = or(args.photo_textures, 0.0, 0.35);
-    config.specular = or(args.specular, 0.0, 0.6);
-    config.photometric = or(args.photometric, 0.0, 1.0);
-    config.scale_range = or(args.scale_range, 1.0, 3.0);
-    config.studio = args.studio.unwrap_or(match args.preset {
-        Preset::Studio => 1.0,
-        Preset::Basic | Preset::Rich => 0.0,
-    });
-    config.auto_depth = match args.depth_range {
-        Some(DepthRangeArg::Auto) => true,
-        Some(DepthRangeArg::Fixed) => false,
-        None => rich,
+    let set = |field: &mut f64, value: Option<f64>| {
+        if let Some(v) = value {
+            *field = v;
+        }
     };
+    set(&mut config.photo_textures, args.photo_textures);
+    set(&mut config.specular, args.specular);
+    set(&mut config.photometric, args.photometric);
+    set(&mut config.scale_range, args.scale_range);
+    set(&mut config.studio, args.studio);
+    if let Some(range) = args.depth_range {
+        config.auto_depth = matches!(range, DepthRangeArg::Auto);
+    }
     if config.auto_depth && (args.depth_min.is_some() || args.depth_interval.is_some()) {
         return Err(mvs::MvsError::invalid(
             "depth_range",
@@ -347,17 +353,10 @@ fn synth(args: SynthArgs) -> mvs::Result<()> {
         "lamvs synth",
         mvs::io::lock::LockMode::Exclusive,
     )?;
-    let bar = if args.quiet {
-        ProgressBar::hidden()
-    } else {
-        ProgressBar::new(total_steps(&config))
-    };
-    bar.set_style(
-        ProgressStyle::with_template(
-            "{msg} [{bar:40}] {pos}/{len} views, {elapsed} elapsed, eta {eta}",
-        )
-        .expect("the template is valid")
-        .progress_chars("=> "),
+    let bar = mvs::cli::progress_bar(
+        total_steps(&config),
+        args.quiet,
+        "{msg} [{bar:40}] {pos}/{len} views, {elapsed} elapsed, eta {eta}",
     );
     bar.set_message("synth");
     let start = std::time::Instant::now();

@@ -143,7 +143,7 @@ pub fn run_preservation(args: &PreservationArgs) -> Result<()> {
     }
     std::fs::create_dir_all(&args.out)
         .map_err(|e| MvsError::io(&args.out, "create the output folder", e))?;
-    let bar = crate::cli::demo::progress(
+    let bar = crate::cli::progress_bar(
         (samples * models.len()) as u64,
         args.quiet,
         "{msg} [{bar:30}] {pos}/{len} {elapsed} elapsed, eta {eta}",

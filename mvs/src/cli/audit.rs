@@ -233,7 +233,7 @@ fn run_inner(args: &AuditArgs) -> Result<bool> {
     ];
     outputs_apart(&inputs, &places_in("--out", &args.out, &written))?;
     let start = Instant::now();
-    let bar = crate::cli::demo::progress(
+    let bar = crate::cli::progress_bar(
         2 + args.pictures as u64,
         args.quiet,
         "{msg} [{bar:30}] {pos}/{len} {elapsed} elapsed, eta {eta}",

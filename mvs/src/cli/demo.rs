@@ -24,8 +24,8 @@ use crate::render::{reference_picture, render_from_view};
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
+use super::progress_bar as progress;
 use clap::Args;
-use indicatif::{ProgressBar, ProgressStyle};
 use serde_json::{json, Value};
 use tensor::Tensor;
 
@@ -85,21 +85,6 @@ pub struct DemoArgs {
     /// No progress bars.
     #[arg(long)]
     pub quiet: bool,
-}
-
-/// A progress bar with `template` (hidden when `quiet`).
-pub(crate) fn progress(len: u64, quiet: bool, template: &str) -> ProgressBar {
-    let bar = if quiet {
-        ProgressBar::hidden()
-    } else {
-        ProgressBar::new(len)
-    };
-    bar.set_style(
-        ProgressStyle::with_template(template)
-            .expect("the template is valid")
-            .progress_chars("=> "),
-    );
-    bar
 }
 
 const BAR: &str = "{msg} [{bar:30}] {pos}/{len} {elapsed} elapsed, eta {eta}";

@@ -3,7 +3,7 @@
 //! `OUT/<scene>/`, into masks, one PLY and a picture of the cloud.
 
 use crate::check::{outputs_apart, places_in, Place};
-use crate::cli::demo::progress;
+use crate::cli::progress_bar as progress;
 use crate::error::{MvsError, Result};
 use crate::fusion::{
     abs_scales, describe_thresholds, fuse_scene, ply_name, AbsScale, FusionConfig, FusionPaths,

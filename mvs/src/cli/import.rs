@@ -203,7 +203,7 @@ fn check_apart(
 }
 
 fn write_with_progress(out: &Path, scene: &ImportedScene, quiet: bool) -> Result<()> {
-    let bar = super::demo::progress(
+    let bar = super::progress_bar(
         scene.views.len() as u64,
         quiet,
         "writing views [{bar:40}] {pos}/{len}, {elapsed} elapsed, eta {eta}",

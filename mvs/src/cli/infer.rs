@@ -11,7 +11,6 @@ use std::path::PathBuf;
 use std::time::Instant;
 
 use clap::{Args, ValueEnum};
-use indicatif::{ProgressBar, ProgressStyle};
 
 use crate::check::{outputs_apart, places_in, Place, SCENE_READS};
 use crate::cli::parse_size;
@@ -318,17 +317,10 @@ pub fn run(args: &InferArgs) -> Result<()> {
 
     // 2. The views.
     let total: usize = plans.iter().map(|p| p.todo(settings.force).len()).sum();
-    let bar = if args.quiet {
-        ProgressBar::hidden()
-    } else {
-        ProgressBar::new(total as u64)
-    };
-    bar.set_style(
-        ProgressStyle::with_template(
-            "{msg} [{bar:30}] {pos}/{len} views, {elapsed} elapsed, eta {eta}",
-        )
-        .expect("the template is valid")
-        .progress_chars("=> "),
+    let bar = super::progress_bar(
+        total as u64,
+        args.quiet,
+        "{msg} [{bar:30}] {pos}/{len} views, {elapsed} elapsed, eta {eta}",
     );
     let (mut inferred, mut skipped) = (0, 0);
     for plan in &plans {

@@ -16,3 +16,22 @@ pub mod render;
 pub mod train;
 
 pub use crate::io::parse_size;
+
+use indicatif::{ProgressBar, ProgressStyle};
+
+/// The progress bar of every long command: indicatif's with `template`
+/// (its `{bar}`, `{pos}/{len}`, `{elapsed}`, `{eta}` fields), drawn with
+/// `=> `, hidden when `quiet`.
+pub fn progress_bar(len: u64, quiet: bool, template: &str) -> ProgressBar {
+    let bar = if quiet {
+        ProgressBar::hidden()
+    } else {
+        ProgressBar::new(len)
+    };
+    bar.set_style(
+        ProgressStyle::with_template(template)
+            .expect("the template is valid")
+            .progress_chars("=> "),
+    );
+    bar
+}

@@ -195,7 +195,7 @@ impl Progress for Bars {
 pub fn run(args: &ReconstructArgs) -> Result<()> {
     let config = args.config()?;
     let bars = Bars {
-        bar: super::demo::progress(
+        bar: super::progress_bar(
             0,
             args.quiet,
             "{msg} [{bar:30}] {pos}/{len} {elapsed} elapsed",

@@ -99,18 +99,10 @@ struct StepBar {
 impl StepBar {
     #[cfg(feature = "cli")]
     fn new(end: u64, position: u64, quiet: bool) -> Self {
-        use indicatif::{ProgressBar, ProgressStyle};
-        let bar = if quiet {
-            ProgressBar::hidden()
-        } else {
-            ProgressBar::new(end)
-        };
-        bar.set_style(
-            ProgressStyle::with_template(
-                "train [{bar:30}] {pos}/{len} steps, {msg}, {elapsed} elapsed, eta {eta}",
-            )
-            .expect("the template is valid")
-            .progress_chars("=> "),
+        let bar = crate::cli::progress_bar(
+            end,
+            quiet,
+            "train [{bar:30}] {pos}/{len} steps, {msg}, {elapsed} elapsed, eta {eta}",
         );
         bar.set_position(position);
         Self { bar }
