@@ -4,6 +4,7 @@
 //! `synth` and `import`).
 
 use crate::error::{MvsError, Result};
+use crate::io::pair::{PairEntry, PairFile};
 use rand::seq::SliceRandom;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -51,6 +52,36 @@ pub(crate) fn mix(seed: u64, index: u64) -> u64 {
 pub fn shuffle_sources(sources: &mut [usize], seed: u64, index: usize) {
     let mut rng = ChaCha8Rng::seed_from_u64(mix(seed, index as u64));
     sources.shuffle(&mut rng);
+}
+
+/// The `pair.txt` of `n` views from their pairwise scores (`score[i · n +
+/// j]`, symmetric, diagonal unused): per view the others by descending score,
+/// ties by lower id, at most `max_sources`. `keep_unscored` keeps views that
+/// share no scored point (score 0) at the end of the list: the synthetic
+/// generator does (every view of a synthetic rig gets its full list, as
+/// `colmap2mvsnet` gives); an import drops them (a camera that sees none of
+/// the reference's points adds only noise to its cost).
+pub fn pair_from_scores(
+    score: &[f64],
+    n: usize,
+    max_sources: usize,
+    keep_unscored: bool,
+) -> PairFile {
+    let entries = (0..n)
+        .map(|i| {
+            let row = &score[i * n..][..n];
+            let mut others: Vec<usize> = (0..n)
+                .filter(|&j| j != i && (keep_unscored || row[j] > 0.0))
+                .collect();
+            others.sort_by(|&a, &b| row[b].total_cmp(&row[a]).then(a.cmp(&b)));
+            others.truncate(max_sources);
+            PairEntry {
+                ref_id: i,
+                sources: others.into_iter().map(|j| (j, row[j])).collect(),
+            }
+        })
+        .collect();
+    PairFile { entries }
 }
 
 /// θ₀ in degrees.

@@ -31,12 +31,13 @@
 //! points seen by both views, with `G` the piecewise Gaussian of the
 //! triangulation angle (θ₀ = 5°, σ₁ = 1, σ₂ = 10; [`crate::data::views::angle_score`],
 //! as MVSNet's `colmap2mvsnet.py`); per view the others by descending score,
-//! ties by lower id, only positive scores, at most `max_sources` (10).
+//! ties by lower id, only positive scores, at most `max_sources` (10)
+//! ([`crate::data::views::pair_from_scores`]).
 
-use crate::data::views::angle_score;
+use crate::data::views::{angle_score, pair_from_scores};
 use crate::error::{MvsError, Result};
 use crate::io::cam::{write_cam, CamFile, DepthLine};
-use crate::io::pair::{write_pair, PairEntry, PairFile};
+use crate::io::pair::{write_pair, PairFile};
 use nalgebra::{Matrix3, Matrix4, Vector3};
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
@@ -209,24 +210,7 @@ pub fn rank_views(
             }
         }
     }
-    let entries = (0..n)
-        .map(|i| {
-            let mut others: Vec<usize> = (0..n)
-                .filter(|&j| j != i && score[i * n + j] > 0.0)
-                .collect();
-            others.sort_by(|&a, &b| {
-                score[i * n + b]
-                    .total_cmp(&score[i * n + a])
-                    .then(a.cmp(&b))
-            });
-            others.truncate(max_sources);
-            PairEntry {
-                ref_id: i,
-                sources: others.into_iter().map(|j| (j, score[i * n + j])).collect(),
-            }
-        })
-        .collect();
-    PairFile { entries }
+    pair_from_scores(&score, n, max_sources, false)
 }
 
 /// The size of an image file from its header.

@@ -9,13 +9,14 @@
 //! Points: surface points sampled from every view's ground truth (a regular
 //! pixel grid with about `points_per_view` valid samples per view), with exact
 //! visibility by ray casting ([`SynthScene::visible`]). Sources per reference:
-//! the other views by descending score (ties: lower id first), at most 10 —
+//! the other views by descending score (ties: lower id first), at most 10,
+//! zero scores kept ([`crate::data::views::pair_from_scores`]) —
 //! `colmap2mvsnet` also keeps the top 10 regardless of score, but it could
 //! list the reference itself when there are ≤ 10 views; here it never does.
 
 use super::SynthScene;
-use crate::data::views::angle_score;
-use crate::io::pair::{PairEntry, PairFile};
+use crate::data::views::{angle_score, pair_from_scores};
+use crate::io::pair::PairFile;
 use nalgebra::Vector3;
 use rayon::prelude::*;
 
@@ -82,16 +83,6 @@ pub fn view_selection(scene: &SynthScene, points_per_view: usize) -> PairFile {
     let points = sample_points(scene, points_per_view);
     let score = score_matrix(scene, &points);
     let n = scene.cameras.len();
-    let entries = (0..n)
-        .map(|i| {
-            let mut others: Vec<usize> = (0..n).filter(|&j| j != i).collect();
-            others.sort_by(|&a, &b| score[i][b].total_cmp(&score[i][a]).then(a.cmp(&b)));
-            others.truncate(10);
-            PairEntry {
-                ref_id: i,
-                sources: others.into_iter().map(|j| (j, score[i][j])).collect(),
-            }
-        })
-        .collect();
-    PairFile { entries }
+    let flat: Vec<f64> = score.concat();
+    pair_from_scores(&flat, n, 10, true)
 }
