@@ -58,7 +58,7 @@ use crate::io::cam::{read_cam, CamFile};
 use crate::io::image::read_gray;
 use crate::io::pair::read_pair;
 use crate::io::pfm::read_pfm;
-use nalgebra::{Matrix3, Matrix4, RowVector3, RowVector4, SymmetricEigen, Vector3, Vector4};
+use nalgebra::{Matrix3, Matrix4, RowVector3, RowVector4, SymmetricEigen, Vector3};
 use serde_json::{json, Value};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -97,47 +97,6 @@ impl TracksConfig {
     }
 }
 
-/// A pinhole camera `q = K (R X + t)`, pixel centres at integers (MVSNet).
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct PinholeCamera {
-    pub k: Matrix3<f64>,
-    /// World → camera `[R t; 0 0 0 1]`.
-    pub e: Matrix4<f64>,
-}
-
-impl PinholeCamera {
-    pub fn from_cam(cam: &CamFile) -> Self {
-        PinholeCamera {
-            k: cam.intrinsic,
-            e: cam.extrinsic,
-        }
-    }
-
-    fn rotation(&self) -> Matrix3<f64> {
-        self.e.fixed_view::<3, 3>(0, 0).into_owned()
-    }
-
-    fn translation(&self) -> Vector3<f64> {
-        self.e.fixed_view::<3, 1>(0, 3).into_owned()
-    }
-
-    /// The centre `−Rᵀ t`.
-    pub fn center(&self) -> Vector3<f64> {
-        -(self.rotation().transpose() * self.translation())
-    }
-
-    /// `(u, v, z)`: pixel position and depth of world point `x`; `None`
-    /// when `z ≤ 0` (or not finite).
-    pub fn project(&self, x: &Vector3<f64>) -> Option<(f64, f64, f64)> {
-        let c = self.e * Vector4::new(x.x, x.y, x.z, 1.0);
-        if !(c.z > 0.0 && c.z.is_finite()) {
-            return None;
-        }
-        let q = self.k * c.xyz();
-        Some((q.x / q.z, q.y / q.z, c.z))
-    }
-}
-
 /// One keypoint of a track in a scene view, MVSNet pixel convention.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Observation {
@@ -173,7 +132,7 @@ pub enum TriangulationFailure {
 /// `X` from the observations `(camera, pixel)` (module docs, step 3):
 /// DLT then at most `iterations` Gauss–Newton steps, in f64.
 pub fn triangulate(
-    obs: &[(PinholeCamera, [f64; 2])],
+    obs: &[(CamFile, [f64; 2])],
     iterations: usize,
 ) -> std::result::Result<Triangulated, TriangulationFailure> {
     use TriangulationFailure::{BehindCamera, Degenerate};
@@ -198,7 +157,7 @@ pub fn triangulate(
     for (cam, x) in obs {
         let r = cam.rotation();
         let t = (r * c + cam.translation()) / s;
-        let k_inv = cam.k.try_inverse().ok_or(Degenerate)?;
+        let k_inv = cam.intrinsic.try_inverse().ok_or(Degenerate)?;
         let n = k_inv * Vector3::new(x[0], x[1], 1.0);
         let n = n / n.z;
         let m = |i: usize| RowVector4::new(r[(i, 0)], r[(i, 1)], r[(i, 2)], t[i]);
@@ -210,10 +169,10 @@ pub fn triangulate(
             }
         }
         cams.push(Normalised {
-            k: cam.k,
+            k: cam.intrinsic,
             r,
             t,
-            kr: cam.k * r,
+            kr: cam.intrinsic * r,
             x: *x,
         });
     }
@@ -379,11 +338,11 @@ fn view_id_of(name: &str) -> Option<usize> {
 }
 
 /// The GT cameras of the reference views of `scene/pair.txt`.
-pub fn scene_cameras(scene: &Path) -> Result<BTreeMap<usize, PinholeCamera>> {
+pub fn scene_cameras(scene: &Path) -> Result<BTreeMap<usize, CamFile>> {
     let mut cams = BTreeMap::new();
     for id in read_pair(&scene.join("pair.txt"))?.reference_ids() {
         let cam = read_cam(&scene.join("cams").join(format!("{id:08}_cam.txt")))?;
-        cams.insert(id, PinholeCamera::from_cam(&cam));
+        cams.insert(id, cam);
     }
     Ok(cams)
 }
@@ -405,7 +364,7 @@ pub fn retriangulate_model(
     format: ModelFormat,
     colmap: &Path,
     scene: &Path,
-    cams: &BTreeMap<usize, PinholeCamera>,
+    cams: &BTreeMap<usize, CamFile>,
     config: &TracksConfig,
 ) -> Result<TrackSet> {
     config.validate()?;
@@ -496,7 +455,7 @@ pub fn retriangulate_model(
             dropped.few_views += 1;
             continue;
         }
-        let with_cams: Vec<(PinholeCamera, [f64; 2])> = obs
+        let with_cams: Vec<(CamFile, [f64; 2])> = obs
             .iter()
             .filter_map(|o| cams.get(&o.view).map(|c| (*c, [o.x, o.y])))
             .collect();
@@ -675,7 +634,7 @@ pub fn score_tracks(tracks: &TrackSet, view_dir: &Path) -> Result<TrackScores> {
             ));
         };
         let cam_path = view_dir.join("cams").join(format!("{id:08}_cam.txt"));
-        let cam = PinholeCamera::from_cam(&read_cam(&cam_path)?);
+        let cam = read_cam(&cam_path)?;
         let mask_path: PathBuf = crate::fusion::mask_paths(view_dir, id)[2].clone();
         let mask = if mask_path.is_file() {
             let m = read_gray(&mask_path)?;
@@ -694,7 +653,7 @@ pub fn score_tracks(tracks: &TrackSet, view_dir: &Path) -> Result<TrackScores> {
         } else {
             None
         };
-        let r3 = cam.e.fixed_view::<1, 3>(2, 0).into_owned();
+        let r3 = cam.extrinsic.fixed_view::<1, 3>(2, 0).into_owned();
         let (mut raw, mut masked) = (Vec::new(), Vec::new());
         let (mut outside, mut no_depth, mut kept_px) = (0, 0, 0);
         for &k in list {
@@ -849,7 +808,7 @@ impl TracksReport {
 mod tests {
     use super::*;
 
-    fn camera(center: Vector3<f64>, target: Vector3<f64>) -> PinholeCamera {
+    fn camera(center: Vector3<f64>, target: Vector3<f64>) -> CamFile {
         let z = (target - center).normalize();
         let x = Vector3::new(0.0, 1.0, 0.0).cross(&z).normalize();
         let y = z.cross(&x);
@@ -858,16 +817,17 @@ mod tests {
         let mut e = Matrix4::identity();
         e.fixed_view_mut::<3, 3>(0, 0).copy_from(&r);
         e.fixed_view_mut::<3, 1>(0, 3).copy_from(&t);
-        PinholeCamera {
-            k: Matrix3::new(500.0, 0.0, 320.0, 0.0, 510.0, 240.0, 0.0, 0.0, 1.0),
-            e,
+        CamFile {
+            intrinsic: Matrix3::new(500.0, 0.0, 320.0, 0.0, 510.0, 240.0, 0.0, 0.0, 1.0),
+            extrinsic: e,
+            depth: None,
         }
     }
 
     #[test]
     fn exact_observations_triangulate_exactly_and_noise_is_refined() {
         let target = Vector3::new(0.1, -0.2, 0.3);
-        let cams: Vec<PinholeCamera> = (0..4)
+        let cams: Vec<CamFile> = (0..4)
             .map(|i| {
                 let a = i as f64 * 0.3;
                 camera(
@@ -877,7 +837,7 @@ mod tests {
             })
             .collect();
         let x = Vector3::new(0.15, -0.1, 0.25);
-        let obs: Vec<(PinholeCamera, [f64; 2])> = cams
+        let obs: Vec<(CamFile, [f64; 2])> = cams
             .iter()
             .map(|c| {
                 let (u, v, _) = c.project(&x).unwrap();
@@ -888,7 +848,7 @@ mod tests {
         assert!((t.point - x).norm() < 1e-10, "{}", t.point);
         assert!(t.reproj_mean < 1e-8);
         // Half-pixel noise: GN lowers the DLT's error.
-        let noisy: Vec<(PinholeCamera, [f64; 2])> = obs
+        let noisy: Vec<(CamFile, [f64; 2])> = obs
             .iter()
             .enumerate()
             .map(|(i, (c, p))| {

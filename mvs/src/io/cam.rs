@@ -157,7 +157,7 @@ pub fn arange_f32(start: f64, step: f64, len: usize) -> Vec<f32> {
 }
 
 /// One camera file.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq)]
 pub struct CamFile {
     /// World → camera, `[R t; 0 0 0 1]`.
     pub extrinsic: Matrix4<f64>,
@@ -168,11 +168,31 @@ pub struct CamFile {
 }
 
 impl CamFile {
+    /// `R` of the extrinsic.
+    pub fn rotation(&self) -> Matrix3<f64> {
+        self.extrinsic.fixed_view::<3, 3>(0, 0).into_owned()
+    }
+
+    /// `t` of the extrinsic.
+    pub fn translation(&self) -> nalgebra::Vector3<f64> {
+        self.extrinsic.fixed_view::<3, 1>(0, 3).into_owned()
+    }
+
     /// The camera centre in world coordinates, `−Rᵀ t`.
     pub fn center(&self) -> nalgebra::Vector3<f64> {
-        let r = self.extrinsic.fixed_view::<3, 3>(0, 0);
-        let t = self.extrinsic.fixed_view::<3, 1>(0, 3);
-        -(r.transpose() * t)
+        -(self.rotation().transpose() * self.translation())
+    }
+
+    /// `(u, v, z)`: pixel position (MVSNet convention, pixel centres at
+    /// integers) and depth of world point `x`, `q = K (R x + t)`; `None` when
+    /// `z ≤ 0` or not finite.
+    pub fn project(&self, x: &nalgebra::Vector3<f64>) -> Option<(f64, f64, f64)> {
+        let c = self.rotation() * x + self.translation();
+        if !(c.z > 0.0 && c.z.is_finite()) {
+            return None;
+        }
+        let q = self.intrinsic * c;
+        Some((q.x / q.z, q.y / q.z, c.z))
     }
 
     /// The depth line, checked as a depth range ([`DepthLine::check`]), or
