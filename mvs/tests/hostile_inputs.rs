@@ -373,3 +373,61 @@ fn an_interrupted_scene_overwrite_is_recognised_and_redone() {
     );
     assert!(!listed.contains("00000003"), "{listed}");
 }
+
+/// `fuse` plans its memory from the depth maps' PFM headers before loading
+/// any: in another tool's folder (no markers to disown it), a (sparse)
+/// 30000 x 30000 map, about 44 GB of work as a reference view, is refused
+/// naming OUT and the limit, with nothing written.
+#[test]
+fn fuse_plans_its_memory_from_the_map_headers() {
+    let tmp = common::TempDir::new("hostile-fuse-memory");
+    let scene = common::test_layout_scene(tmp.path(), 1, 4, (32, 48), 100, Some(15.0));
+    let out = tmp.path().join("out");
+    common::gt_as_inference(&scene, &out.join("scan1"));
+    // Another tool's maps (no infer.json, no markers): read as they are.
+    std::fs::remove_file(out.join("scan1/infer.json")).unwrap();
+    std::fs::remove_dir_all(out.join("scan1/done")).unwrap();
+    let header = b"Pf\n30000 30000\n-1.000000\n";
+    let depth = out.join("scan1/depth_est/00000001.pfm");
+    std::fs::write(&depth, header).unwrap();
+    let file = std::fs::OpenOptions::new()
+        .write(true)
+        .open(&depth)
+        .unwrap();
+    file.set_len(header.len() as u64 + 4 * 30000 * 30000)
+        .unwrap();
+    drop(file);
+    assert_refused(
+        &[
+            "fuse",
+            out.to_str().unwrap(),
+            "--scene",
+            scene.to_str().unwrap(),
+            "--quiet",
+        ],
+        "OUT: fusing 4 reference views (4 depth maps, 900.0 Mpx)",
+    );
+    assert_refused(
+        &[
+            "fuse",
+            out.to_str().unwrap(),
+            "--scene",
+            scene.to_str().unwrap(),
+            "--quiet",
+        ],
+        "needs about 42057 MiB, more than the 16384 MiB",
+    );
+    assert!(!out.join("mvsnet001_l3.ply").exists());
+    // A header whose size disagrees with the file is named before any load.
+    std::fs::write(&depth, b"Pf\n48 32\n-1.000000\n\0\0\0\0").unwrap();
+    assert_refused(
+        &[
+            "fuse",
+            out.to_str().unwrap(),
+            "--scene",
+            scene.to_str().unwrap(),
+            "--quiet",
+        ],
+        "00000001.pfm pixel data: expected 6144 bytes (48 x 32 x 1 float32), got 4",
+    );
+}

@@ -37,7 +37,7 @@ use crate::infer::outputs::{official_files, output_run, view_state, OutputRun, V
 use crate::io::cam::{read_cam, DepthStepRule};
 use crate::io::image::{read_rgb8, write_gray, GrayImage};
 use crate::io::pair::{read_pair, PairFile};
-use crate::io::pfm::read_pfm;
+use crate::io::pfm::{read_pfm, read_pfm_header};
 use crate::io::ply::{write_ply, PlyFormat, PointCloud};
 use dypcd::{filter_view, LevelTests, ViewFilter, ViewMaps, LEVELS, MAX_LEVEL};
 use nalgebra::Vector3;
@@ -319,6 +319,44 @@ fn load_view(dir: &Path, id: usize) -> Result<LoadedView> {
         depth,
         conf,
     })
+}
+
+/// Bytes fusion holds per pixel of every map it loads (depth and final
+/// confidence, f32), and per pixel of a reference view on top: its two other
+/// confidences (f32) and image (RGB8) while it is filtered, and at most one
+/// kept point (xyz f32 + RGB8) both in the cloud and in the PLY buffer.
+const LOADED_BYTES_PER_PIXEL: u64 = 8;
+const REFERENCE_BYTES_PER_PIXEL: u64 = 11 + 2 * 15;
+
+/// Refuses a fusion whose maps would not fit in memory, from their PFM
+/// headers alone (sizes checked against the file lengths), before any map
+/// is loaded; the error names `OUT`, the folder whose maps drive the need.
+fn plan_memory(view_dir: &Path, ids: &[usize], refs: &[usize]) -> Result<()> {
+    let mut estimate = Some(0u64);
+    let mut pixels = 0u64;
+    for &id in ids {
+        let header = read_pfm_header(&ViewFiles::new(view_dir, id).depth)?;
+        let px = header.width as u64 * header.height as u64;
+        pixels = pixels.saturating_add(px);
+        let per_pixel = LOADED_BYTES_PER_PIXEL
+            + if refs.contains(&id) {
+                REFERENCE_BYTES_PER_PIXEL
+            } else {
+                0
+            };
+        estimate = estimate.and_then(|e| e.checked_add(px.checked_mul(per_pixel)?));
+    }
+    crate::check::fits_in_memory(
+        "OUT",
+        &format!(
+            "fusing {} reference views ({} depth maps, {:.1} Mpx) of {}",
+            refs.len(),
+            ids.len(),
+            pixels as f64 / 1e6,
+            view_dir.display()
+        ),
+        estimate,
+    )
 }
 
 /// Where the inputs are and where the outputs go.
@@ -707,6 +745,7 @@ pub fn fuse_scene(
         }
     }
     let refs: Vec<usize> = plan.iter().map(|(r, _)| *r).collect();
+    plan_memory(&view_dir, &ids, &refs)?;
     let scales = match config.method {
         Method::DypcdDtu => abs_scales(config, &paths.scene_dir, &refs)?,
         Method::Dypcd => AbsScale {

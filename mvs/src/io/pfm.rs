@@ -13,8 +13,28 @@ pub fn read_pfm(path: &Path) -> Result<Tensor> {
     parse_pfm(path, &read_bytes(path)?)
 }
 
-/// [`read_pfm`] on bytes in memory (`path` is only used in errors).
-pub fn parse_pfm(path: &Path, bytes: &[u8]) -> Result<Tensor> {
+/// What a PFM header says: the size, the channels, the byte order and where
+/// the `W·H·C` float32 values start.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct PfmHeader {
+    pub width: usize,
+    pub height: usize,
+    pub channels: usize,
+    pub little_endian: bool,
+    /// Byte offset of the pixel data (the header's length).
+    pub data_start: usize,
+}
+
+impl PfmHeader {
+    /// Values in the body, `W·H·C` (bounded when parsed: its byte count fits `usize`).
+    pub fn count(&self) -> usize {
+        self.width * self.height * self.channels
+    }
+}
+
+/// The header of the PFM at the start of `bytes` (`path` is only used in
+/// errors); the body is not looked at.
+fn parse_header(path: &Path, bytes: &[u8]) -> Result<PfmHeader> {
     let mut pos = 0;
     let mut header_line = |what: &str, line: usize| -> Result<String> {
         let rest = &bytes[pos..];
@@ -85,8 +105,7 @@ pub fn parse_pfm(path: &Path, bytes: &[u8]) -> Result<Tensor> {
                 ),
             )
         })?;
-    let little_endian = scale < 0.0;
-    let count = width
+    width
         .checked_mul(height)
         .and_then(|n| n.checked_mul(channels))
         .filter(|n| n.checked_mul(4).is_some())
@@ -97,6 +116,59 @@ pub fn parse_pfm(path: &Path, bytes: &[u8]) -> Result<Tensor> {
                 format!("size {width} x {height} is too large"),
             )
         })?;
+    Ok(PfmHeader {
+        width,
+        height,
+        channels,
+        little_endian: scale < 0.0,
+        data_start: pos,
+    })
+}
+
+/// The header of the PFM file at `path` and a check that the file holds
+/// exactly its `W·H·C` values, reading only the header: what a command plans
+/// with before it loads the maps.
+pub fn read_pfm_header(path: &Path) -> Result<PfmHeader> {
+    use std::io::Read;
+    let file = std::fs::File::open(path).map_err(|e| MvsError::io(path, "opening", e))?;
+    let len = file
+        .metadata()
+        .map_err(|e| MvsError::io(path, "reading the size of", e))?
+        .len();
+    // three header lines of at most 256 bytes each
+    let mut head = Vec::with_capacity(3 * 257);
+    file.take(3 * 257)
+        .read_to_end(&mut head)
+        .map_err(|e| MvsError::io(path, "reading", e))?;
+    let header = parse_header(path, &head)?;
+    let expected = header.data_start as u64 + 4 * header.count() as u64;
+    if len != expected {
+        return Err(MvsError::parse(
+            path,
+            "pixel data",
+            format!(
+                "expected {} bytes ({} x {} x {} float32), got {}",
+                4 * header.count(),
+                header.width,
+                header.height,
+                header.channels,
+                len.saturating_sub(header.data_start as u64)
+            ),
+        ));
+    }
+    Ok(header)
+}
+
+/// [`read_pfm`] on bytes in memory (`path` is only used in errors).
+pub fn parse_pfm(path: &Path, bytes: &[u8]) -> Result<Tensor> {
+    let PfmHeader {
+        width,
+        height,
+        channels,
+        little_endian,
+        data_start: pos,
+    } = parse_header(path, bytes)?;
+    let count = width * height * channels;
     let body = &bytes[pos..];
     if body.len() != count * 4 {
         return Err(MvsError::parse(
