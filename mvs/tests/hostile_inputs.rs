@@ -431,3 +431,23 @@ fn fuse_plans_its_memory_from_the_map_headers() {
         "00000001.pfm pixel data: expected 6144 bytes (48 x 32 x 1 float32), got 4",
     );
 }
+
+/// `eval cloud` plans from the PLY headers before reading either cloud: a
+/// header claiming 10^9 vertices is refused naming PLY and the limit.
+#[test]
+fn eval_cloud_plans_its_memory_from_the_ply_headers() {
+    let tmp = common::TempDir::new("hostile-eval-cloud-memory");
+    let ply = tmp.path().join("huge.ply");
+    std::fs::write(
+        &ply,
+        "ply\nformat binary_little_endian 1.0\nelement vertex 1000000000\n\
+         property float x\nproperty float y\nproperty float z\nend_header\n",
+    )
+    .unwrap();
+    let p = ply.to_str().unwrap();
+    assert_refused(&["eval", "cloud", p, "--gt", p], "PLY: scoring");
+    assert_refused(
+        &["eval", "cloud", p, "--gt", p],
+        "(2000000000 points in all) needs about 244140 MiB, more than the 16384 MiB",
+    );
+}

@@ -16,7 +16,7 @@ use crate::io::cam::{read_cam, DepthStepRule};
 use crate::io::lock::{lock_output, LockMode};
 use crate::io::pair::read_pair;
 use crate::io::pfm::read_pfm;
-use crate::io::ply::read_ply;
+use crate::io::ply::{read_ply, read_ply_vertex_count};
 use crate::io::{path_text, path_text_opt};
 use crate::viz::colour_map;
 use clap::{Args, Subcommand};
@@ -483,6 +483,41 @@ fn read_points(ply: &Path, sim3: Option<&Path>) -> Result<Vec<[f32; 3]>> {
     Ok(points)
 }
 
+/// Bytes `eval cloud` holds per point of either cloud besides the file
+/// itself (read whole): the point and colour, the thinned copy, a k-d tree
+/// index, a nearest distance, a voxel-mean point and its tree (measured
+/// order of magnitude, rounded up).
+const CLOUD_BYTES_PER_POINT: u64 = 128;
+
+/// Refuses clouds that would not fit in memory, from their PLY headers
+/// (vertex counts) and file sizes, before any is loaded; names `PLY`.
+fn plan_cloud_memory(clouds: &[&Path]) -> Result<()> {
+    let mut estimate = Some(0u64);
+    let mut points = 0u64;
+    for &path in clouds {
+        let n = read_ply_vertex_count(path)? as u64;
+        let bytes = std::fs::metadata(path)
+            .map_err(|e| MvsError::io(path, "reading the size of", e))?
+            .len();
+        points = points.saturating_add(n);
+        estimate = estimate
+            .and_then(|e| e.checked_add(bytes))
+            .and_then(|e| e.checked_add(n.checked_mul(CLOUD_BYTES_PER_POINT)?));
+    }
+    crate::check::fits_in_memory(
+        "PLY",
+        &format!(
+            "scoring {} ({points} points in all)",
+            clouds
+                .iter()
+                .map(|p| p.display().to_string())
+                .collect::<Vec<_>>()
+                .join(" against ")
+        ),
+        estimate,
+    )
+}
+
 fn run_cloud(args: &EvalCloudArgs) -> Result<()> {
     let path = args
         .json
@@ -491,6 +526,7 @@ fn run_cloud(args: &EvalCloudArgs) -> Result<()> {
     let mut inputs = vec![Place::new("PLY", &args.ply), Place::new("--gt", &args.gt)];
     inputs.extend(args.sim3.as_ref().map(|p| Place::new("--sim3", p)));
     outputs_apart(&inputs, &[Place::new("--json", &path)])?;
+    plan_cloud_memory(&[&args.ply, &args.gt])?;
     let points = read_points(&args.ply, args.sim3.as_deref())?;
     let gt = read_ply(&args.gt)?;
     let config = CloudEvalConfig {
@@ -542,6 +578,7 @@ fn run_silhouette(args: &EvalSilhouetteArgs) -> Result<()> {
     inputs.push(Place::new("--masks", &mask_dir));
     inputs.extend(args.sim3.as_ref().map(|p| Place::new("--sim3", p)));
     outputs_apart(&inputs, &[Place::new("--json", &path)])?;
+    plan_cloud_memory(&[&args.ply])?;
     let points = read_points(&args.ply, args.sim3.as_deref())?;
     let views = silhouette_views(&args.scene, &mask_dir)?;
     let s = silhouette_scores(&points, &views, args.radius)?;

@@ -100,6 +100,29 @@ pub fn read_ply(path: &Path) -> Result<PointCloud> {
     parse_ply(path, &read_bytes(path)?)
 }
 
+/// The vertex count a PLY file's header declares, reading only the header
+/// (at most [`MAX_HEADER_BYTES`]): what a command plans its memory with
+/// before it loads the cloud ([`read_ply`] then checks the body).
+pub fn read_ply_vertex_count(path: &Path) -> Result<usize> {
+    use std::io::Read;
+    let file = std::fs::File::open(path).map_err(|e| MvsError::io(path, "opening", e))?;
+    let mut head = Vec::new();
+    file.take(MAX_HEADER_BYTES as u64)
+        .read_to_end(&mut head)
+        .map_err(|e| MvsError::io(path, "reading", e))?;
+    let header = read_header(path, &head)?;
+    header
+        .elements
+        .iter()
+        .find(|e| e.name == "vertex")
+        .map(|e| e.count)
+        .ok_or_else(|| MvsError::parse(path, "header", "expected an `element vertex <count>`"))
+}
+
+/// The longest header [`read_ply_vertex_count`] reads (PLY headers are a
+/// few hundred bytes; comments make them longer, not this long).
+pub const MAX_HEADER_BYTES: usize = 1 << 16;
+
 /// [`read_ply`] on bytes in memory (`path` is only used in errors).
 pub fn parse_ply(path: &Path, bytes: &[u8]) -> Result<PointCloud> {
     let header = read_header(path, bytes)?;
