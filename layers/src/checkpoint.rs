@@ -360,7 +360,7 @@ impl<T: Element> Checkpoint<T> {
     pub fn load(path: impl AsRef<Path>) -> Result<Self> {
         let path = path.as_ref();
         let bytes =
-            std::fs::read(path).map_err(|e| LayersError::io(path, "reading a checkpoint", e))?;
+            read_file(path).map_err(|e| LayersError::io(path, "reading a checkpoint", e))?;
         Self::from_bytes(&bytes).map_err(|e| relabel(e, path))
     }
 
@@ -427,6 +427,28 @@ fn relabel(e: LayersError, path: &Path) -> LayersError {
         },
         other => other.at_path(path),
     }
+}
+
+/// Reads a whole file with a fallible allocation: a file larger than this
+/// process can allocate (a sparse file, a `ulimit -v` below its size) is an
+/// `OutOfMemory` I/O error instead of an abort in the allocator. Every file
+/// lamvs reads whole goes through here (`mvs::io::read_bytes` wraps it).
+pub fn read_file(path: &Path) -> std::io::Result<Vec<u8>> {
+    use std::io::Read;
+    let mut file = std::fs::File::open(path)?;
+    let len = file.metadata()?.len();
+    let mut bytes = Vec::new();
+    usize::try_from(len)
+        .ok()
+        .and_then(|n| bytes.try_reserve_exact(n).ok())
+        .ok_or_else(|| {
+            std::io::Error::new(
+                std::io::ErrorKind::OutOfMemory,
+                format!("the file holds {len} bytes, more than this process can allocate"),
+            )
+        })?;
+    file.read_to_end(&mut bytes)?;
+    Ok(bytes)
 }
 
 /// Writes `bytes` to `path` atomically: creates the parent folder if needed,

@@ -16,7 +16,8 @@ pub mod schedule;
 
 pub use adam::{Adam, AdamConfig, AdamSlot};
 pub use checkpoint::{
-    fnv1a64, stored_checksum, write_atomic, Checkpoint, Resume, CHECKPOINT_FORMAT_VERSION,
+    fnv1a64, read_file, stored_checksum, write_atomic, Checkpoint, Resume,
+    CHECKPOINT_FORMAT_VERSION,
 };
 pub use error::{LayersError, Result, StateMismatch, TensorMismatch};
 pub use init::Init;

@@ -269,7 +269,8 @@ pub fn parse(bytes: &[u8]) -> Result<Array> {
 /// Reads a `.npy` file.
 pub fn read(path: impl AsRef<Path>) -> Result<Array> {
     let path = path.as_ref();
-    let bytes = std::fs::read(path).map_err(|e| LayersError::io(path, "reading an npy file", e))?;
+    let bytes =
+        crate::read_file(path).map_err(|e| LayersError::io(path, "reading an npy file", e))?;
     parse(&bytes).map_err(|e| e.at_path(path))
 }
 

@@ -305,8 +305,8 @@ pub fn parse(bytes: &[u8]) -> Result<SafeTensors> {
 /// Reads and validates a file.
 pub fn read(path: impl AsRef<Path>) -> Result<SafeTensors> {
     let path = path.as_ref();
-    let bytes =
-        std::fs::read(path).map_err(|e| LayersError::io(path, "reading a safetensors file", e))?;
+    let bytes = crate::read_file(path)
+        .map_err(|e| LayersError::io(path, "reading a safetensors file", e))?;
     parse(&bytes).map_err(|e| e.at_path(path))
 }
 

@@ -451,3 +451,32 @@ fn eval_cloud_plans_its_memory_from_the_ply_headers() {
         "(2000000000 points in all) needs about 244140 MiB, more than the 16384 MiB",
     );
 }
+
+/// A file read whole that is larger than the process may allocate (here a
+/// sparse 3 GiB "checkpoint" under `ulimit -v` 2 GiB) is an error naming the
+/// file, not an abort in the allocator (`layers::read_file`).
+#[test]
+fn a_file_larger_than_the_address_space_is_an_error_not_an_abort() {
+    let tmp = common::TempDir::new("hostile-huge-file");
+    let ckpt = tmp.path().join("huge.ckpt");
+    let file = std::fs::File::create(&ckpt).unwrap();
+    file.set_len(3 << 30).unwrap();
+    drop(file);
+    let out = Command::new("bash")
+        .arg("-c")
+        .arg("ulimit -v 2097152 && exec \"$0\" export \"$1\" --out \"$2\"")
+        .arg(env!("CARGO_BIN_EXE_lamvs"))
+        .arg(&ckpt)
+        .arg(tmp.path().join("w.safetensors"))
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(1), "{stderr}");
+    assert!(
+        stderr.contains("huge.ckpt")
+            && stderr
+                .contains("the file holds 3221225472 bytes, more than this process can allocate")
+            && !stderr.contains("panicked"),
+        "{stderr}"
+    );
+}

@@ -22,7 +22,7 @@ use std::time::Duration;
 
 /// Reads a whole file, mapping failure to [`MvsError::Io`] with the path.
 pub fn read_bytes(path: &Path) -> Result<Vec<u8>> {
-    std::fs::read(path).map_err(|e| MvsError::io(path, "reading", e))
+    layers::read_file(path).map_err(|e| MvsError::io(path, "reading", e))
 }
 
 /// Reads a whole text file; invalid UTF-8 is a parse error naming the byte offset.
