@@ -103,7 +103,7 @@ fn fake_tracks(scene: &SynthScene, cams: &[CamFile]) -> Vec<FakeTrack> {
                     let (u, vv, _) = project(c, &p);
                     let half = CamFile {
                         intrinsic: half_k(&c.intrinsic),
-                        ..c.clone()
+                        ..*c
                     };
                     let (hu, hv, _) = project(&half, &p);
                     let Some(i) = pixel(hu, hv, H / 2, W / 2) else {
