@@ -4,10 +4,10 @@
 # marked `// invariant: why` on that line or the line before. Exit 1 lists offenders.
 set -euo pipefail
 cd "$(dirname "$0")/.."
-files=$(ls mvs/src/io/*.rs mvs/src/import/*.rs mvs/src/data/*.rs mvs/src/golden/case.rs \
+files=$(ls mvs/src/io/*.rs mvs/src/import/*.rs mvs/src/import/colmap/*.rs mvs/src/data/*.rs mvs/src/golden/case.rs \
   mvs/src/infer/settings.rs mvs/src/infer/plan.rs mvs/src/eval/depth.rs mvs/src/eval/tracks.rs mvs/src/check.rs \
   mvs/src/reconstruct/*.rs mvs/src/eval/align.rs \
-  layers/src/safetensors.rs layers/src/npy.rs layers/src/checkpoint.rs)
+  layers/src/safetensors.rs layers/src/npy.rs layers/src/checkpoint.rs layers/src/torch/*.rs)
 bad=$(awk '
   FNR == 1 { in_test = 0; prev = "" }
   /^#\[cfg\(test\)\]/ { in_test = 1 }

@@ -89,6 +89,14 @@ pub enum LayersError {
         action: String,
         source: std::io::Error,
     },
+    /// A file (or a stream inside one: a zip member, a pickle) is malformed
+    /// at `location` (a byte offset, a member name, an opcode).
+    Parse {
+        path: PathBuf,
+        location: String,
+        /// What was expected there (and what was found).
+        expected: String,
+    },
     /// A file (or byte buffer) does not follow its format.
     Format {
         path: PathBuf,
@@ -137,6 +145,18 @@ impl LayersError {
         }
     }
 
+    pub(crate) fn parse(
+        path: &Path,
+        location: impl Into<String>,
+        expected: impl Into<String>,
+    ) -> Self {
+        LayersError::Parse {
+            path: path.to_path_buf(),
+            location: location.into(),
+            expected: expected.into(),
+        }
+    }
+
     pub(crate) fn format(path: &Path, format: &'static str, message: impl Into<String>) -> Self {
         LayersError::Format {
             path: path.to_path_buf(),
@@ -178,6 +198,11 @@ impl fmt::Display for LayersError {
                 action,
                 source,
             } => write!(f, "{}: {action} failed: {source}", path.display()),
+            LayersError::Parse {
+                path,
+                location,
+                expected,
+            } => write!(f, "{} {location}: {expected}", path.display()),
             LayersError::Format {
                 path,
                 format,

@@ -13,6 +13,7 @@ pub mod npy;
 pub mod params;
 pub mod safetensors;
 pub mod schedule;
+pub mod torch;
 
 pub use adam::{Adam, AdamConfig, AdamSlot};
 pub use checkpoint::{

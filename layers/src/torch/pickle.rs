@@ -19,7 +19,7 @@
 //!
 //! Storages arrive through `BINPERSID` with the persistent id
 //! `('storage', <dtype>, key, location, numel)`; their bytes are the archive
-//! entry `data/<key>` (read by [`super::torch`]).
+//! entry `data/<key>` (read by [`super`], the checkpoint reader).
 //!
 //! Opcodes: those of protocol 2 that build data (`PROTO MARK STOP POP POP_MARK
 //! NONE NEWTRUE NEWFALSE BININT BININT1 BININT2 LONG1 BINFLOAT BINUNICODE
@@ -39,7 +39,7 @@
 //! tensor's size and stride) is charged to a budget of 4 items per byte, so
 //! a shared value is counted once per use.
 
-use crate::error::{MvsError, Result};
+use crate::error::{LayersError, Result};
 use std::collections::HashMap;
 use std::path::Path;
 
@@ -236,8 +236,8 @@ struct Machine<'a> {
 }
 
 impl Machine<'_> {
-    fn err(&self, msg: impl Into<String>) -> MvsError {
-        MvsError::parse(
+    fn err(&self, msg: impl Into<String>) -> LayersError {
+        LayersError::parse(
             self.path,
             format!("{} byte {}", self.entry, self.op_at),
             msg.into(),

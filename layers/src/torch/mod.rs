@@ -1,7 +1,7 @@
 //! PyTorch checkpoints as `torch.save` writes them (PyTorch ≥ 1.6), read
 //! without Python and without executing anything.
 //!
-//! The file is a zip archive of stored entries ([`super::zip`]) under one
+//! The file is a zip archive of stored entries ([`zip`]) under one
 //! folder `<name>/`:
 //!
 //! ```text
@@ -13,21 +13,24 @@
 //! ```
 //!
 //! The pickle is interpreted by the bounded allowlist unpickler of
-//! [`super::pickle`]: any global other than the few a state_dict needs is
+//! [`pickle`]: any global other than the few a state_dict needs is
 //! refused with its name. The official LAMVSNet checkpoints are
 //! `{'epoch', 'model': state_dict, 'optimizer', 'lr_scheduler'}` (SPEC §15);
 //! the state_dict is taken from the `model` key (or `state_dict`, or the
 //! object itself when it is a dict of tensors), and the `module.` prefix that
 //! `nn.DataParallel` / `DistributedDataParallel` put on every key is
 //! stripped. Loading into the network is then the strict safetensors rule
-//! ([`layers::Params::load_arrays`]): every name, shape and kind must match.
+//! ([`crate::Params::load_arrays`]): every name, shape and kind must match.
 
-use super::pickle::{unpickle, Object, StorageDtype, TensorRef, Value};
-use super::zip::ZipArchive;
-use crate::error::{MvsError, Result};
-use layers::params::{Array, ArrayData};
-use layers::safetensors::{bf16_to_f32, f16_to_f32};
+pub mod pickle;
+pub mod zip;
+
+use crate::error::{LayersError, Result};
+use crate::params::{Array, ArrayData};
+use crate::safetensors::{bf16_to_f32, f16_to_f32};
+use pickle::{unpickle, Object, StorageDtype, TensorRef, Value};
 use std::path::Path;
+use zip::ZipArchive;
 
 /// The state_dict of a checkpoint and what was found around it.
 #[derive(Debug, Clone, PartialEq)]
@@ -50,9 +53,9 @@ pub const DATA_PARALLEL_PREFIX: &str = "module.";
 
 /// Reads the state_dict of a `torch.save` checkpoint.
 pub fn read_checkpoint(path: &Path) -> Result<TorchCheckpoint> {
-    let bytes = crate::io::read_bytes(path)?;
+    let bytes = crate::read_file(path).map_err(|e| LayersError::io(path, "reading", e))?;
     if bytes.first() == Some(&0x80) {
-        return Err(MvsError::parse(
+        return Err(LayersError::parse(
             path,
             "byte 0",
             "this is the legacy (pre-1.6, non-zip) torch.save format, which is not read; \
@@ -70,14 +73,14 @@ pub fn read_checkpoint(path: &Path) -> Result<TorchCheckpoint> {
     let pkl = match pkls.as_slice() {
         [one] => *one,
         [] => {
-            return Err(MvsError::parse(
+            return Err(LayersError::parse(
                 path,
                 "zip directory",
                 "no `<name>/data.pkl` entry: not a torch.save checkpoint",
             ))
         }
         more => {
-            return Err(MvsError::parse(
+            return Err(LayersError::parse(
                 path,
                 "zip directory",
                 format!(
@@ -92,7 +95,7 @@ pub fn read_checkpoint(path: &Path) -> Result<TorchCheckpoint> {
     if let Some(e) = zip.entry(&format!("{prefix}byteorder")) {
         let order = zip.data(e)?;
         if order != b"little" {
-            return Err(MvsError::parse(
+            return Err(LayersError::parse(
                 path,
                 format!("entry {}", e.name),
                 format!(
@@ -108,7 +111,7 @@ pub fn read_checkpoint(path: &Path) -> Result<TorchCheckpoint> {
     let top: Vec<(String, Value)> = pickle
         .dict(root)
         .ok_or_else(|| {
-            MvsError::parse(
+            LayersError::parse(
                 path,
                 pkl,
                 format!(
@@ -136,7 +139,7 @@ pub fn read_checkpoint(path: &Path) -> Result<TorchCheckpoint> {
         None => (None, root),
     };
     let items = pickle.dict(state).ok_or_else(|| {
-        MvsError::parse(
+        LayersError::parse(
             path,
             pkl,
             format!(
@@ -156,7 +159,7 @@ pub fn read_checkpoint(path: &Path) -> Result<TorchCheckpoint> {
     let mut prefix_stripped = 0;
     for (k, v) in items {
         let Some(name) = pickle.str(*k) else {
-            return Err(MvsError::parse(
+            return Err(LayersError::parse(
                 path,
                 pkl,
                 format!(
@@ -168,7 +171,7 @@ pub fn read_checkpoint(path: &Path) -> Result<TorchCheckpoint> {
         let t = match pickle.object(*v) {
             Some(Object::Tensor(t)) => t,
             _ => {
-                return Err(MvsError::parse(
+                return Err(LayersError::parse(
                     path,
                     pkl,
                     format!(
@@ -187,7 +190,7 @@ pub fn read_checkpoint(path: &Path) -> Result<TorchCheckpoint> {
             None => name,
         };
         if tensors.iter().any(|(n, _)| n == stripped) {
-            return Err(MvsError::parse(
+            return Err(LayersError::parse(
                 path,
                 pkl,
                 format!("two state_dict entries map to `{stripped}` once `module.` is stripped"),
@@ -235,7 +238,7 @@ fn tensor_data(
     file_len: u64,
     element_budget: &mut u64,
 ) -> Result<Array> {
-    let bad = |msg: String| MvsError::parse(path, format!("tensor `{name}`"), msg);
+    let bad = |msg: String| LayersError::parse(path, format!("tensor `{name}`"), msg);
     let key = &t.storage.key;
     let entry_name = format!("{prefix}data/{key}");
     let entry = zip
@@ -358,20 +361,20 @@ fn tensor_data(
 /// `load_state_dict(..., strict=True)`): a missing, unexpected or mis-shaped
 /// tensor is an error listing each by name, and nothing is changed.
 pub fn load_into<T: tensor::Element>(
-    params: &mut layers::Params<T>,
+    params: &mut crate::Params<T>,
     ckpt: &TorchCheckpoint,
     path: &Path,
 ) -> Result<()> {
     params
         .load_arrays(&ckpt.tensors)
-        .map_err(|e| MvsError::from(e.at_path(path)))
+        .map_err(|e| e.at_path(path))
 }
 
 #[cfg(test)]
 mod tests {
+    use super::pickle::StorageRef;
+    use super::zip::crc32;
     use super::*;
-    use crate::import::pickle::StorageRef;
-    use crate::import::zip::crc32;
 
     /// A stored zip holding `archive/data/0` = `data`.
     fn zip_with(data: &[u8]) -> Vec<u8> {

@@ -15,7 +15,7 @@
 //! file is checked against the file size before it is used, so a truncated or
 //! hostile archive gives an error, never a panic or a huge allocation.
 
-use crate::error::{MvsError, Result};
+use crate::error::{LayersError, Result};
 use std::path::{Path, PathBuf};
 
 /// One stored entry: its name and where its bytes are.
@@ -53,7 +53,7 @@ impl Cursor<'_> {
         at.checked_add(len)
             .and_then(|end| self.bytes.get(at..end))
             .ok_or_else(|| {
-                MvsError::parse(
+                LayersError::parse(
                     self.path,
                     format!("byte {at}"),
                     format!(
@@ -82,7 +82,7 @@ impl Cursor<'_> {
 impl ZipArchive {
     /// Reads `path` and its central directory.
     pub fn open(path: &Path) -> Result<Self> {
-        let bytes = crate::io::read_bytes(path)?;
+        let bytes = crate::read_file(path).map_err(|e| LayersError::io(path, "reading", e))?;
         Self::from_bytes(path, bytes)
     }
 
@@ -112,7 +112,7 @@ impl ZipArchive {
         let data = &self.bytes[entry.data_offset..entry.data_offset + entry.size];
         let crc = crc32(data);
         if crc != entry.crc32 {
-            return Err(MvsError::parse(
+            return Err(LayersError::parse(
                 &self.path,
                 format!("entry {}", entry.name),
                 format!(
@@ -128,7 +128,7 @@ impl ZipArchive {
 fn parse_directory(path: &Path, bytes: &[u8]) -> Result<Vec<ZipEntry>> {
     let c = Cursor { path, bytes };
     if bytes.len() < 22 {
-        return Err(MvsError::parse(
+        return Err(LayersError::parse(
             path,
             "end of file",
             format!(
@@ -143,7 +143,7 @@ fn parse_directory(path: &Path, bytes: &[u8]) -> Result<Vec<ZipEntry>> {
         .rev()
         .find(|&i| bytes[i..i + 4] == EOCD_SIG.to_le_bytes())
         .ok_or_else(|| {
-            MvsError::parse(
+            LayersError::parse(
                 path,
                 "end of file",
                 "no zip end-of-central-directory record (not a zip archive, or truncated)",
@@ -155,10 +155,10 @@ fn parse_directory(path: &Path, bytes: &[u8]) -> Result<Vec<ZipEntry>> {
     if count == 0xffff || dir_size == 0xffff_ffff || dir_offset == 0xffff_ffff {
         // Zip64: the locator precedes the end record and points at the zip64 end record.
         let loc = eocd.checked_sub(20).ok_or_else(|| {
-            MvsError::parse(path, "end of file", "zip64 fields without a zip64 locator")
+            LayersError::parse(path, "end of file", "zip64 fields without a zip64 locator")
         })?;
         if c.u32(loc, "the zip64 locator")? != ZIP64_LOCATOR_SIG {
-            return Err(MvsError::parse(
+            return Err(LayersError::parse(
                 path,
                 format!("byte {loc}"),
                 "expected the zip64 end-of-directory locator",
@@ -166,7 +166,7 @@ fn parse_directory(path: &Path, bytes: &[u8]) -> Result<Vec<ZipEntry>> {
         }
         let rec = usize::try_from(c.u64(loc + 8, "the zip64 record offset")?).unwrap_or(usize::MAX);
         if c.u32(rec, "the zip64 end record")? != ZIP64_EOCD_SIG {
-            return Err(MvsError::parse(
+            return Err(LayersError::parse(
                 path,
                 format!("byte {rec}"),
                 "expected the zip64 end-of-directory record",
@@ -181,7 +181,7 @@ fn parse_directory(path: &Path, bytes: &[u8]) -> Result<Vec<ZipEntry>> {
     c.slice(dir_offset, dir_size, "the central directory")?;
     // Each directory record is at least 46 bytes: this bounds the count.
     if count > (dir_size / 46) as u64 {
-        return Err(MvsError::parse(
+        return Err(LayersError::parse(
             path,
             "end of central directory",
             format!("{count} entries cannot fit in a {dir_size}-byte directory"),
@@ -192,7 +192,7 @@ fn parse_directory(path: &Path, bytes: &[u8]) -> Result<Vec<ZipEntry>> {
     for k in 0..count {
         let what = format!("central directory record {k}");
         if c.u32(at, &what)? != CENTRAL_SIG {
-            return Err(MvsError::parse(
+            return Err(LayersError::parse(
                 path,
                 format!("byte {at}"),
                 format!("expected {what} (signature PK\\1\\2)"),
@@ -235,14 +235,14 @@ fn parse_directory(path: &Path, bytes: &[u8]) -> Result<Vec<ZipEntry>> {
             e += 4 + len;
         }
         if flags & 1 != 0 {
-            return Err(MvsError::parse(
+            return Err(LayersError::parse(
                 path,
                 format!("entry {name}"),
                 "the entry is encrypted; torch.save archives are not",
             ));
         }
         if method != 0 || compressed != size {
-            return Err(MvsError::parse(
+            return Err(LayersError::parse(
                 path,
                 format!("entry {name}"),
                 format!(
@@ -254,7 +254,7 @@ fn parse_directory(path: &Path, bytes: &[u8]) -> Result<Vec<ZipEntry>> {
         let local = usize::try_from(local).unwrap_or(usize::MAX);
         let lwhat = format!("the local header of entry {name}");
         if c.u32(local, &lwhat)? != LOCAL_SIG {
-            return Err(MvsError::parse(
+            return Err(LayersError::parse(
                 path,
                 format!("byte {local}"),
                 format!("expected {lwhat} (signature PK\\3\\4)"),
