@@ -78,6 +78,7 @@ fn settings(model: &Path, out: &Path) -> InferSettings {
         ref_ids: None,
         force: false,
         pictures: false,
+        pad_sources: false,
     }
 }
 
@@ -329,6 +330,24 @@ fn batches_and_any_number_of_views_give_the_same_maps() {
     let tmp = TempDir::new("infer_batch");
     let m = model(tmp.path(), 5);
     let scene = synth_scene(&tmp.path().join("synth"), 6);
+    // N' = 7 takes 6 sources; each view lists 5: an error naming the entry,
+    // unless padding is asked for.
+    let strict = settings(&m, &tmp.path().join("strict"));
+    let err = infer_scene(&strict, &scene, &small(7, 64, 96), &mut |_| {})
+        .unwrap_err()
+        .to_string();
+    assert!(
+        err.contains(
+            "pair.txt line 3: view 0 lists 5 source(s), fewer than the 6 that N' = 7 views take \
+             (so do 5 more views: 1, 2, 3, 4, 5); expected at least 6: lower --views to 6, or \
+             pass --pad-sources"
+        ),
+        "{err}"
+    );
+    assert!(
+        !tmp.path().join("strict/scan1").exists(),
+        "wrote before refusing"
+    );
     // N' < N_t, = N_t and > N_t (three regulariser passes), each with B = 1 and B = 2.
     for n_views in [3usize, 5, 7] {
         let mut maps = Vec::new();
@@ -336,6 +355,7 @@ fn batches_and_any_number_of_views_give_the_same_maps() {
             let out = tmp.path().join(format!("out_v{n_views}_b{batch}"));
             let mut s = settings(&m, &out);
             s.batch = batch;
+            s.pad_sources = true;
             s.ref_ids = Some(vec![0, 1, 2, 3]);
             let mut reported = Vec::new();
             let summary = infer_scene(&s, &scene, &small(n_views, 64, 96), &mut |r| {

@@ -448,6 +448,8 @@ pub fn run(args: &DemoArgs) -> Result<()> {
         // Every run computes its own numbers.
         force: true,
         pictures: false,
+        // a small --views scene pads as the reference test loader does
+        pad_sources: true,
     };
     let loaded = crate::infer::load_model(&model, &settings.network)?;
     let n = &settings.network;

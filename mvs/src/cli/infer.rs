@@ -77,6 +77,11 @@ pub struct InferOptions {
     /// depth step share one (results do not depend on it).
     #[arg(long, default_value_t = 1)]
     pub batch: usize,
+    /// Let a reference view whose pair.txt entry lists fewer than the N' - 1
+    /// sources the run takes repeat its first source (the reference test
+    /// loader's rule); without it such a view is an error naming it.
+    #[arg(long)]
+    pub pad_sources: bool,
 }
 
 /// Arguments of `lamvs infer`.
@@ -137,6 +142,7 @@ impl InferOptions {
             ref_ids: None,
             force: false,
             pictures: true,
+            pad_sources: false,
         };
         self.apply(&mut settings)?;
         Ok(settings)
@@ -178,6 +184,8 @@ impl InferOptions {
         settings.num_depth = self.num_depth;
         settings.interval_scale = self.interval_scale;
         settings.batch = self.batch;
+        // a command whose own default pads (reconstruct, demo) keeps padding
+        settings.pad_sources |= self.pad_sources;
         settings.validate()
     }
 

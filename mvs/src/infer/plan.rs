@@ -178,7 +178,46 @@ pub fn plan_scene(
         }
     }
 
-    // 2. The loader (resizing, source padding) and the reference views.
+    // 2. Enough sources for N' views, or padding asked for by name.
+    if !settings.pad_sources {
+        let want = scene.n_views.saturating_sub(1);
+        let short: Vec<(usize, usize, usize)> = pair
+            .entries
+            .iter()
+            .enumerate()
+            .filter(|(_, e)| !e.sources.is_empty() && e.sources.len() < want)
+            .map(|(i, e)| (3 + 2 * i, e.ref_id, e.sources.len()))
+            .collect();
+        if let Some(&(line, ref_id, n)) = short.first() {
+            let others = match short.len() {
+                1 => String::new(),
+                k => {
+                    let ids: Vec<String> = short[1..]
+                        .iter()
+                        .take(10)
+                        .map(|s| s.1.to_string())
+                        .collect();
+                    let more = if k > 11 { ", …" } else { "" };
+                    format!(" (so do {} more views: {}{more})", k - 1, ids.join(", "))
+                }
+            };
+            let fewest = short.iter().map(|s| s.2).min().unwrap_or(n);
+            return Err(MvsError::parse(
+                &pair_path,
+                format!("line {line}"),
+                format!(
+                    "view {ref_id} lists {n} source(s), fewer than the {want} that N' = {} views \
+                     take{others}; expected at least {want}: lower --views to {}, or pass \
+                     --pad-sources to repeat such a view's first source (the reference test \
+                     loader's rule)",
+                    scene.n_views,
+                    fewest + 1
+                ),
+            ));
+        }
+    }
+
+    // 3. The loader (resizing, source padding) and the reference views.
     let mut config = TestConfig::new(dir);
     config.n_views = scene.n_views;
     config.max_h = scene.max_h;

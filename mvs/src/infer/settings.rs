@@ -366,6 +366,11 @@ pub struct InferSettings {
     pub force: bool,
     /// Also write colour PNGs of every depth and confidence map.
     pub pictures: bool,
+    /// A reference view whose `pair.txt` entry lists fewer than the `N' − 1`
+    /// sources the run takes (but at least one) repeats its first source to
+    /// fill them (the reference test loader's rule, SPEC §5.4) instead of
+    /// being an error.
+    pub pad_sources: bool,
 }
 
 impl InferSettings {

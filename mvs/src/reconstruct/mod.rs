@@ -287,6 +287,9 @@ impl ReconstructConfig {
                 ref_ids: None,
                 force: false,
                 pictures: true,
+                // photographs ranked by shared points may leave a view few
+                // sources; the reference test loader's padding, as documented
+                pad_sources: true,
             },
             scene: SceneOverrides::default(),
             fusion: FusionConfig::new(crate::fusion::Method::DypcdDtu),
