@@ -354,7 +354,7 @@ fn tensor_data(
         StorageDtype::Bool => ArrayData::Bool(index.iter().map(|&i| bytes[i] != 0).collect()),
     };
     let shape: Vec<usize> = t.shape.iter().map(|&d| d as usize).collect();
-    Ok(Array::new(&shape, data)?)
+    Array::new(&shape, data)
 }
 
 /// Strictly loads the checkpoint's tensors into `params` (PyTorch
