@@ -252,8 +252,21 @@ impl<T: Element> Checkpoint<T> {
         if stored_checksum(bytes)?.is_some() {
             body = &body[..body.len() - CHECKSUM_BYTES];
         }
-        let decode_error =
-            |e: bincode::Error| err(format!("cannot decode (truncated or corrupt?): {e}"));
+        let decode_error = |e: bincode::Error| {
+            // bincode's own text for a short read is "io error: " with nothing after it
+            let why = match *e {
+                bincode::ErrorKind::Io(ref io)
+                    if io.kind() == std::io::ErrorKind::UnexpectedEof =>
+                {
+                    "the record ends before its last field (truncated)".to_string()
+                }
+                bincode::ErrorKind::SizeLimit => {
+                    "a length field claims more bytes than the file holds".to_string()
+                }
+                ref other => other.to_string(),
+            };
+            err(format!("cannot decode: {why}"))
+        };
         let record: Record = if version == 1 {
             let r: RecordV1 = codec()
                 .with_limit(body.len() as u64)
@@ -545,6 +558,25 @@ mod tests {
         assert_eq!(bytes.pop(), Some(0));
         bytes[8..12].copy_from_slice(&1u32.to_le_bytes());
         assert_eq!(Checkpoint::<f32>::from_bytes(&bytes).unwrap(), ckpt);
+    }
+
+    #[test]
+    fn a_truncated_format_2_file_says_so() {
+        // Format 2 has no trailer to catch the cut: the decoder must name it
+        // (bincode's own text for a short read is "io error: " alone).
+        let mut v2 = trained().to_bytes().unwrap();
+        v2.truncate(v2.len() - CHECKSUM_BYTES);
+        v2[8..12].copy_from_slice(&2u32.to_le_bytes());
+        for len in [13, v2.len() / 2, v2.len() - 1] {
+            let e = Checkpoint::<f32>::from_bytes(&v2[..len])
+                .unwrap_err()
+                .to_string();
+            assert!(
+                (e.contains("(truncated)") || e.contains("claims more bytes than the file holds"))
+                    && !e.contains("io error"),
+                "cut to {len} bytes: {e}"
+            );
+        }
     }
 
     #[test]
