@@ -805,12 +805,12 @@ fn silhouette(ply: &Path, scene: &Path, sim3: Option<&Path>, json_out: &Path) ->
 /// themselves, printed).
 ///
 /// Ignored by default: issue 29's acceptance, which this test states, is
-/// blocked. With the shipped step-5000 model the precision gap is 0.037–0.039
+/// blocked. With the step-5000 model the precision gap was 0.037–0.039
 /// (COLMAP's cameras disagree with the GT by about 1 px after the best
 /// similarity), over the 0.03 bar. Run it where COLMAP is installed with
 /// `cargo test --release -p mvs --test it temple_photographs -- --ignored`.
 #[test]
-#[ignore = "issue 29 is blocked: the precision gap is 0.037-0.039 > 0.03 with the shipped model"]
+#[ignore = "issue 29 is blocked: the precision gap was 0.037-0.039 > 0.03 with the step-5000 model"]
 fn temple_photographs_through_colmap_score_like_the_gt_cameras() {
     let Some(colmap) = mvs::reconstruct::colmap::find_program(Path::new("colmap")) else {
         println!("skipped: colmap not on PATH (scripts/install_colmap.sh installs it)");
