@@ -105,3 +105,48 @@ fn corpus_is_deterministic_and_shuffles_per_seed() {
     let other = SynthCorpus::new(corpus_config(4, 1)).unwrap();
     assert_ne!(other.get(4, 1).unwrap().images, a.images);
 }
+
+/// Every field of two samples, bit for bit.
+fn assert_identical(a: &Sample, b: &Sample) {
+    assert_eq!(a.view_ids, b.view_ids);
+    assert_eq!(a.light, b.light);
+    assert_eq!(a.images.data(), b.images.data());
+    assert_eq!(a.depth_values.data(), b.depth_values.data());
+    for s in 0..3 {
+        assert_eq!(a.proj[s].data(), b.proj[s].data());
+        let (ga, gb) = (a.gt.as_ref().unwrap(), b.gt.as_ref().unwrap());
+        assert_eq!(ga.mask[s].data(), gb.mask[s].data());
+        assert_eq!(ga.depth[s].data(), gb.depth[s].data());
+    }
+}
+
+#[test]
+fn render_cache_returns_identical_samples_and_keeps_its_budget() {
+    let plain = SynthCorpus::new(corpus_config(77, 2)).unwrap();
+    let mut cc = corpus_config(77, 2);
+    cc.cache_bytes = 64 << 20;
+    let cached = SynthCorpus::new(cc).unwrap();
+    let indices = [0usize, 3, 13, 3, 0, 13];
+    for (k, &i) in indices.iter().enumerate() {
+        let shuffle_seed = k as u64 % 2;
+        assert_identical(
+            &plain.get(i, shuffle_seed).unwrap(),
+            &cached.get(i, shuffle_seed).unwrap(),
+        );
+    }
+    assert_eq!(plain.cached_bytes(), 0, "no budget, nothing kept");
+    // Three distinct samples: at most 15 images of 3·H·W bytes and three
+    // depth + mask maps of 8·H·W; at least the three references' maps.
+    let held = cached.cached_bytes();
+    assert!(
+        held >= 3 * 8 * H * W && held <= 3 * (5 * 3 + 8) * H * W,
+        "{held} bytes"
+    );
+
+    // A budget below one image keeps nothing and still returns the sample.
+    let mut tiny = corpus_config(77, 2);
+    tiny.cache_bytes = 3 * H * W - 1;
+    let tiny = SynthCorpus::new(tiny).unwrap();
+    assert_identical(&plain.get(13, 1).unwrap(), &tiny.get(13, 1).unwrap());
+    assert_eq!(tiny.cached_bytes(), 0);
+}

@@ -11,7 +11,7 @@ use common::TempDir;
 use layers::{Array, ArrayData, Checkpoint};
 use mvs::data::{DtuTrainConfig, DtuTrainDataset, MvsDataset};
 use mvs::synth::{generate, Layouts, SynthConfig};
-use mvs::train::{adapt_conv0, last_checkpoint, train, Layout, Recipe, TrainConfig};
+use mvs::train::{adapt_conv0, last_checkpoint, train, Layout, Recipe, SynthData, TrainConfig};
 
 /// Two 32x64 scans in the DTU layout (8 views: 8 samples per scan and light).
 fn dataset(dir: &Path) -> PathBuf {
@@ -67,6 +67,7 @@ fn rows_without_timing(path: &Path) -> Vec<String> {
                 "seconds",
                 "samples_per_s",
                 "load_wait_s",
+                "load_s",
                 "compute_s",
                 "update_s",
             ] {
@@ -566,5 +567,41 @@ fn a_fork_continues_the_parent_and_may_change_only_the_data() {
     assert!(
         std::fs::read(last_checkpoint(&straight.out)).unwrap()
             != std::fs::read(last_checkpoint(&other_data.out)).unwrap()
+    );
+}
+
+/// The synthetic corpus's render cache is speed only: three epochs of one
+/// scene (the second and third assembled from cached pixels) write the same
+/// checkpoint and the same logs as with the cache off.
+#[test]
+fn the_render_cache_leaves_a_synthetic_run_unchanged() {
+    let tmp = TempDir::new("train-render-cache");
+    let run = |name: &str, cache_mib: usize| {
+        let mut c = tiny(Path::new(""), &tmp.path().join(name));
+        c.layout = Layout::Synth;
+        c.train_list.clear();
+        c.val_list.clear();
+        c.lights = vec![0, 1, 2, 3, 4, 5, 6];
+        c.synth = SynthData {
+            first_seed: 5,
+            scenes: 1,
+            val_scenes: 0,
+            size: (32, 64),
+            cameras: 5,
+            studio: 0.0,
+        };
+        c.epochs = 3;
+        c.render_cache_mib = cache_mib;
+        train(&c).unwrap();
+        c.out
+    };
+    let (rendered, cached) = (run("rendered", 0), run("cached", 64));
+    assert!(
+        std::fs::read(last_checkpoint(&rendered)).unwrap()
+            == std::fs::read(last_checkpoint(&cached)).unwrap()
+    );
+    assert_eq!(
+        rows_without_timing(&rendered.join("train.jsonl")),
+        rows_without_timing(&cached.join("train.jsonl"))
     );
 }

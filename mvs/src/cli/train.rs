@@ -165,6 +165,12 @@ pub struct TrainArgs {
     /// checkpoints/best.ckpt with checkpoints/best.json. May change on --resume.
     #[arg(long)]
     pub val_every: Option<u64>,
+    /// Memory in MiB for the rendered pixels of --layout synth, kept between epochs so
+    /// later epochs skip rendering (about 8 bytes per pixel of every sample's views
+    /// and depth; 0: render every time). Speed only: the samples are identical either
+    /// way, so it may change on --resume.
+    #[arg(long, default_value_t = 4096)]
+    pub render_cache_mib: usize,
     /// End this invocation after global step N without changing the run's plan
     /// (continue later with --resume). To stop a running invocation instead,
     /// `touch OUT/STOP`: it writes a checkpoint after the current step and ends.
@@ -338,6 +344,7 @@ pub fn config_from_args(args: &TrainArgs) -> Result<TrainConfig> {
     c.max_steps = args.max_steps;
     c.save_every = args.save_every;
     c.val_every = args.val_every;
+    c.render_cache_mib = args.render_cache_mib;
     c.stop_after = args.stop_after;
     c.init = match &args.init {
         Some(p) => InitWeights::Safetensors(p.clone()),

@@ -15,6 +15,15 @@
 //! depth map, quantised to 8 bits exactly as the writers do, so a sample
 //! equals what [`crate::data::DtuTrainDataset`] reads back from the written
 //! scene (to float rounding of the text camera files).
+//!
+//! Rendering is most of a sample's cost (0.2–0.5 s at 256 × 320, as much as a
+//! training step), and a sample's pixels are a pure function of
+//! `(scene, view, lighting)`: its views, its lighting and its sources are the
+//! same every epoch. So the corpus keeps what it rendered, up to
+//! [`CorpusConfig::cache_bytes`] (the 8-bit images and the reference's depth
+//! and mask), and later epochs only assemble. A cached sample is
+//! bit-identical to a rendered one; once the budget is full, further
+//! samples are rendered every time.
 
 use super::score::view_selection;
 use super::write::image_noise_seed;
@@ -24,7 +33,8 @@ use crate::data::views::{mix, shuffle_sources, training_sources};
 use crate::data::{MvsDataset, Sample};
 use crate::error::{MvsError, Result};
 use crate::io::cam::{DepthLine, DepthStepRule};
-use std::sync::OnceLock;
+use std::collections::HashMap;
+use std::sync::{Arc, Mutex, OnceLock};
 use tensor::Tensor;
 
 /// Settings of the in-memory corpus.
@@ -49,6 +59,10 @@ pub struct CorpusConfig {
     /// ignored (replaced per scene); its `num_depth` / `interval_scale`
     /// are kept equal to the fields above.
     pub synth: SynthConfig,
+    /// Memory for rendered pixels kept between epochs, bytes (0: render
+    /// every time). Speed only: samples are identical either way. A view
+    /// costs `3·H·W` bytes, a reference's depth and mask `8·H·W`. Default 0.
+    pub cache_bytes: usize,
 }
 
 impl CorpusConfig {
@@ -92,6 +106,7 @@ impl CorpusConfig {
             lights: (0..7).collect(),
             shuffle_views: true,
             synth,
+            cache_bytes: 0,
         }
     }
 
@@ -150,6 +165,31 @@ pub struct SynthCorpus {
     config: CorpusConfig,
     /// Per scene, once computed: for every reference view its ranked sources.
     rankings: Vec<OnceLock<Vec<Vec<usize>>>>,
+    /// Rendered pixels, up to `config.cache_bytes`.
+    cache: Mutex<RenderCache>,
+}
+
+/// What [`SynthCorpus`] keeps of its renders: 8-bit images by
+/// `(scene, view, lighting)`, the reference depth and mask by `(scene, view)`.
+#[derive(Debug, Default)]
+struct RenderCache {
+    bytes: usize,
+    images: HashMap<(usize, usize, usize), Arc<Vec<u8>>>,
+    depths: HashMap<(usize, usize), Arc<DepthAndMask>>,
+}
+
+/// A reference view's GT depth (scene units, 0 where no surface) and which
+/// pixels lie in its valid depth range.
+#[derive(Debug)]
+struct DepthAndMask {
+    depth: Vec<f32>,
+    mask: Vec<f32>,
+}
+
+impl DepthAndMask {
+    fn bytes(&self) -> usize {
+        4 * (self.depth.len() + self.mask.len())
+    }
 }
 
 impl SynthCorpus {
@@ -157,7 +197,48 @@ impl SynthCorpus {
     pub fn new(config: CorpusConfig) -> Result<Self> {
         config.validate()?;
         let rankings = (0..config.scenes).map(|_| OnceLock::new()).collect();
-        Ok(SynthCorpus { config, rankings })
+        Ok(SynthCorpus {
+            config,
+            rankings,
+            cache: Mutex::default(),
+        })
+    }
+
+    /// Bytes of rendered pixels held now (at most `config.cache_bytes`).
+    pub fn cached_bytes(&self) -> usize {
+        self.lock_cache().bytes
+    }
+
+    fn lock_cache(&self) -> std::sync::MutexGuard<'_, RenderCache> {
+        // A panic elsewhere cannot leave the maps half-updated (each insert
+        // is one call), so a poisoned lock is still sound to use.
+        self.cache.lock().unwrap_or_else(|p| p.into_inner())
+    }
+
+    /// The cached value of `key` in the map `pick` selects, or `render`'s,
+    /// kept if it fits the budget. Renders outside the lock, so the budget
+    /// check may let two threads render the same key; both results are equal.
+    fn cached<K, V>(
+        &self,
+        key: K,
+        pick: fn(&mut RenderCache) -> &mut HashMap<K, Arc<V>>,
+        size: fn(&V) -> usize,
+        render: impl FnOnce() -> Result<V>,
+    ) -> Result<Arc<V>>
+    where
+        K: std::hash::Hash + Eq,
+    {
+        if let Some(v) = pick(&mut self.lock_cache()).get(&key) {
+            return Ok(Arc::clone(v));
+        }
+        let value = Arc::new(render()?);
+        let mut cache = self.lock_cache();
+        let bytes = size(&value);
+        if cache.bytes + bytes <= self.config.cache_bytes {
+            cache.bytes += bytes;
+            pick(&mut cache).insert(key, Arc::clone(&value));
+        }
+        Ok(value)
     }
 
     /// The configuration in use.
@@ -221,9 +302,16 @@ impl MvsDataset for SynthCorpus {
         let mut views = Vec::with_capacity(view_ids.len());
         for &vid in &view_ids {
             let cam = scene.camera(vid)?;
-            let colour = scene.render_colour(vid, &light_params)?;
-            let seed = image_noise_seed(config.seed, 0, vid, light);
-            let rgb8 = scene.responses[vid].apply(&colour[0], h, w, config.noise, seed);
+            let rgb8 = self.cached(
+                (s, vid, light),
+                |c| &mut c.images,
+                |v| v.len(),
+                || {
+                    let colour = scene.render_colour(vid, &light_params)?;
+                    let seed = image_noise_seed(config.seed, 0, vid, light);
+                    Ok(scene.responses[vid].apply(&colour[0], h, w, config.noise, seed))
+                },
+            )?;
             // Interleaved HWC bytes → planar CHW in [0, 1], as `read_rgb`.
             let mut data = vec![0f32; 3 * h * w];
             for (i, px) in rgb8.chunks_exact(3).enumerate() {
@@ -258,20 +346,25 @@ impl MvsDataset for SynthCorpus {
 
         // GT at the image pixels' own rays (what the DTU full-resolution
         // pipeline reproduces), masked to the valid depth range.
-        let cam = scene.camera(ref_id)?;
-        let depth = scene.render_depth(ref_id, &cam.k, h, w)?;
-        let mask: Vec<f32> = depth
-            .iter()
-            .map(|&d| {
-                if d > 0.0 && scene.in_view_range(ref_id, d) {
-                    1.0
-                } else {
-                    0.0
-                }
-            })
-            .collect();
-        let depth = Tensor::from_vec(&[h, w], depth.iter().map(|&d| d as f32).collect())?;
-        let mask = Tensor::from_vec(&[h, w], mask)?;
+        let rendered = self.cached(
+            (s, ref_id),
+            |c| &mut c.depths,
+            DepthAndMask::bytes,
+            || {
+                let cam = scene.camera(ref_id)?;
+                let depth = scene.render_depth(ref_id, &cam.k, h, w)?;
+                let in_range = |d: f64| d > 0.0 && scene.in_view_range(ref_id, d);
+                Ok(DepthAndMask {
+                    mask: depth
+                        .iter()
+                        .map(|&d| f32::from(u8::from(in_range(d))))
+                        .collect(),
+                    depth: depth.iter().map(|&d| d as f32).collect(),
+                })
+            },
+        )?;
+        let depth = Tensor::from_vec(&[h, w], rendered.depth.clone())?;
+        let mask = Tensor::from_vec(&[h, w], rendered.mask.clone())?;
         let gt = GroundTruth::from_maps(&depth, &mask, h, w)?;
         assemble(
             views,

@@ -73,6 +73,7 @@ impl SynthData {
         num_depth: usize,
         lights: &[usize],
         shuffle_views: bool,
+        cache_mib: usize,
     ) -> crate::synth::CorpusConfig {
         let (first, scenes) = if training {
             (self.first_seed, self.scenes)
@@ -83,6 +84,7 @@ impl SynthData {
             )
         };
         let mut c = crate::synth::CorpusConfig::new(first, scenes, self.size.0, self.size.1, views);
+        c.cache_bytes = cache_mib.saturating_mul(1 << 20);
         c.synth.views = self.cameras;
         c.synth.studio = self.studio;
         c.num_depth = num_depth;
@@ -240,6 +242,11 @@ pub struct TrainConfig {
     /// setting of the run's numbers: validation runs in eval mode under
     /// no-grad and draws no training randomness, so it may change on resume.
     pub val_every: Option<u64>,
+    /// Memory for the synthetic corpus's rendered pixels kept between
+    /// epochs ([`crate::synth::CorpusConfig::cache_bytes`]), MiB. Not a
+    /// setting of the run's numbers (samples are identical either way), so
+    /// it may change on resume. Default 4096.
+    pub render_cache_mib: usize,
     /// End this invocation after this global step (the run's schedule is
     /// unaffected; `resume` continues it).
     pub stop_after: Option<u64>,
@@ -307,6 +314,7 @@ impl TrainConfig {
             max_steps: None,
             save_every: None,
             val_every: None,
+            render_cache_mib: 4096,
             stop_after: None,
             init: InitWeights::Random,
             out: out.into(),
@@ -415,6 +423,7 @@ impl TrainConfig {
                     self.num_depth,
                     &self.lights,
                     self.shuffle_views,
+                    self.render_cache_mib,
                 );
                 if training || self.synth.val_scenes > 0 {
                     c.validate()?;

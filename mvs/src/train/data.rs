@@ -75,6 +75,7 @@ pub fn open_dataset(config: &TrainConfig, training: bool) -> Result<SharedDatase
                 config.num_depth,
                 &config.lights,
                 config.shuffle_views,
+                config.render_cache_mib,
             );
             Ok(Arc::new(SynthCorpus::new(c)?))
         }

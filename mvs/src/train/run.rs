@@ -41,6 +41,7 @@ pub const TRAIN_COLUMNS: &[&str] = &[
     "seconds",
     "samples_per_s",
     "load_wait_s",
+    "load_s",
     "compute_s",
     "update_s",
 ];
@@ -715,6 +716,7 @@ fn train_in_pool(config: &TrainConfig) -> Result<TrainSummary> {
             json!(config.batch_size as f64 / seconds.max(1e-9)),
         );
         row.insert("load_wait_s".into(), json!(load_wait));
+        row.insert("load_s".into(), json!(batch.load_seconds));
         row.insert("compute_s".into(), json!(times.forward_backward));
         row.insert("update_s".into(), json!(times.other));
         train_log.write(&row)?;
