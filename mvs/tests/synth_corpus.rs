@@ -139,7 +139,7 @@ fn render_cache_returns_identical_samples_and_keeps_its_budget() {
     // depth + mask maps of 8·H·W; at least the three references' maps.
     let held = cached.cached_bytes();
     assert!(
-        held >= 3 * 8 * H * W && held <= 3 * (5 * 3 + 8) * H * W,
+        (3 * 8 * H * W..=3 * (5 * 3 + 8) * H * W).contains(&held),
         "{held} bytes"
     );
 
