@@ -21,6 +21,7 @@ use mvs::fusion::gt_layout::{write_gt_as_inference, GtLayoutConfig};
 use mvs::io::cam::{read_cam, write_cam, CamFile};
 use mvs::io::image::{write_gray, GrayImage};
 use mvs::io::pfm::write_pfm;
+use mvs::synth::geometry::camera_ray;
 use mvs::synth::{generate, Layouts, SynthConfig, SynthScene};
 use nalgebra::{Matrix3, Vector3, Vector4};
 use std::collections::{BTreeMap, BTreeSet};
@@ -89,7 +90,7 @@ fn fake_tracks(scene: &SynthScene, cams: &[CamFile]) -> Vec<FakeTrack> {
         for y in (3..H - 3).step_by(7) {
             for x in (3..W - 3).step_by(7) {
                 // Off the pixel centres, so nothing is exact by accident.
-                let ray = cam.ray_with(&cam.k, x as f64 + 0.31, y as f64 - 0.17);
+                let ray = camera_ray(cam, &cam.intrinsic, x as f64 + 0.31, y as f64 - 0.17);
                 let Some((t, _, _)) = scene.cast(&ray) else {
                     continue;
                 };

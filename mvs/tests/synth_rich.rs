@@ -7,7 +7,7 @@ use crate::common;
 use common::{TempDir, XorShift};
 
 use mvs::data::MvsDataset;
-use mvs::synth::geometry::{HeightField, Ray, Shape};
+use mvs::synth::geometry::{camera_ray, HeightField, Ray, Shape};
 use mvs::synth::{generate, CorpusConfig, Layouts, Rig, SynthConfig, SynthCorpus, SynthScene};
 use nalgebra::{Matrix3, Rotation3, Vector3};
 
@@ -292,7 +292,7 @@ fn every_rig_sees_its_objects() {
                 .count();
             for v in 0..scene.cameras.len() {
                 let cam = &scene.cameras[v];
-                let depth = scene.render_depth(v, &cam.k, 32, 40).unwrap();
+                let depth = scene.render_depth(v, &cam.intrinsic, 32, 40).unwrap();
                 let valid = depth
                     .iter()
                     .filter(|&&d| d > 0.0 && scene.in_view_range(v, d))
@@ -310,7 +310,7 @@ fn every_rig_sees_its_objects() {
                 // Some pixel sees a (non-background) object.
                 let objects = (0..32 * 40)
                     .filter(|&i| {
-                        let ray = cam.ray_with(&cam.k, (i % 40) as f64, (i / 40) as f64);
+                        let ray = camera_ray(cam, &cam.intrinsic, (i % 40) as f64, (i / 40) as f64);
                         scene.cast(&ray).is_some_and(|(_, _, o)| o >= background)
                     })
                     .count();
@@ -381,15 +381,15 @@ fn corpus_samples_have_supervision_inside_their_range() {
             if mi < 0.5 {
                 continue;
             }
-            let ray = cr.ray_with(&cr.k, (i % 40) as f64, (i / 40) as f64);
+            let ray = camera_ray(cr, &cr.intrinsic, (i % 40) as f64, (i / 40) as f64);
             let p = ray.origin + ray.dir * di as f64;
-            let (u, v, z) = cs.project(&p);
+            let (u, v, z) = cs.project_any(&p);
             if z <= 0.0 || u < 0.0 || v < 0.0 || u > 39.0 || v > 31.0 {
                 continue;
             }
             seen += 1;
             let t = scene
-                .cast(&cs.ray_with(&cs.k, u, v))
+                .cast(&camera_ray(cs, &cs.intrinsic, u, v))
                 .map_or(f64::INFINITY, |h| h.0);
             if t >= z * (1.0 - 1e-4) {
                 consistent += 1;

@@ -14,7 +14,7 @@ use mvs::io::cam::read_cam;
 use mvs::io::image::{read_gray, read_rgb};
 use mvs::io::pair::read_pair;
 use mvs::io::pfm::read_pfm;
-use mvs::synth::geometry::Shape;
+use mvs::synth::geometry::{camera_ray, Shape};
 use mvs::synth::{generate, SynthConfig, SynthScene};
 use nalgebra::Vector3;
 use std::path::Path;
@@ -118,7 +118,7 @@ fn check_pair(
             let (u, v, z) = (q.x / q.z, q.y / q.z, pc.z);
             // Visible in j: the first surface along j's ray through the point is the point.
             let sc = &scene.cameras[j];
-            let ray = sc.ray_with(&sc.k, u, v);
+            let ray = camera_ray(sc, &sc.intrinsic, u, v);
             let hit = scene.cast(&ray);
             let visible = z > 0.0 && hit.is_some_and(|(t, _, _)| t >= z * (1.0 - 1e-5));
             if !visible || u < 0.0 || v < 0.0 || u >= (W - 1) as f64 || v >= (H - 1) as f64 {
@@ -136,7 +136,7 @@ fn check_pair(
                 .iter()
                 .map(|&(cx, cy)| {
                     scene
-                        .cast(&sc.ray_with(&sc.k, cx as f64, cy as f64))
+                        .cast(&camera_ray(sc, &sc.intrinsic, cx as f64, cy as f64))
                         .map(|(_, n, o)| (o, n))
                 })
                 .collect();

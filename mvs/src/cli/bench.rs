@@ -262,10 +262,10 @@ pub fn synthetic_sample(seed: u64, views: usize, height: usize, width: usize) ->
             images.extend((0..height * width).map(|p| rgb[3 * p + c] as f32)); // [3, H, W]
         }
         let cam = scene.camera(v)?;
-        let e = cam.extrinsic();
+        let e = cam.extrinsic;
         for (s, stage) in proj.iter_mut().enumerate() {
             let scale = 1.0 / STAGE_SCALE[s] as f64;
-            let mut k: Matrix3<f64> = cam.k;
+            let mut k: Matrix3<f64> = cam.intrinsic;
             for c in 0..3 {
                 k[(0, c)] *= scale;
                 k[(1, c)] *= scale;
@@ -281,7 +281,7 @@ pub fn synthetic_sample(seed: u64, views: usize, height: usize, width: usize) ->
             })); // row 1
         }
     }
-    let depth = scene.render_depth(0, &scene.camera(0)?.k, height, width)?;
+    let depth = scene.render_depth(0, &scene.camera(0)?.intrinsic, height, width)?;
     let mask: Vec<f32> = depth
         .iter()
         .map(|&d| if scene.in_range(d) { 1.0 } else { 0.0 })

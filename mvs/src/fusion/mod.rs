@@ -34,7 +34,7 @@ pub mod reproject;
 
 use crate::error::{MvsError, Result};
 use crate::infer::outputs::{official_files, output_run, view_state, OutputRun, ViewState};
-use crate::io::cam::{read_cam, DepthStepRule};
+use crate::io::cam::{read_cam, CamFile, DepthStepRule};
 use crate::io::image::{read_rgb8, write_gray, GrayImage};
 use crate::io::pair::{read_pair, PairFile};
 use crate::io::pfm::{read_pfm, read_pfm_header};
@@ -42,7 +42,7 @@ use crate::io::ply::{write_ply, PlyFormat, PointCloud};
 use dypcd::{filter_view, LevelTests, ViewFilter, ViewMaps, LEVELS, MAX_LEVEL};
 use nalgebra::Vector3;
 use rayon::prelude::*;
-use reproject::{FilterCamera, MapRef, PairGeometry};
+use reproject::{MapRef, PairGeometry};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
@@ -207,7 +207,9 @@ struct LoadedView {
     id: usize,
     height: usize,
     width: usize,
-    camera: FilterCamera,
+    /// Its camera with every value rounded to f32, as the official reader
+    /// parses it ([`CamFile::rounded_to_f32`]).
+    camera: CamFile,
     depth: Vec<f32>,
     /// Final-stage confidence.
     conf: Vec<f32>,
@@ -315,7 +317,7 @@ fn load_view(dir: &Path, id: usize) -> Result<LoadedView> {
         id,
         height,
         width,
-        camera: FilterCamera::from_f64(&cam.intrinsic, &cam.extrinsic),
+        camera: cam.rounded_to_f32(),
         depth,
         conf,
     })
@@ -639,8 +641,8 @@ fn view_points(
     cloud: &mut PointCloud,
 ) -> Result<()> {
     let singular = || MvsError::dataset(cam_path, "singular intrinsic or extrinsic matrix");
-    let k_inv = view.camera.k.try_inverse().ok_or_else(singular)?;
-    let e_inv = view.camera.e.try_inverse().ok_or_else(singular)?;
+    let k_inv = view.camera.intrinsic.try_inverse().ok_or_else(singular)?;
+    let e_inv = view.camera.extrinsic.try_inverse().ok_or_else(singular)?;
     for y in 0..view.height {
         for x in 0..view.width {
             let i = y * view.width + x;

@@ -27,7 +27,8 @@
 //! 3 × 3 camera matrices in float32; here they are float64 (a difference of
 //! ~1e-7 relative, visible only at exact threshold ties).
 
-use nalgebra::{Matrix3, Matrix4, Vector3};
+use crate::io::cam::CamFile;
+use nalgebra::{Matrix3, Vector3};
 
 /// A depth (or confidence) map, row-major `height · width`.
 #[derive(Debug, Clone, Copy)]
@@ -114,24 +115,6 @@ pub fn bilinear_zero(map: MapRef<'_>, u: f32, v: f32) -> f32 {
     Footprint::new(map.width, map.height, u, v).map_or(0.0, |f| f.sample(map))
 }
 
-/// A camera as the filter reads it: `K` and the world → camera `E`, both
-/// with values rounded to f32 (the official reader parses float32).
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct FilterCamera {
-    pub k: Matrix3<f64>,
-    pub e: Matrix4<f64>,
-}
-
-impl FilterCamera {
-    /// Rounds every value to f32 (and back), as `np.fromstring(…, float32)` does.
-    pub fn from_f64(k: &Matrix3<f64>, e: &Matrix4<f64>) -> FilterCamera {
-        FilterCamera {
-            k: k.map(|v| v as f32 as f64),
-            e: e.map(|v| v as f32 as f64),
-        }
-    }
-}
-
 /// The outcome of the reprojection test at one pixel for one source.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Reprojection {
@@ -167,20 +150,21 @@ fn apply(m: &[[f64; 3]; 3], x: f64, y: f64) -> [f64; 3] {
 impl PairGeometry {
     /// Folds `K_r, E_r, K_s, E_s` into the matrices of the module docs.
     /// `None` if `K_r`, `K_s`, `E_r` or `E_s` is singular.
-    pub fn new(reference: &FilterCamera, source: &FilterCamera) -> Option<PairGeometry> {
-        let kr_inv = reference.k.try_inverse()?;
-        let ks_inv = source.k.try_inverse()?;
-        let t_sr = source.e * reference.e.try_inverse()?;
-        let t_rs = reference.e * source.e.try_inverse()?;
+    pub fn new(reference: &CamFile, source: &CamFile) -> Option<PairGeometry> {
+        let (kr, ks) = (&reference.intrinsic, &source.intrinsic);
+        let kr_inv = kr.try_inverse()?;
+        let ks_inv = ks.try_inverse()?;
+        let t_sr = source.extrinsic * reference.extrinsic.try_inverse()?;
+        let t_rs = reference.extrinsic * source.extrinsic.try_inverse()?;
         let r_sr: Matrix3<f64> = t_sr.fixed_view::<3, 3>(0, 0).into();
         let tr_sr: Vector3<f64> = t_sr.fixed_view::<3, 1>(0, 3).into();
         let r_rs: Matrix3<f64> = t_rs.fixed_view::<3, 3>(0, 0).into();
         let tr_rs: Vector3<f64> = t_rs.fixed_view::<3, 1>(0, 3).into();
-        let a = source.k * r_sr * kr_inv;
-        let b = source.k * tr_sr;
+        let a = ks * r_sr * kr_inv;
+        let b = ks * tr_sr;
         let bb = r_rs * ks_inv;
-        let cc = reference.k * bb;
-        let e = reference.k * tr_rs;
+        let cc = kr * bb;
+        let e = kr * tr_rs;
         Some(PairGeometry {
             a: rows(&a),
             b: [b.x, b.y, b.z],
@@ -243,22 +227,16 @@ mod tests {
     use super::*;
 
     /// The literal chain of the module docs, with 4 × 4 matrices, as a twin.
-    fn literal(
-        r: &FilterCamera,
-        s: &FilterCamera,
-        x: f64,
-        y: f64,
-        d: f64,
-        src: MapRef<'_>,
-    ) -> (f64, f32) {
-        let xr = r.k.try_inverse().unwrap() * Vector3::new(x, y, 1.0) * d;
-        let xs = s.e * r.e.try_inverse().unwrap() * xr.push(1.0);
-        let q = s.k * xs.xyz();
+    fn literal(r: &CamFile, s: &CamFile, x: f64, y: f64, d: f64, src: MapRef<'_>) -> (f64, f32) {
+        let (rk, re, sk, se) = (r.intrinsic, r.extrinsic, s.intrinsic, s.extrinsic);
+        let xr = rk.try_inverse().unwrap() * Vector3::new(x, y, 1.0) * d;
+        let xs = se * re.try_inverse().unwrap() * xr.push(1.0);
+        let q = sk * xs.xyz();
         let (u, v) = (q.x / q.z, q.y / q.z);
         let dh = bilinear_zero(src, u as f32, v as f32) as f64;
-        let xs2 = s.k.try_inverse().unwrap() * Vector3::new(u, v, 1.0) * dh;
-        let xr2 = (r.e * s.e.try_inverse().unwrap() * xs2.push(1.0)).xyz();
-        let qr = r.k * xr2;
+        let xs2 = sk.try_inverse().unwrap() * Vector3::new(u, v, 1.0) * dh;
+        let xr2 = (re * se.try_inverse().unwrap() * xs2.push(1.0)).xyz();
+        let qr = rk * xr2;
         let (x2, y2) = (
             (qr.x / qr.z) as f32 as f64 - x,
             (qr.y / qr.z) as f32 as f64 - y,
@@ -266,15 +244,10 @@ mod tests {
         ((x2 * x2 + y2 * y2).sqrt(), xr2.z as f32)
     }
 
-    fn camera(tx: f64, yaw: f64) -> FilterCamera {
+    fn camera(tx: f64, yaw: f64) -> CamFile {
         let k = Matrix3::new(50.0, 0.0, 20.0, 0.0, 52.0, 15.0, 0.0, 0.0, 1.0);
         let rot = nalgebra::Rotation3::from_euler_angles(0.01, yaw, 0.02);
-        let mut e = Matrix4::identity();
-        e.fixed_view_mut::<3, 3>(0, 0).copy_from(rot.matrix());
-        e[(0, 3)] = tx;
-        e[(1, 3)] = 3.0;
-        e[(2, 3)] = 1.0;
-        FilterCamera::from_f64(&k, &e)
+        CamFile::from_pose(rot.matrix(), &Vector3::new(tx, 3.0, 1.0), k).rounded_to_f32()
     }
 
     #[test]

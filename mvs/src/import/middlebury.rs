@@ -27,26 +27,16 @@
 
 use super::scene::{image_size, image_source, range_line, rank_views, ImportedScene, SceneView};
 use crate::error::{MvsError, Result};
+use crate::io::cam::CamFile;
 use nalgebra::{Matrix3, Matrix4, Vector3};
 use std::path::Path;
 
-/// One line of a `*_par.txt` file.
+/// One line of a `*_par.txt` file: an image name and its camera
+/// (`K`, and `[R t]` as the world → camera extrinsic; no depth line).
 #[derive(Debug, Clone, PartialEq)]
 pub struct ParCamera {
     pub name: String,
-    pub k: Matrix3<f64>,
-    pub r: Matrix3<f64>,
-    pub t: Vector3<f64>,
-}
-
-impl ParCamera {
-    /// World → camera `[R t; 0 0 0 1]`.
-    pub fn extrinsic(&self) -> Matrix4<f64> {
-        let mut e = Matrix4::identity();
-        e.fixed_view_mut::<3, 3>(0, 0).copy_from(&self.r);
-        e.fixed_view_mut::<3, 1>(0, 3).copy_from(&self.t);
-        e
-    }
+    pub camera: CamFile,
 }
 
 /// Reads a `*_par.txt` file: the count line, then exactly that many camera
@@ -133,11 +123,20 @@ pub fn read_par(path: &Path) -> Result<Vec<ParCamera>> {
                 format!("camera {}: K needs positive focal lengths k11, k22", t[0]),
             ));
         }
+        let mut extrinsic = Matrix4::identity();
+        extrinsic
+            .fixed_view_mut::<3, 3>(0, 0)
+            .copy_from(&Matrix3::from_row_slice(&v[9..18]));
+        extrinsic
+            .fixed_view_mut::<3, 1>(0, 3)
+            .copy_from(&Vector3::new(v[18], v[19], v[20]));
         cameras.push(ParCamera {
             name: t[0].to_string(),
-            k,
-            r: Matrix3::from_row_slice(&v[9..18]),
-            t: Vector3::new(v[18], v[19], v[20]),
+            camera: CamFile {
+                extrinsic,
+                intrinsic: k,
+                depth: None,
+            },
         });
     }
     Ok(cameras)
@@ -210,7 +209,7 @@ pub fn middlebury_scene(
             continue;
         }
         sizes.push(image_size(&path)?);
-        let e = cam.extrinsic();
+        let (r, t) = (cam.camera.rotation(), cam.camera.translation());
         let depth = match config.depth {
             MiddleburyDepth::BBox { min, max, margin } => {
                 let z: Vec<f64> = (0..8)
@@ -220,7 +219,7 @@ pub fn middlebury_scene(
                             if c & 2 == 0 { min[1] } else { max[1] },
                             if c & 4 == 0 { min[2] } else { max[2] },
                         );
-                        (cam.r * x + cam.t)[2]
+                        (r * x + t)[2]
                     })
                     .collect();
                 let lo = z.iter().copied().fold(f64::INFINITY, f64::min);
@@ -242,8 +241,8 @@ pub fn middlebury_scene(
         views.push(SceneView {
             name: cam.name.clone(),
             image: image_source(path, None),
-            extrinsic: e,
-            intrinsic: cam.k,
+            extrinsic: cam.camera.extrinsic,
+            intrinsic: cam.camera.intrinsic,
             depth,
         });
     }

@@ -168,6 +168,34 @@ pub struct CamFile {
 }
 
 impl CamFile {
+    /// The camera `x_cam = R x_world + t`, pixel `≃ K x_cam`, without a depth line.
+    pub fn from_pose(
+        rotation: &Matrix3<f64>,
+        translation: &nalgebra::Vector3<f64>,
+        intrinsic: Matrix3<f64>,
+    ) -> CamFile {
+        let mut extrinsic = Matrix4::identity();
+        extrinsic.fixed_view_mut::<3, 3>(0, 0).copy_from(rotation);
+        extrinsic
+            .fixed_view_mut::<3, 1>(0, 3)
+            .copy_from(translation);
+        CamFile {
+            extrinsic,
+            intrinsic,
+            depth: None,
+        }
+    }
+
+    /// Every value rounded to f32 (and back), as the official fusion reader's
+    /// `np.fromstring(…, float32)` parses a camera file (SPEC §9.1).
+    pub fn rounded_to_f32(&self) -> CamFile {
+        CamFile {
+            extrinsic: self.extrinsic.map(|v| v as f32 as f64),
+            intrinsic: self.intrinsic.map(|v| v as f32 as f64),
+            depth: self.depth,
+        }
+    }
+
     /// `R` of the extrinsic.
     pub fn rotation(&self) -> Matrix3<f64> {
         self.extrinsic.fixed_view::<3, 3>(0, 0).into_owned()
@@ -187,12 +215,16 @@ impl CamFile {
     /// integers) and depth of world point `x`, `q = K (R x + t)`; `None` when
     /// `z ≤ 0` or not finite.
     pub fn project(&self, x: &nalgebra::Vector3<f64>) -> Option<(f64, f64, f64)> {
+        let (u, v, z) = self.project_any(x);
+        (z > 0.0 && z.is_finite()).then_some((u, v, z))
+    }
+
+    /// [`CamFile::project`] at any depth: for `z ≤ 0` the pixel is the
+    /// mirrored one, for `z = 0` not finite; the caller checks `z`.
+    pub fn project_any(&self, x: &nalgebra::Vector3<f64>) -> (f64, f64, f64) {
         let c = self.rotation() * x + self.translation();
-        if !(c.z > 0.0 && c.z.is_finite()) {
-            return None;
-        }
         let q = self.intrinsic * c;
-        Some((q.x / q.z, q.y / q.z, c.z))
+        (q.x / q.z, q.y / q.z, c.z)
     }
 
     /// The depth line, checked as a depth range ([`DepthLine::check`]), or

@@ -320,14 +320,14 @@ impl MvsDataset for SynthCorpus {
                 }
             }
             // The DTU layout's cameras refer to ¼ of the image size (stage 1).
-            let mut k1 = cam.k;
+            let mut k1 = cam.intrinsic;
             for c in 0..3 {
                 k1[(0, c)] *= 0.25;
                 k1[(1, c)] *= 0.25;
             }
             views.push(PreparedView {
                 image: Tensor::from_vec(&[3, h, w], data)?,
-                extrinsic: cam.extrinsic(),
+                extrinsic: cam.extrinsic,
                 k_stage1: k_f32(&k1),
             });
         }
@@ -352,7 +352,7 @@ impl MvsDataset for SynthCorpus {
             DepthAndMask::bytes,
             || {
                 let cam = scene.camera(ref_id)?;
-                let depth = scene.render_depth(ref_id, &cam.k, h, w)?;
+                let depth = scene.render_depth(ref_id, &cam.intrinsic, h, w)?;
                 let in_range = |d: f64| d > 0.0 && scene.in_view_range(ref_id, d);
                 Ok(DepthAndMask {
                     mask: depth

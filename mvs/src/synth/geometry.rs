@@ -4,6 +4,7 @@
 //! height-field terrain (a triangle mesh on a regular grid, traversed cell
 //! by cell with a 2-D DDA, so its depth is exact for the mesh).
 
+use crate::io::cam::CamFile;
 use nalgebra::{Matrix3, Vector3};
 
 /// A ray `o + t·d`. `d` need not be unit length: with `d`'s camera-z
@@ -12,6 +13,19 @@ use nalgebra::{Matrix3, Vector3};
 pub struct Ray {
     pub origin: Vector3<f64>,
     pub dir: Vector3<f64>,
+}
+
+/// The ray through pixel `(u, v)` (pixel centres at integers) of `camera`
+/// with intrinsics `k` (the camera's own, or a finer grid's); its direction
+/// has camera-z component 1, so the hit parameter is the depth.
+pub fn camera_ray(camera: &CamFile, k: &Matrix3<f64>, u: f64, v: f64) -> Ray {
+    // K⁻¹ [u v 1] for K = [fx s cx; 0 fy cy; 0 0 1].
+    let y = (v - k[(1, 2)]) / k[(1, 1)];
+    let x = (u - k[(0, 2)] - k[(0, 1)] * y) / k[(0, 0)];
+    Ray {
+        origin: camera.center(),
+        dir: camera.rotation().transpose() * Vector3::new(x, y, 1.0),
+    }
 }
 
 /// A surface of the scene.

@@ -8,6 +8,7 @@
 //! edge `interval · interval_scale / 4` (a quarter hypothesis interval, 0.66
 //! on the DTU-like default), so overlapping views do not stack duplicates.
 
+use super::geometry::camera_ray;
 use super::{SynthConfig, SynthScene};
 use crate::error::Result;
 use crate::eval::grid::voxel_key;
@@ -22,14 +23,14 @@ pub fn gt_points(scene: &SynthScene, config: &SynthConfig) -> Result<PointCloud>
     let mut seen = HashSet::new();
     let mut cloud = PointCloud::default();
     for (v, cam) in scene.cameras.iter().enumerate() {
-        let depth = scene.render_depth(v, &cam.k, h, w)?;
+        let depth = scene.render_depth(v, &cam.intrinsic, h, w)?;
         for y in 0..h {
             for x in 0..w {
                 let d = depth[y * w + x];
                 if !(d > 0.0 && scene.in_range(d)) {
                     continue;
                 }
-                let ray = cam.ray_with(&cam.k, x as f64, y as f64);
+                let ray = camera_ray(cam, &cam.intrinsic, x as f64, y as f64);
                 let p = ray.origin + ray.dir * d;
                 let p = [p.x as f32, p.y as f32, p.z as f32];
                 if seen.insert(voxel_key(p, voxel)) {

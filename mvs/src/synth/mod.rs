@@ -33,8 +33,9 @@ pub mod write;
 
 use crate::check;
 use crate::error::{MvsError, Result};
-use geometry::{Ray, Shape};
-use nalgebra::{Matrix3, Matrix4, Vector3};
+use crate::io::cam::CamFile;
+use geometry::{camera_ray, Ray, Shape};
+use nalgebra::{Matrix3, Vector3};
 use photometric::Response;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -242,50 +243,6 @@ pub const MAX_SYNTH_VIEWS: usize = 1000;
 /// Most surface points per view for the pair scores.
 pub const MAX_SCORE_POINTS: usize = 1_000_000;
 
-/// A pinhole camera: `x_cam = R x_world + t`, pixel `≃ K x_cam`.
-#[derive(Debug, Clone, PartialEq)]
-pub struct SynthCamera {
-    pub rotation: Matrix3<f64>,
-    pub translation: Vector3<f64>,
-    /// Intrinsics at the image resolution.
-    pub k: Matrix3<f64>,
-}
-
-impl SynthCamera {
-    /// World → camera `[R t; 0 0 0 1]`.
-    pub fn extrinsic(&self) -> Matrix4<f64> {
-        let mut e = Matrix4::identity();
-        e.fixed_view_mut::<3, 3>(0, 0).copy_from(&self.rotation);
-        e.fixed_view_mut::<3, 1>(0, 3).copy_from(&self.translation);
-        e
-    }
-
-    /// Camera centre `−Rᵀ t`.
-    pub fn center(&self) -> Vector3<f64> {
-        -(self.rotation.transpose() * self.translation)
-    }
-
-    /// The ray through pixel `(u, v)` (pixel centres at integers) of a camera
-    /// with intrinsics `k`; its direction has camera-z component 1, so the
-    /// hit parameter is the depth.
-    pub fn ray_with(&self, k: &Matrix3<f64>, u: f64, v: f64) -> Ray {
-        // K⁻¹ [u v 1] for K = [fx s cx; 0 fy cy; 0 0 1].
-        let y = (v - k[(1, 2)]) / k[(1, 1)];
-        let x = (u - k[(0, 2)] - k[(0, 1)] * y) / k[(0, 0)];
-        Ray {
-            origin: self.center(),
-            dir: self.rotation.transpose() * Vector3::new(x, y, 1.0),
-        }
-    }
-
-    /// `(u, v, z)`: pixel coordinates and depth of world point `p`.
-    pub fn project(&self, p: &Vector3<f64>) -> (f64, f64, f64) {
-        let c = self.rotation * p + self.translation;
-        let q = self.k * c;
-        (q.x / q.z, q.y / q.z, c.z)
-    }
-}
-
 /// A lighting condition: a key and a fill directional light plus an
 /// ambient term. A point `p` with unit normal `n` (facing the viewer),
 /// albedo `ρ`, material `(k_s, s)` seen along unit `v` (towards the
@@ -350,7 +307,7 @@ pub struct Object {
 /// A scene: cameras, objects, valid depth range and image size.
 #[derive(Debug, Clone, PartialEq)]
 pub struct SynthScene {
-    pub cameras: Vec<SynthCamera>,
+    pub cameras: Vec<CamFile>,
     pub objects: Vec<Object>,
     pub height: usize,
     pub width: usize,
@@ -439,11 +396,7 @@ impl SynthScene {
                 ) * (0.02 * d);
                 let rotation = look_at(center, target, Vector3::new(0.0, 1.0, 0.0));
                 let k = stage::intrinsics(&mut rng, 2.26, h, w);
-                cameras.push(SynthCamera {
-                    translation: -(rotation * center),
-                    rotation,
-                    k,
-                });
+                cameras.push(CamFile::from_pose(&rotation, &-(rotation * center), k));
             }
         }
 
@@ -572,7 +525,7 @@ impl SynthScene {
 
     fn assemble(
         config: &SynthConfig,
-        cameras: Vec<SynthCamera>,
+        cameras: Vec<CamFile>,
         objects: Vec<Object>,
         depth_lines: Vec<(f64, f64)>,
         lights: Vec<Light>,
@@ -648,7 +601,7 @@ impl SynthScene {
     }
 
     /// Camera `view`, or an error naming the number of cameras.
-    pub fn camera(&self, view: usize) -> Result<&SynthCamera> {
+    pub fn camera(&self, view: usize) -> Result<&CamFile> {
         self.cameras.get(view).ok_or_else(|| {
             MvsError::invalid(
                 "view",
@@ -681,7 +634,7 @@ impl SynthScene {
             .for_each(|(y, row)| {
                 for (x, out) in row.iter_mut().enumerate() {
                     *out = self
-                        .cast(&cam.ray_with(k, x as f64, y as f64))
+                        .cast(&camera_ray(cam, k, x as f64, y as f64))
                         .map_or(0.0, |(t, _, _)| t);
                 }
             });
@@ -704,7 +657,7 @@ impl SynthScene {
                         for sx in 0..s {
                             let u = x as f64 + (sx as f64 + 0.5) / s as f64 - 0.5;
                             let v = y as f64 + (sy as f64 + 0.5) / s as f64 - 0.5;
-                            let ray = cam.ray_with(&cam.k, u, v);
+                            let ray = camera_ray(cam, &cam.intrinsic, u, v);
                             let Some((t, n, obj)) = self.cast(&ray) else {
                                 continue;
                             };
@@ -761,7 +714,7 @@ impl SynthScene {
         let Some(cam) = self.cameras.get(view) else {
             return false;
         };
-        let (u, v, z) = cam.project(p);
+        let (u, v, z) = cam.project_any(p);
         if z <= 0.0
             || u < -0.5
             || v < -0.5
@@ -770,7 +723,7 @@ impl SynthScene {
         {
             return false;
         }
-        let ray = cam.ray_with(&cam.k, u, v);
+        let ray = camera_ray(cam, &cam.intrinsic, u, v);
         self.cast(&ray)
             .is_some_and(|(t, _, _)| t >= z * (1.0 - 1e-7))
     }
@@ -796,7 +749,7 @@ impl SynthScene {
     /// `K_full` rows 0–1 are `2 · K` with the centre shifted by the margin.
     pub fn dtu_full_intrinsic(&self, view: usize) -> Result<Matrix3<f64>> {
         let (_, _, my, mx) = self.dtu_full_geometry();
-        let k = &self.camera(view)?.k;
+        let k = &self.camera(view)?.intrinsic;
         let mut full = *k;
         for c in 0..3 {
             full[(0, c)] = 2.0 * k[(0, c)];

@@ -14,6 +14,7 @@
 //! `colmap2mvsnet` also keeps the top 10 regardless of score, but it could
 //! list the reference itself when there are ≤ 10 views; here it never does.
 
+use super::geometry::camera_ray;
 use super::SynthScene;
 use crate::data::views::{angle_score, pair_from_scores};
 use crate::io::pair::PairFile;
@@ -31,7 +32,7 @@ pub fn sample_points(scene: &SynthScene, points_per_view: usize) -> Vec<Vector3<
     for (view, cam) in scene.cameras.iter().enumerate() {
         for y in (stride / 2..h).step_by(stride) {
             for x in (stride / 2..w).step_by(stride) {
-                let ray = cam.ray_with(&cam.k, x as f64, y as f64);
+                let ray = camera_ray(cam, &cam.intrinsic, x as f64, y as f64);
                 if let Some((t, _, _)) = scene.cast(&ray) {
                     if scene.in_view_range(view, t) {
                         points.push(ray.origin + ray.dir * t);

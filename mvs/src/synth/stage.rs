@@ -20,9 +20,9 @@
 //! `L` hypotheses span it exactly (the Middlebury cams likewise carry
 //! per-view ranges).
 
-use super::geometry::{HeightField, Ray, Shape};
+use super::geometry::{camera_ray, HeightField, Ray, Shape};
 use super::texture::{PhotoMap, Texture, PHOTOS};
-use super::{look_at, rodrigues, Light, Material, Object, SynthCamera, SynthConfig};
+use super::{look_at, rodrigues, CamFile, Light, Material, Object, SynthConfig};
 use nalgebra::{Matrix3, Vector3};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -57,7 +57,7 @@ pub enum ShapeSet {
 #[derive(Debug, Clone)]
 pub struct Stage {
     pub rig: Rig,
-    pub cameras: Vec<SynthCamera>,
+    pub cameras: Vec<CamFile>,
     /// Background surfaces (plane / disc / terrain), possibly none.
     pub background: Vec<Object>,
     /// Boxes `(centre, half size)` (axis-aligned) that contain all objects.
@@ -95,13 +95,9 @@ pub(super) fn intrinsics(rng: &mut ChaCha8Rng, f_rel: f64, h: usize, w: usize) -
     )
 }
 
-fn camera(center: Vector3<f64>, target: Vector3<f64>, k: Matrix3<f64>) -> SynthCamera {
+fn camera(center: Vector3<f64>, target: Vector3<f64>, k: Matrix3<f64>) -> CamFile {
     let rotation = look_at(center, target, Vector3::new(0.0, 1.0, 0.0));
-    SynthCamera {
-        translation: -(rotation * center),
-        rotation,
-        k,
-    }
+    CamFile::from_pose(&rotation, &-(rotation * center), k)
 }
 
 /// A texture for a surface seen at about `pixel` scene units per pixel:
@@ -384,7 +380,7 @@ pub fn build_stage(config: &SynthConfig, rig: Rig) -> Stage {
     // Lights: a key light from the cameras' side and a fill light.
     let toward_cameras = -(cameras
         .iter()
-        .map(|c| c.rotation.row(2).transpose())
+        .map(|c| c.rotation().row(2).transpose())
         .sum::<Vector3<f64>>())
     .normalize();
     let lights = (0..7)
@@ -441,7 +437,7 @@ pub fn populate(config: &SynthConfig, stage: &Stage, index: usize) -> Vec<Object
         .map(|c| c.center())
         .sum::<Vector3<f64>>()
         / stage.cameras.len() as f64;
-    let k = &stage.cameras[0].k;
+    let k = &stage.cameras[0].intrinsic;
     let pixel_at = |p: &Vector3<f64>| (p - cam_centre).norm() / k[(0, 0)];
     let mut objects = Vec::new();
     let span = half.min();
@@ -610,7 +606,7 @@ pub fn depth_ranges(stage: &Stage, height: usize, width: usize) -> Vec<(f64, f64
                     // Every 4th pixel, both image borders included.
                     let u = (gx as f64 / (gw - 1) as f64) * (width as f64 - 1.0);
                     let v = (gy as f64 / (gh - 1) as f64) * (height as f64 - 1.0);
-                    let ray = cam.ray_with(&cam.k, u, v);
+                    let ray = camera_ray(cam, &cam.intrinsic, u, v);
                     let bg = stage
                         .background
                         .iter()
@@ -655,7 +651,7 @@ pub fn depth_ranges(stage: &Stage, height: usize, width: usize) -> Vec<(f64, f64
                     _ => Vec::new(),
                 };
                 for p in rim {
-                    let (u, v, z) = cam.project(&p);
+                    let (u, v, z) = cam.project_any(&p);
                     let inside = u >= -0.5
                         && v >= -0.5
                         && u <= width as f64 - 0.5

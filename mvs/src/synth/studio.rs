@@ -25,7 +25,7 @@
 use super::geometry::Shape;
 use super::stage::{intrinsics, pick_texture, Rig, Stage};
 use super::texture::Texture;
-use super::{look_at, Light, Material, Object, SynthCamera, SynthConfig};
+use super::{look_at, CamFile, Light, Material, Object, SynthConfig};
 use nalgebra::Vector3;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -67,11 +67,11 @@ pub fn build_stage(config: &SynthConfig) -> Stage {
                 * (d * rng.gen_range(0.97..1.03));
             let target = Vector3::new(rng.gen(), rng.gen(), rng.gen()) * (0.05 * r_obj);
             let rotation = look_at(center, target, Vector3::new(0.0, 1.0, 0.0));
-            SynthCamera {
-                translation: -(rotation * center),
-                rotation,
-                k: intrinsics(&mut rng, f_rel, h, w),
-            }
+            CamFile::from_pose(
+                &rotation,
+                &-(rotation * center),
+                intrinsics(&mut rng, f_rel, h, w),
+            )
         })
         .collect::<Vec<_>>();
     let pixel = d / (f_rel * w as f64);
@@ -286,7 +286,7 @@ pub fn populate(config: &SynthConfig, stage: &Stage, index: usize) -> Vec<Object
     }
     // One plain material for the whole sculpture.
     let cam = &stage.cameras[0];
-    let pixel = stage.distance / cam.k[(0, 0)];
+    let pixel = stage.distance / cam.intrinsic[(0, 0)];
     let v = rng.gen_range(0.5..0.95);
     let tint = [v, v * rng.gen_range(0.9..1.05), v * rng.gen_range(0.8..1.0)];
     let mut texture = Texture::procedural(rng.gen(), rng.gen_range(1.5..4.0) * pixel, 5, tint);
@@ -355,7 +355,7 @@ mod tests {
             }
             let scene = SynthScene::build(&c, 0).expect("scene");
             for v in 0..c.views {
-                let k = scene.cameras[v].k;
+                let k = scene.cameras[v].intrinsic;
                 let depth = scene.render_depth(v, &k, c.height, c.width).expect("depth");
                 let hit = depth.iter().filter(|&&d| d > 0.0).count();
                 assert!(

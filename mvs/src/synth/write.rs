@@ -228,7 +228,7 @@ fn write_layouts(
                 let seed = image_noise_seed(config.seed, k, v, l);
                 scene.responses[v].apply(&colours[i], h, w, config.noise, seed)
             };
-            let depth = scene.render_depth(v, &cam.k, h, w)?;
+            let depth = scene.render_depth(v, &cam.intrinsic, h, w)?;
             if config.layouts.dtu {
                 for &l in &lights_used {
                     let path = dtu
@@ -239,8 +239,8 @@ fn write_layouts(
                 }
                 if k == 0 {
                     let cam_file = CamFile {
-                        extrinsic: cam.extrinsic(),
-                        intrinsic: scale_rows(&cam.k, 0.25),
+                        extrinsic: cam.extrinsic,
+                        intrinsic: scale_rows(&cam.intrinsic, 0.25),
                         depth: Some(short_line),
                     };
                     write_cam(
@@ -263,8 +263,8 @@ fn write_layouts(
                 )?;
             }
             let cam_file = CamFile {
-                extrinsic: cam.extrinsic(),
-                intrinsic: cam.k,
+                extrinsic: cam.extrinsic,
+                intrinsic: cam.intrinsic,
                 depth: Some(long_line),
             };
             if config.layouts.test {
