@@ -69,12 +69,7 @@ impl Preset {
     pub fn network(self) -> LamvsConfig {
         match self {
             Preset::Dtu => LamvsConfig::default(),
-            Preset::Tanks => LamvsConfig {
-                train_views: 9,
-                ndepths: [96, 64, 16],
-                interval_ratios: [2.0, 0.5, 0.25],
-                ..LamvsConfig::default()
-            },
+            Preset::Tanks => LamvsConfig::blended(),
         }
     }
 

@@ -57,6 +57,18 @@ impl LamvsConfig {
         }
     }
 
+    /// The network of the BlendedMVS recipe and the Tanks and Temples test
+    /// preset (SPEC §7.3, §8.3): `N_t = 9`, `D = (96, 64, 16)`, ratios
+    /// `(2, 0.5, 0.25)`; the DTU network is [`LamvsConfig::default`].
+    pub fn blended() -> Self {
+        LamvsConfig {
+            train_views: 9,
+            ndepths: [96, 64, 16],
+            interval_ratios: [2.0, 0.5, 0.25],
+            ..Self::default()
+        }
+    }
+
     /// The variance-aggregation baseline (otherwise the defaults).
     pub fn variance_baseline() -> Self {
         LamvsConfig {

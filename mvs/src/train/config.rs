@@ -114,33 +114,19 @@ impl Recipe {
         }
     }
 
-    /// Views per sample `N` (= the model's `N_t`).
-    pub fn views(self) -> usize {
+    /// The recipe's network: `N = N_t`, `D_s`, `r_s` (the DTU network, or
+    /// [`LamvsConfig::blended`]).
+    pub fn network(self) -> LamvsConfig {
         match self {
-            Recipe::Dtu => 5,
-            Recipe::Blended => 9,
+            Recipe::Dtu => LamvsConfig::default(),
+            Recipe::Blended => LamvsConfig::blended(),
         }
     }
 
-    /// Hypothesis list length `L`.
     pub fn num_depth(self) -> usize {
         match self {
             Recipe::Dtu => 192,
             Recipe::Blended => 128,
-        }
-    }
-
-    pub fn ndepths(self) -> [usize; 3] {
-        match self {
-            Recipe::Dtu => [48, 32, 8],
-            Recipe::Blended => [96, 64, 16],
-        }
-    }
-
-    pub fn interval_ratios(self) -> [f32; 3] {
-        match self {
-            Recipe::Dtu => [4.0, 1.0, 0.5],
-            Recipe::Blended => [2.0, 0.5, 0.25],
         }
     }
 
@@ -276,12 +262,7 @@ impl TrainConfig {
         val_list: Vec<String>,
         out: impl Into<PathBuf>,
     ) -> Self {
-        let model = LamvsConfig {
-            train_views: recipe.views(),
-            ndepths: recipe.ndepths(),
-            interval_ratios: recipe.interval_ratios(),
-            ..LamvsConfig::default()
-        };
+        let model = recipe.network();
         TrainConfig {
             data: data.into(),
             layout,
