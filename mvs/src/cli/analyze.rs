@@ -12,7 +12,7 @@ use crate::analyze::{
     class_picture, preservation_of_dataset, stack_vertically, SampleClasses, StageCounts,
 };
 use crate::check::{outputs_apart, Place};
-use crate::cli::parse_size;
+use crate::cli::{parse_size, DepthLineArgs};
 use crate::data::{TestConfig, TestDataset};
 use crate::error::{MvsError, Result};
 use crate::infer::load_model;
@@ -63,12 +63,8 @@ pub struct PreservationArgs {
     /// Largest network input HxW in pixels (SPEC 8.1).
     #[arg(long, value_parser = parse_size, default_value = "864x1152")]
     pub max_size: (usize, usize),
-    /// Hypothesis list length L (SPEC 8.2).
-    #[arg(long, default_value_t = 192)]
-    pub num_depth: usize,
-    /// Factor on the depth interval (SPEC 8.2).
-    #[arg(long, default_value_t = 1.06)]
-    pub interval_scale: f64,
+    #[command(flatten)]
+    pub depth_line: DepthLineArgs,
     /// Reference view id of the picture (in the first scene) [default: its first reference view].
     #[arg(long)]
     pub view: Option<usize>,
@@ -122,8 +118,8 @@ pub fn run_preservation(args: &PreservationArgs) -> Result<()> {
             n_views: views,
             max_h,
             max_w,
-            num_depth: args.num_depth,
-            interval_scale: args.interval_scale,
+            num_depth: args.depth_line.num_depth,
+            interval_scale: args.depth_line.interval_scale,
             ..TestConfig::new(dir)
         };
         datasets.push(TestDataset::open(config)?);

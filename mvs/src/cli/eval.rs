@@ -3,6 +3,7 @@
 //! tracks; a JSON file plus a table on stdout.
 
 use crate::check::{outputs_apart, places_in, Place};
+use crate::cli::DepthLineArgs;
 use crate::error::{MvsError, Result};
 use crate::eval::align::{camera_alignment_with, AlignFit, CameraAlignment, Similarity};
 use crate::eval::cloud::{evaluate_cloud, CloudEvalConfig};
@@ -77,12 +78,8 @@ pub struct EvalDepthArgs {
     /// depth_map_{id:04}.pfm (+ depth_visual_{id:04}.png); mask > 10 = valid.
     #[arg(long)]
     pub gt: Option<PathBuf>,
-    /// Hypothesis count L of the §8.2 interval rule.
-    #[arg(long, default_value_t = 192)]
-    pub num_depth: usize,
-    /// Interval scale of the §8.2 interval rule.
-    #[arg(long, default_value_t = 1.06)]
-    pub interval_scale: f64,
+    #[command(flatten)]
+    pub depth_line: DepthLineArgs,
     /// JSON output [default: OUT/<scene>/eval/depth.json].
     #[arg(long)]
     pub json: Option<PathBuf>,
@@ -438,8 +435,8 @@ fn run_depth(args: &EvalDepthArgs) -> Result<()> {
         &args.out,
         &args.scene,
         &gt_dir,
-        args.num_depth,
-        args.interval_scale,
+        args.depth_line.num_depth,
+        args.depth_line.interval_scale,
     )?;
     println!(
         "{:>10} {:>9} {:>10} {:>7} {:>7} {:>7} {:>9} {:>7} {:>7} {:>7}",

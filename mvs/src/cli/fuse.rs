@@ -4,6 +4,7 @@
 
 use crate::check::{outputs_apart, places_in, Place};
 use crate::cli::progress_bar as progress;
+use crate::cli::DepthLineArgs;
 use crate::error::{MvsError, Result};
 use crate::fusion::{
     abs_scales, describe_thresholds, fuse_scene, ply_name, AbsScale, FusionConfig, FusionPaths,
@@ -136,12 +137,8 @@ pub struct FuseArgs {
     /// Pair file [default: SCENE/pair.txt].
     #[arg(long)]
     pub pair: Option<PathBuf>,
-    /// Hypothesis count L of the §8.2 interval rule.
-    #[arg(long, default_value_t = 192)]
-    pub num_depth: usize,
-    /// Interval scale of the §8.2 interval rule.
-    #[arg(long, default_value_t = 1.06)]
-    pub interval_scale: f64,
+    #[command(flatten)]
+    pub depth_line: DepthLineArgs,
     /// Reference view whose camera the picture of the cloud is taken from [default:
     /// the first reference of pair.txt].
     #[arg(long)]
@@ -161,7 +158,8 @@ pub struct FuseArgs {
 impl FuseArgs {
     /// The library configuration these arguments describe.
     pub fn config(&self) -> Result<FusionConfig> {
-        self.filter.config(self.num_depth, self.interval_scale)
+        self.filter
+            .config(self.depth_line.num_depth, self.depth_line.interval_scale)
     }
 }
 

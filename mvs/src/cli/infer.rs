@@ -13,7 +13,7 @@ use std::time::Instant;
 use clap::{Args, ValueEnum};
 
 use crate::check::{outputs_apart, places_in, Place, SCENE_READS};
-use crate::cli::parse_size;
+use crate::cli::{parse_size, DepthLineArgs};
 use crate::error::{MvsError, Result};
 use crate::infer::outputs::WRITTEN;
 use crate::infer::plan::scene_name;
@@ -62,12 +62,8 @@ pub struct InferOptions {
     /// (r1 is unused, SPEC 5.6) [default: 4,1,0.5 (dtu), 2,0.5,0.25 (tanks)].
     #[arg(long, value_delimiter = ',')]
     pub ratios: Option<Vec<f32>>,
-    /// Hypothesis list length L of the depth line (SPEC 8.2).
-    #[arg(long, default_value_t = 192)]
-    pub num_depth: usize,
-    /// Factor on the depth interval (SPEC 8.2).
-    #[arg(long, default_value_t = 1.06)]
-    pub interval_scale: f64,
+    #[command(flatten)]
+    pub depth_line: DepthLineArgs,
     /// Largest network input HxW in pixels; images are shrunk into it and
     /// floored to multiples of 32 (SPEC 8.1) [default: 864x1152; tanks:
     /// the per-scene table].
@@ -181,8 +177,8 @@ impl InferOptions {
         }
         settings.preset = preset;
         settings.network = network;
-        settings.num_depth = self.num_depth;
-        settings.interval_scale = self.interval_scale;
+        settings.num_depth = self.depth_line.num_depth;
+        settings.interval_scale = self.depth_line.interval_scale;
         settings.batch = self.batch;
         // a command whose own default pads (reconstruct, demo) keeps padding
         settings.pad_sources |= self.pad_sources;

@@ -17,7 +17,22 @@ pub mod train;
 
 pub use crate::io::parse_size;
 
+use clap::Args;
 use indicatif::{ProgressBar, ProgressStyle};
+
+/// How a camera file's depth line becomes the hypothesis interval (SPEC
+/// §8.2): the flags of every command that reads depth lines (`infer`,
+/// `fuse`, `eval depth`, `analyze preservation`, `reconstruct`), flattened
+/// into each so they mean the same everywhere.
+#[derive(Args, Debug, Clone, Copy, PartialEq)]
+pub struct DepthLineArgs {
+    /// Hypothesis list length L of the depth line (SPEC 8.2).
+    #[arg(long, default_value_t = 192)]
+    pub num_depth: usize,
+    /// Factor on the depth interval (SPEC 8.2).
+    #[arg(long, default_value_t = 1.06)]
+    pub interval_scale: f64,
+}
 
 /// The progress bar of every long command: indicatif's with `template`
 /// (its `{bar}`, `{pos}/{len}`, `{elapsed}`, `{eta}` fields), drawn with
