@@ -6,7 +6,7 @@
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
-use mvs::cli::eval::depth_scene;
+use mvs::eval::depth_scene::depth_scene;
 use serde_json::Value;
 
 fn scratch(name: &str) -> PathBuf {
@@ -90,7 +90,7 @@ fn a_small_demo_writes_pictures_and_a_summary_from_its_own_outputs() {
     assert_eq!(synth["views"], 6);
     // The depth scores are those of the eval library on the demo's files.
     let scene_dir = out.join("scene/test/scan1");
-    let mvs::cli::eval::DepthSceneEval { views, mean, .. } = depth_scene(
+    let mvs::eval::depth_scene::DepthSceneEval { views, mean, .. } = depth_scene(
         &out.join("infer"),
         &scene_dir,
         &scene_dir.join("depth_gt"),

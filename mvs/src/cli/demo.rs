@@ -17,8 +17,8 @@
 //! `summary.json`). Every number printed comes from this run.
 
 use crate::check::{outputs_apart, places_in, Place};
-use crate::cli::eval::{depth_scene, depth_view, error_picture};
 use crate::cli::parse_size;
+use crate::eval::depth_scene::{depth_scene, depth_view, error_picture};
 use crate::eval::silhouette::silhouette_views;
 use crate::render::{reference_picture, render_from_view};
 use std::path::{Path, PathBuf};

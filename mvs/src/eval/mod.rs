@@ -8,6 +8,7 @@
 pub mod align;
 pub mod cloud;
 pub mod depth;
+pub mod depth_scene;
 pub mod grid;
 pub mod silhouette;
 pub mod tracks;
