@@ -1,9 +1,9 @@
 #!/usr/bin/env bash
 # Scores a model on scenes it never trained on, with lamvs's own synth / infer / fuse / eval:
 #   * held-out synthetic scenes (default seeds 9000-9009; the training run uses seeds 1000-1153),
-#     rich preset, arcs (even seeds) and rings (odd seeds), 10 cameras, 256x320, N' = 5: depth
-#     errors in hypothesis intervals against the exact GT, fused-cloud accuracy / completeness;
-#   * the Middlebury temple at 480x640, N' = 5, dypcd_dtu with interval-scaled thresholds:
+#     rich preset, arcs (even seeds) and rings (odd seeds), 10 cameras, 256x320, N' = 5 (NVIEWS):
+#     depth errors in hypothesis intervals against the exact GT, fused-cloud accuracy / completeness;
+#   * the Middlebury temple at 480x640, N' = 5, dypcd_dtu (METHOD) with interval-scaled thresholds:
 #     silhouette precision / completeness, and depth at the COLMAP tracks re-triangulated with
 #     the GT cameras (`lamvs eval tracks`, tests/fixtures/colmap_temple): median relative error
 #     where the final masks keep the pixel, and the share of observations they keep.
@@ -16,6 +16,9 @@
 #   PRESET=rich|studio       lamvs synth --preset (default rich; studio: turntable objects)
 #   RIG=parity|arc|ring|mixed  parity: arcs on even seeds, rings on odd ones (default)
 #   SIZE=256x320 VIEWS=10    synthetic image size and cameras
+#   NVIEWS=5                 N', the views per inference (reference + N' - 1 sources)
+#   METHOD=dypcd_dtu         the fusion filter (dypcd: the plain dynamic filter, SPEC §9.3)
+#   INFER_FLAGS="..."        extra `lamvs infer` options, e.g. --variance-baseline for a variance model
 #   TEMPLE=0                 skip the temple
 #   PICTURES=1               also OUT/temple_panel.png (reference | depth | confidence | kept
 #                            pixels of view 8) and OUT/temple_render.png (the fused cloud from
@@ -32,10 +35,14 @@ views=${VIEWS:-10}
 rig_choice=${RIG:-parity}
 temple=${TEMPLE:-1}
 pictures=${PICTURES:-0}
+nviews=${NVIEWS:-5}
+method=${METHOD:-dypcd_dtu}
+read -r -a infer_flags <<< "${INFER_FLAGS:-}"
+
 mkdir -p "$out"
 summary="$out/summary.md"
 {
-  echo "model: $model"
+  echo "model: $model (N' = $nviews, $method${INFER_FLAGS:+, infer $INFER_FLAGS})"
   echo
   echo "| seed | preset | rig | abs (intervals) | > 2 intervals % | > 8 intervals % | points | accuracy | completeness |"
   echo "|---|---|---|---|---|---|---|---|---|"
@@ -49,9 +56,9 @@ for seed in $seeds; do
     --seed "$seed" --views "$views" --size "$size" --layouts test --quiet > /dev/null
   mkdir -p "$out/synth/run$seed"
   ln -sfn "$(cd "$scene/test/scan1" && pwd)" "$out/synth/run$seed/s$seed"
-  "$lamvs" infer "$out/synth/run$seed/s$seed" --model "$model" --out "$out/synth/infer" --views 5 --quiet
+  "$lamvs" infer "$out/synth/run$seed/s$seed" --model "$model" --out "$out/synth/infer" --views "$nviews" "${infer_flags[@]}" --quiet
   "$lamvs" eval depth "$out/synth/infer" --scene "$out/synth/run$seed/s$seed" > "$out/synth/depth_s$seed.txt"
-  "$lamvs" fuse "$out/synth/infer" --scene "$out/synth/run$seed/s$seed" --method dypcd_dtu --quiet > "$out/synth/fuse_s$seed.txt"
+  "$lamvs" fuse "$out/synth/infer" --scene "$out/synth/run$seed/s$seed" --method "$method" --quiet > "$out/synth/fuse_s$seed.txt"
   "$lamvs" eval cloud "$out/synth/infer/s$seed.ply" --gt "$scene/test/scan1/gt_points.ply" > "$out/synth/cloud_s$seed.txt" 2>&1 || true
   # The scene row of `eval depth`: view pixels abs >2 >4 >8 abs/int >2i >4i >8i.
   read -r abs_iv t2 t8 < <(awk '$1 == "scene" { print $7, $8, $10 }' "$out/synth/depth_s$seed.txt")
@@ -75,12 +82,12 @@ awk -v a="$sum_abs" -v b="$sum2" -v c="$sum8" -v n="$count" -v x="$sum_acc" -v y
            k ? sprintf("%.3f", x / k) : "–", k ? sprintf("%.3f", y / k) : "–" }' >> "$summary.tmp"
 if [ "$temple" != 0 ]; then
   fixture=tests/fixtures/middlebury_temple
-  "$lamvs" infer "$fixture" --model "$model" --out "$out/temple" --views 5 --max-size 480x640 --quiet
-  "$lamvs" fuse "$out/temple" --scene "$fixture" --method dypcd_dtu --quiet > "$out/temple_fuse.txt"
+  "$lamvs" infer "$fixture" --model "$model" --out "$out/temple" --views "$nviews" --max-size 480x640 "${infer_flags[@]}" --quiet
+  "$lamvs" fuse "$out/temple" --scene "$fixture" --method "$method" --quiet > "$out/temple_fuse.txt"
   "$lamvs" eval silhouette "$out/temple/middlebury_temple.ply" --scene "$fixture" > "$out/temple_silhouette.txt" 2>&1 || true
   {
     echo
-    echo "temple (480x640, N' = 5, dypcd_dtu):"
+    echo "temple (480x640, N' = $nviews, $method):"
     grep -o 'kept [0-9]* points' "$out/temple_fuse.txt" | head -1 || true
     cat "$out/temple_silhouette.txt"
   } >> "$summary.tmp"
