@@ -18,7 +18,9 @@
 #   BEST=MODEL.safetensors       the late model of the flexible-views table (default LATE)
 #   VIEW_COUNTS="3 5 7 9"        N' of that table
 #   PRES_SEEDS="9000 9001 9002 9003"  held-out scenes of the preservation analysis
-#   TRAIN_LOGS="LATE.jsonl VARIANCE.jsonl" WINDOW="1501 2000"
+#   NOSHUFFLE=MODEL.safetensors  the late model trained alike with --shuffle-views off: row (b)
+#                                of the ablation and the view-shuffle differences (c) - (b)
+#   TRAIN_LOGS="LATE.jsonl VARIANCE.jsonl [NOSHUFFLE.jsonl]" WINDOW="1501 2000"
 #                                the two runs' train.jsonl: their training figures over the steps of
 #                                WINDOW, paired step by step (runs with the same seed see the same
 #                                sample at every step)
@@ -54,6 +56,7 @@ refuse() {
 
 score late_dypcd_dtu "$late" 5 dypcd_dtu
 refuse late_dypcd_dtu late_dypcd "$late" 5 dypcd
+[ -n "${NOSHUFFLE:-}" ] && score noshuffle_dypcd "$NOSHUFFLE" 5 dypcd
 score variance_dypcd_dtu "$variance" 5 dypcd_dtu --variance-baseline
 refuse variance_dypcd_dtu variance_dypcd "$variance" 5 dypcd --variance-baseline
 for n in $view_counts; do
@@ -68,11 +71,13 @@ if [ ! -f "$out/preservation/preservation.json" ]; then
     --out "$out/preservation" --max-size "${SIZE:-256x320}" --quiet > "$out/preservation.md"
 fi
 
-# train_paired KEY LABEL: mean over WINDOW's steps of late - variance of a train.jsonl figure.
+# train_paired KEY LABEL A B: mean over WINDOW's steps of A - B (indices into TRAIN_LOGS) of a
+# train.jsonl figure.
 train_paired() {
   local key=$1 label=$2 from to logs
   read -r from to <<< "${WINDOW:-1501 2000}"
   read -r -a logs <<< "$TRAIN_LOGS"
+  logs=("${logs[$3]}" "${logs[$4]}")
   awk -v key="\"$key\":" -v from="$from" -v to="$to" -v label="$label" '
     function value(line, k,   i, rest) { i = index(line, k); if (!i) return ""; rest = substr(line, i + length(k)); sub(/[,}].*/, "", rest); return rest }
     { step = value($0, "\"step\":") + 0; if (step < from || step > to) next
@@ -121,6 +126,7 @@ paired() {
   echo "| row | abs (iv) | > 2 iv % | > 8 iv % | points | accuracy | completeness | temple precision / completeness |"
   echo "|---|---|---|---|---|---|---|---|"
   ablation_row "(a) variance, dypcd" variance_dypcd
+  [ -n "${NOSHUFFLE:-}" ] && ablation_row "(b) late, no view shuffle, dypcd" noshuffle_dypcd
   ablation_row "(c) late, dypcd" late_dypcd
   ablation_row "variance, dypcd_dtu" variance_dypcd_dtu
   ablation_row "(d) late, dypcd_dtu (FL)" late_dypcd_dtu
@@ -140,10 +146,32 @@ paired() {
     echo
     echo "| figure (final stage) | mean difference | 95 % CI | steps where late is lower |"
     echo "|---|---|---|---|"
-    train_paired abs_iv3 "abs (iv)"
-    train_paired thres2_iv "share > 2 iv"
-    train_paired thres8_iv "share > 8 iv"
+    train_paired abs_iv3 "abs (iv)" 0 1
+    train_paired thres2_iv "share > 2 iv" 0 1
+    train_paired thres8_iv "share > 8 iv" 0 1
     echo
+  fi
+  if [ -n "${NOSHUFFLE:-}" ]; then
+    echo "## View shuffle: (c) - (b), paired over the held-out scenes (dypcd; 95 % CI, Student t)"
+    echo
+    echo "| figure | mean difference | 95 % CI | scenes where (c) is lower |"
+    echo "|---|---|---|---|"
+    paired late_dypcd noshuffle_dypcd 4 "abs (iv)"
+    paired late_dypcd noshuffle_dypcd 5 "> 2 iv %"
+    paired late_dypcd noshuffle_dypcd 6 "> 8 iv %"
+    paired late_dypcd noshuffle_dypcd 8 "cloud accuracy"
+    paired late_dypcd noshuffle_dypcd 9 "cloud completeness"
+    echo
+    if [ "$(wc -w <<< "${TRAIN_LOGS:-}")" -ge 3 ]; then
+      echo "## View shuffle on the training samples, (c) - (b), steps ${WINDOW:-1501 2000}, paired step by step"
+      echo
+      echo "| figure (final stage) | mean difference | 95 % CI | steps where (c) is lower |"
+      echo "|---|---|---|---|"
+      train_paired abs_iv3 "abs (iv)" 0 2
+      train_paired thres2_iv "share > 2 iv" 0 2
+      train_paired thres8_iv "share > 8 iv" 0 2
+      echo
+    fi
   fi
   echo "## FL: dypcd_dtu - dypcd on the same depth maps, paired over the held-out scenes"
   echo
